@@ -1,0 +1,191 @@
+"""The ``eadc`` command line: presets, run, report, recover.
+
+``add_commands`` lets another layer (the server) add its own sub-commands to
+the same parser without the engine importing it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+from .config import ConfigError
+from .presets import DESCRIPTIONS, PRESETS, build_config
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_STOPPED, EXIT_ABORTED = 0, 1, 2, 3, 4
+_EXIT = {"completed": EXIT_OK, "stopped": EXIT_STOPPED, "aborted": EXIT_ABORTED, "failed": EXIT_FAILED}
+
+
+def _err(message: str) -> None:
+    print(f"eadc: {message}", file=sys.stderr)
+
+
+def load_config_file(path: str) -> dict:
+    """A TOML file holding any part of the run config (and optionally ``preset``)."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+
+
+def cmd_presets(args) -> int:
+    width = max(map(len, PRESETS))
+    for name in PRESETS:
+        print(f"{name:<{width}}  {DESCRIPTIONS.get(name, '')}")
+    return EXIT_OK
+
+
+def _progress_bar(run, stream) -> None:
+    width = 30
+    while run.state in ("created", "running"):
+        p = run.progress
+        s = run.status()
+        latest = s["latest"]
+        est = f" tau_hat={latest['tau_hat'] * 1e3:6.2f} ms k_hat={latest['k_hat']:.4f}" if latest else ""
+        bar = "#" * int(p * width)
+        stream.write(f"\r[{bar:<{width}}] {p * 100:5.1f}%  t={s['simulated_s']:7.2f} s{est}")
+        stream.flush()
+        time.sleep(0.1)
+    stream.write("\r" + " " * 90 + "\r")
+    stream.flush()
+
+
+def format_metrics(metrics: dict) -> str:
+    rows = [
+        ("delay of y behind d", "delay_ms", "ms"), ("NRMS tracking error", "nrms_pct", "%"),
+        ("peak tracking error", "peak_pct", "%"), ("tau_hat (final)", "tau_hat", "s"),
+        ("tau (true)", "tau_true", "s"), ("tau_hat settles (2 %)", "tau_hat_settle_s", "s"),
+        ("k_hat (final)", "k_hat", ""), ("k (true)", "k_true", ""),
+        ("k_hat settles (2 %)", "k_hat_settle_s", "s"), ("peak ground acceleration", "pga", "m/s^2"),
+        ("peak base acceleration", "peak_base_acceleration", "m/s^2"),
+        ("peak isolator displacement", "peak_isolator_displacement", "m"),
+        ("overruns", "overrun_pct", "%"), ("lateness p99", "lateness_p99_us", "us"),
+        ("steps", "steps", ""), ("wall time", "wall_s", "s"),
+    ]
+    lines = []
+    for label, key, unit in rows:
+        v = metrics.get(key)
+        if v is None:
+            continue
+        text = f"{v:.6g}" if isinstance(v, float) else str(v)
+        lines.append(f"  {label:<28} {text:>12} {unit}")
+    return "\n".join(lines)
+
+
+def cmd_run(args) -> int:
+    from .run import Run
+
+    try:
+        overrides = load_config_file(args.config) if args.config else {}
+        preset = args.preset or overrides.pop("preset", None)
+        sets = list(args.set or [])
+        if args.mode:
+            sets.append(f"mode={args.mode}")
+        cfg = build_config(preset, overrides, sets)
+    except ConfigError as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    run = Run(cfg, out_dir=args.out, record=not args.no_record)
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        bar = threading.Thread(target=_progress_bar, args=(run, sys.stderr), daemon=True)
+        bar.start()
+    elif not args.quiet:
+        print(f"run {run.id}: {cfg.preset or 'custom'}, {cfg.n_steps} steps at dt={cfg.dt} s, mode {cfg.mode}",
+              file=sys.stderr)
+    try:
+        status = run.execute()
+    except KeyboardInterrupt:
+        run.stop("interrupted by the operator")
+        status = run.status()
+    except (ValueError, OSError) as exc:
+        if run.state == "created":  # refused before anything moved
+            _err(str(exc))
+            return EXIT_CONFIG
+        _err(f"run {run.id} failed: {exc}")
+        return EXIT_FAILED
+    if bar:
+        bar.join(1.0)
+    print(f"run {run.id}: {status['state']}" + (f" ({status['reason']})" if status["reason"] else ""))
+    if status["recording"]:
+        print(f"recording: {status['recording']}")
+    print(format_metrics(status["metrics"]))
+    if args.json:
+        print(json.dumps({"run_id": run.id, "recording": status["recording"], "state": status["state"],
+                          "reason": status["reason"], "metrics": status["metrics"]}))
+    return _EXIT.get(status["state"], EXIT_FAILED)
+
+
+def cmd_report(args) -> int:
+    from .recording import RecordingError
+    from .report import write_report
+
+    try:
+        paths = write_report(args.recording, args.out)
+    except (RecordingError, FileNotFoundError) as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
+def cmd_recover(args) -> int:
+    from .recording import RecordingError, recover
+
+    try:
+        out = recover(args.recording, args.out)
+    except (RecordingError, ValueError, FileNotFoundError) as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    print(out)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="eadc", description="EKF-based adaptive compensation of actuator "
+                                     "dynamics (EADC) for real-time hybrid simulation")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("presets", help="list the paper's scenarios")
+    p.set_defaults(func=cmd_presets)
+
+    p = sub.add_parser("run", help="run a test headless and record it")
+    p.add_argument("--preset", choices=list(PRESETS), help="start from one of the paper's scenarios")
+    p.add_argument("--config", metavar="FILE.toml", help="config file (any part of the run config)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one key, e.g. compensator.alpha=50")
+    p.add_argument("--out", default="recordings", metavar="DIR", help="folder for <run-id>.mcap (default recordings)")
+    p.add_argument("--no-record", action="store_true", help="do not write a recording")
+    p.add_argument("--mode", choices=["fast", "realtime"], help="fast: as fast as possible; realtime: paced at dt")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line of stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="write PNG figures of a recorded run")
+    p.add_argument("recording", metavar="RUN.mcap")
+    p.add_argument("--out", metavar="DIR", help="folder for the figures (default: beside the recording)")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("recover", help="rewrite a cut recording (killed run) into a complete one")
+    p.add_argument("recording", metavar="FILE.mcap")
+    p.add_argument("--out", metavar="FILE.mcap", help="write here instead of replacing (the original is kept as .cut)")
+    p.set_defaults(func=cmd_recover)
+    return parser
+
+
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    parser = parser or build_parser()
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,207 @@
+"""The run configuration: one pydantic model tree for the CLI file, the REST
+body and the JSON schema.
+
+Every field carries its unit and its allowed range, so a bad value is refused
+before anything moves, with a message naming the key, the value and what is
+allowed.  Presets (``engine.presets``) are plain dictionaries of overrides
+applied on top of these defaults.
+"""
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class _Section(BaseModel):
+    # extra="forbid": a misspelt key is an error, never silently ignored.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class ExcitationConfig(_Section):
+    """What drives the test: a displacement law for d, or a ground motion xg_dd
+    that the numerical substructure turns into d."""
+
+    kind: Literal["sine", "noise", "ground-motion"] = Field(
+        "sine", description="sine or noise: d directly; ground-motion: xg_dd into the substructure")
+    amplitude: float = Field(0.05, gt=0, le=1.0, description="sine amplitude, m")
+    frequency: float = Field(2.0, gt=0, le=100.0, description="sine frequency, Hz")
+    rms: float = Field(0.01, gt=0, le=1.0, description="band-limited noise rms, m")
+    cutoff: float = Field(20.0, gt=0, le=1000.0, description="band-limited noise cut-off, Hz")
+    seed: int = Field(1, ge=0, description="seed of the noise or of the synthetic accelerogram")
+    file: str | None = Field(
+        None, description="ground-motion file (.AT2, or text/CSV with one or two columns); "
+        "none: the embedded synthetic accelerogram")
+    file_dt: float | None = Field(
+        None, gt=0, le=1.0, description="sample interval of a one-column file, s")
+    units: Literal["g", "m/s2"] = Field("g", description="acceleration units of a text file")
+    pga: float | None = Field(
+        None, gt=0, le=3.0, description="scale the ground motion to this peak, g; none: as recorded")
+
+
+class SubstructureConfig(_Section):
+    """The numerical substructure (NS).  ``base-isolated`` builds the two-DOF
+    building of the paper's Sect. 4 from periods; ``mdof`` takes M, C, K."""
+
+    kind: Literal["none", "base-isolated", "mdof"] = "none"
+    isolated_period: float = Field(1.0, gt=0, le=10.0, description="rigid-body isolated period with isolator_stiffness, s")
+    fixed_base_period: float = Field(0.4, gt=0, le=10.0, description="superstructure fixed-base period, s")
+    damping_ratio: float = Field(0.02, ge=0, lt=1.0, description="superstructure damping ratio")
+    isolator_stiffness: float = Field(800e3, gt=0, description="K_h,eq of the isolator used to size the mass, N/m")
+    base_mass_fraction: float = Field(0.2, gt=0, lt=1.0, description="base-slab mass / total mass")
+    mass: list[list[float]] | None = Field(None, description="mdof: M, kg")
+    damping: list[list[float]] | None = Field(None, description="mdof: C, N s/m")
+    stiffness: list[list[float]] | None = Field(None, description="mdof: K of the numerical part, N/m")
+    interface_dof: int = Field(0, ge=0, description="mdof: DOF whose displacement is d and which receives F")
+
+    @model_validator(mode="after")
+    def _matrices(self):
+        if self.kind == "mdof":
+            for name in ("mass", "damping", "stiffness"):
+                m = getattr(self, name)
+                if m is None:
+                    raise ValueError(f"substructure.{name} is required when substructure.kind = mdof")
+                n = len(m)
+                if any(len(row) != n for row in m):
+                    raise ValueError(f"substructure.{name} must be a square matrix (n lists of n numbers)")
+            if not len(self.mass) == len(self.damping) == len(self.stiffness):
+                raise ValueError("substructure.mass, damping and stiffness must have the same size")
+            if self.interface_dof >= len(self.mass):
+                raise ValueError(f"substructure.interface_dof = {self.interface_dof} is out of range: "
+                                 f"allowed 0..{len(self.mass) - 1}")
+        return self
+
+
+class ScheduleStep(_Section):
+    """A change of the first-order rig's plant at time t (to show adaptation)."""
+
+    t: float = Field(ge=0, description="time of the change, s")
+    tau: float | None = Field(None, gt=0, le=10.0, description="new time constant, s")
+    k: float | None = Field(None, gt=0, le=10.0, description="new gain")
+
+
+class RigConfig(_Section):
+    """The experimental testing system (ETS) behind the ``Rig`` protocol."""
+
+    kind: Literal["first-order", "servo-hydraulic", "openfresco-tcp"] = "first-order"
+    stroke: float = Field(0.25, gt=0, le=5.0, description="command saturation |r| <= stroke, m")
+    # first-order: k/(tau s + 1), eq. (1)
+    tau: float = Field(0.025, gt=0, le=10.0, description="first-order: plant time constant, s")
+    k: float = Field(0.97, gt=0, le=10.0, description="first-order: plant gain")
+    noise_rms: float = Field(0.0, ge=0, le=0.1, description="white measurement noise on y, m")
+    force_noise_rms: float = Field(0.0, ge=0, description="white measurement noise on F, N")
+    quantise: bool = Field(False, description="16-bit quantisation of y over +-stroke")
+    schedule: list[ScheduleStep] = Field(default_factory=list, description="first-order: plant changes mid-run")
+    tau_amplitude_slope: float = Field(
+        0.0, ge=0, le=100.0, description="first-order: tau grows by this fraction per metre of |y|")
+    seed: int = Field(7, ge=0, description="seed of the measurement noise")
+    # servo-hydraulic
+    kp: float = Field(800.0, gt=0, le=1e5, description="servo-hydraulic: proportional gain of the controller")
+    specimen: Literal["spring", "bouc-wen"] = Field("bouc-wen", description="servo-hydraulic: specimen model")
+    spring_stiffness: float = Field(800e3, gt=0, description="servo-hydraulic spring specimen, N/m")
+    # openfresco-tcp
+    host: str = Field("127.0.0.1", description="openfresco-tcp: controller host")
+    port: int = Field(8090, ge=1, le=65535, description="openfresco-tcp: controller port")
+    data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
+    connect_timeout: float = Field(5.0, gt=0, le=120.0, description="openfresco-tcp: connect timeout, s")
+    step_timeout: float = Field(0.5, gt=0, le=60.0, description="openfresco-tcp: per-step reply timeout, s")
+
+
+class EstimatorConfig(_Section):
+    """The EKF of eqs. (5)-(18), state [y, tau, k]."""
+
+    discretisation: Literal["forward", "exact"] = Field(
+        "forward", description="forward: eq. (3), the paper's; exact: zero-order hold a = exp(-dt/tau)")
+    y0: float = Field(0.0, description="initial y estimate, m")
+    tau0: float = Field(0.01, gt=0, le=10.0, description="initial tau estimate, s")
+    k0: float = Field(0.1, gt=0, le=10.0, description="initial k estimate")
+    P0: tuple[float, float, float] = Field((1e-6, 1e-3, 1e-2), description="initial covariance diagonal (y, tau, k)")
+    Q: tuple[float, float, float] = Field((1e-12, 1e-12, 1e-10), description="process noise diagonal (y, tau, k)")
+    R: float = Field(1e-10, gt=0, description="measurement noise variance, m^2 (1e-10: 10 um rms)")
+    tau_floor: float = Field(1e-3, gt=0, description="tau_hat is kept above this, s")
+    k_floor: float = Field(0.01, gt=0, description="k_hat is kept above this (the compensator divides by it)")
+
+    @model_validator(mode="after")
+    def _positive(self):
+        for name in ("P0", "Q"):
+            if any(not (v >= 0 and math.isfinite(v)) for v in getattr(self, name)):
+                raise ValueError(f"estimator.{name} must hold three finite numbers >= 0")
+        if self.tau0 <= self.tau_floor:
+            raise ValueError(f"estimator.tau0 = {self.tau0} must be above estimator.tau_floor = {self.tau_floor}")
+        return self
+
+
+class CompensatorConfig(_Section):
+    """Eq. (19) and the baselines to compare it with on the same rig."""
+
+    kind: Literal["eadc", "none", "model-based", "polynomial"] = "eadc"
+    alpha: float = Field(10.0, gt=1.0, le=1000.0, description="eq. (19) pole/zero ratio, > 1")
+    tau: float = Field(0.025, gt=0, le=10.0, description="model-based: fixed tau, s")
+    k: float = Field(1.0, gt=0, le=10.0, description="model-based: fixed k")
+    delay: float = Field(0.025, ge=0, le=1.0, description="polynomial: delay to extrapolate over, s")
+
+
+class RunConfig(_Section):
+    """One run: what drives it, through which substructure, on which rig,
+    estimated and compensated how, for how long."""
+
+    preset: str | None = Field(None, description="name of the preset this config started from")
+    duration: float = Field(10.0, gt=0, le=3600.0, description="simulated duration, s")
+    dt: float = Field(1e-3, ge=1e-5, le=0.1, description="control period, s")
+    mode: Literal["fast", "realtime"] = Field("fast", description="fast: as fast as the machine goes; realtime: paced at dt")
+    metrics_start: float = Field(2.0, ge=0, description="metrics are computed from this time on, s")
+    max_consecutive_overruns: int = Field(0, ge=0, description="realtime: abort after this many overruns in a row; 0: never")
+    excitation: ExcitationConfig = Field(default_factory=ExcitationConfig)
+    substructure: SubstructureConfig = Field(default_factory=SubstructureConfig)
+    rig: RigConfig = Field(default_factory=RigConfig)
+    estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
+    compensator: CompensatorConfig = Field(default_factory=CompensatorConfig)
+
+    @model_validator(mode="after")
+    def _coherent(self):
+        ground = self.excitation.kind == "ground-motion"
+        has_ns = self.substructure.kind != "none"
+        if ground and not has_ns:
+            raise ValueError("excitation.kind = ground-motion needs a numerical substructure: "
+                             "set substructure.kind to base-isolated or mdof")
+        if has_ns and not ground:
+            raise ValueError(f"substructure.kind = {self.substructure.kind} is driven by a ground motion: "
+                             "set excitation.kind = ground-motion")
+        if self.n_steps > 50_000_000:
+            raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most 50,000,000")
+        if self.metrics_start >= self.duration:
+            raise ValueError(f"metrics_start = {self.metrics_start} s must be below duration = {self.duration} s")
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+class ConfigError(ValueError):
+    """A configuration a user wrote is wrong; the message says which key, what
+    value and what is allowed."""
+
+
+def describe_validation_error(err: ValidationError) -> list[dict]:
+    """Turn pydantic's errors into one entry per bad field: dotted key, value,
+    and a sentence saying what is allowed."""
+    out = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"])
+        ctx = e.get("ctx") or {}
+        msg = e["msg"]
+        if "expected" in ctx:
+            msg = f"allowed: {ctx['expected']}"
+        out.append({"key": key or "(config)", "value": e.get("input"), "message": msg})
+    return out
+
+
+def format_validation_error(err: ValidationError) -> str:
+    lines = []
+    for e in describe_validation_error(err):
+        value = e["value"]
+        shown = "" if isinstance(value, dict) else f" = {value!r}"
+        lines.append(f"{e['key']}{shown}: {e['message']}")
+    return "invalid configuration:\n  " + "\n  ".join(lines)

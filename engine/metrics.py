@@ -1,0 +1,86 @@
+"""Metrics of a run: tracking quality and convergence of the estimates.
+
+Pure functions over arrays (scipy.signal style).  All tracking figures are
+taken from ``start`` on, so the estimator's transient does not count.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
+    """Delay of y behind d by cross-correlation, s (positive: y lags).
+
+    The peak of sum d[i] y[i + L] over integer lags L, refined to a fraction
+    of a sample by a parabola through the peak and its neighbours."""
+    d = np.asarray(d, float) - np.mean(d)
+    y = np.asarray(y, float) - np.mean(y)
+    n = len(d)
+    if n < 4 or not np.any(d) or not np.any(y):
+        return float("nan")
+    m = int(min(max_lag / dt, n // 2))
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    c = np.fft.irfft(np.conj(np.fft.rfft(d, size)) * np.fft.rfft(y, size), size)
+    lags = np.concatenate([np.arange(-m, 0), np.arange(0, m + 1)])
+    vals = c[lags % size]
+    i = int(np.argmax(vals))
+    frac = 0.0
+    if 0 < i < len(vals) - 1:
+        a, b, e = vals[i - 1], vals[i], vals[i + 1]
+        den = a - 2 * b + e
+        if den != 0:
+            frac = 0.5 * (a - e) / den
+    return float((lags[i] + frac) * dt)
+
+
+def nrms_pct(d: np.ndarray, y: np.ndarray) -> float:
+    """100 rms(y - d) / rms(d), %."""
+    den = np.sqrt(np.mean(np.square(d)))
+    return float(100 * np.sqrt(np.mean(np.square(y - d))) / den) if den > 0 else float("nan")
+
+
+def peak_pct(d: np.ndarray, y: np.ndarray) -> float:
+    """100 max|y - d| / max|d|, %."""
+    den = np.max(np.abs(d))
+    return float(100 * np.max(np.abs(y - d)) / den) if den > 0 else float("nan")
+
+
+def settling_time(t: np.ndarray, x: np.ndarray, band: float = 0.02) -> float:
+    """Time after which x stays within +-band of its final value, s."""
+    final = x[-1]
+    outside = np.nonzero(np.abs(x - final) > band * abs(final))[0]
+    if len(outside) == 0:
+        return float(t[0])
+    last = outside[-1]
+    return float(t[last + 1]) if last + 1 < len(t) else float("nan")
+
+
+def compute(signals: dict[str, np.ndarray], dt: float, start: float) -> dict:
+    """The metrics of a finished run (the names are the project's contract).
+
+    ``signals`` maps telemetry names to arrays (at least t, d, y, tau_hat,
+    k_hat; tau_true, k_true, xg_dd, a_abs, y where available)."""
+    t = signals["t"]
+    n = len(t)
+    out: dict = {"steps": int(n), "simulated_s": float(n * dt)}
+    if n < 2:
+        return out
+    sel = t >= start
+    if np.count_nonzero(sel) < 4:
+        sel = np.ones(n, bool)
+    d, y = signals["d"][sel], signals["y"][sel]
+    out["delay_ms"] = 1e3 * delay(d, y, dt)
+    out["nrms_pct"] = nrms_pct(d, y)
+    out["peak_pct"] = peak_pct(d, y)
+    for name in ("tau_hat", "k_hat"):
+        out[name] = float(signals[name][-1])
+        out[f"{name}_settle_s"] = settling_time(t, signals[name])
+    for name in ("tau_true", "k_true"):
+        v = signals.get(name)
+        if v is not None and np.isfinite(v[-1]):
+            out[name] = float(v[-1])
+    if "xg_dd" in signals and np.any(signals["xg_dd"]):
+        out["pga"] = float(np.max(np.abs(signals["xg_dd"])))
+        out["peak_base_acceleration"] = float(np.max(np.abs(signals["a_abs"])))
+        out["peak_isolator_displacement"] = float(np.max(np.abs(signals["y"])))
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}

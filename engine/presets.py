@@ -1,0 +1,134 @@
+"""The paper's scenarios as presets (DESIGN.md, "Paper scenarios").
+
+A preset is a dictionary of overrides on the ``RunConfig`` defaults; a user's
+file and ``--set key=value`` overrides go on top, and the result is validated
+once, before anything moves.
+"""
+from __future__ import annotations
+
+import copy
+import json
+from typing import Any
+
+from pydantic import ValidationError
+
+from .config import ConfigError, RunConfig, format_validation_error
+
+# Sect. 2.3: identification with a 20 Hz band-limited white noise as r
+# (no compensation, r = d), white noise on y, the EKF started at k=0.1, tau=0.01 s.
+_IDENTIFICATION = {
+    "duration": 10.0, "dt": 1e-3,
+    "excitation": {"kind": "noise", "rms": 0.01, "cutoff": 20.0, "seed": 1},
+    "rig": {"kind": "first-order", "noise_rms": 1e-5},
+    "compensator": {"kind": "none"},
+    "estimator": {"tau0": 0.01, "k0": 0.1, "R": 1e-10},
+}
+
+# Sect. 3: the isolator shear-test rig, P controller of gain Kp driving an
+# elastomeric isolator (Bouc-Wen) through a servo-valve and an oil column.
+_SHEAR_TEST = {
+    "duration": 20.0, "dt": 1e-3,
+    "excitation": {"kind": "sine", "amplitude": 0.10, "frequency": 0.5},
+    "rig": {"kind": "servo-hydraulic", "specimen": "bouc-wen", "noise_rms": 2e-6, "kp": 400.0},
+    "compensator": {"kind": "eadc", "alpha": 10.0},
+    "estimator": {"tau0": 0.01, "k0": 1.0},
+}
+
+# Sect. 4: RTHS of a base-isolated building, central difference at dt = 0.1 ms,
+# 10 s of ground motion (the embedded synthetic stand-in for Friuli 1976).
+_RTHS = {
+    "duration": 10.0, "dt": 1e-4,
+    "excitation": {"kind": "ground-motion", "file": None, "seed": 1976},
+    "substructure": {"kind": "base-isolated", "isolated_period": 1.0, "fixed_base_period": 0.4,
+                     "damping_ratio": 0.02, "isolator_stiffness": 800e3},
+    "rig": {"kind": "servo-hydraulic", "specimen": "bouc-wen", "noise_rms": 2e-6, "kp": 800.0},
+    "compensator": {"kind": "eadc", "alpha": 10.0},
+    "estimator": {"tau0": 0.01, "k0": 1.0},
+}
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "sim1": _merge(_IDENTIFICATION, {"rig": {"tau": 0.02, "k": 0.2}}),
+    "sim2": _merge(_IDENTIFICATION, {"rig": {"tau": 0.04, "k": 0.15}}),
+    "sim3": {
+        "duration": 10.0, "dt": 1e-3,
+        "excitation": {"kind": "sine", "amplitude": 0.05, "frequency": 2.0},
+        "rig": {"kind": "first-order", "tau": 0.025, "k": 0.97, "noise_rms": 1e-5},
+        "compensator": {"kind": "eadc", "alpha": 10.0},
+        "estimator": {"tau0": 0.01, "k0": 1.0, "R": 1e-10},
+    },
+    "test-a": _SHEAR_TEST,
+    "test-b": _merge(_SHEAR_TEST, {"rig": {"kp": 800.0}}),
+    "test-c": _merge(_SHEAR_TEST, {"excitation": {"amplitude": 0.05, "frequency": 1.0}, "rig": {"kp": 800.0}}),
+    "case1": _RTHS,
+    "case2": _merge(_RTHS, {"substructure": {"isolated_period": 2.0}}),
+}
+
+DESCRIPTIONS = {
+    "sim1": "EKF identification: 20 Hz band-limited noise, plant k=0.2, tau=0.02 s",
+    "sim2": "EKF identification: 20 Hz band-limited noise, plant k=0.15, tau=0.04 s",
+    "sim3": "EADC tracking: sine 0.05 m at 2 Hz, plant k=0.97, tau=0.025 s",
+    "test-a": "isolator shear test: sine 0.10 m at 0.5 Hz, servo-hydraulic rig, Kp=400",
+    "test-b": "isolator shear test: as test-a with Kp=800",
+    "test-c": "isolator shear test: sine 0.05 m at 1 Hz, Kp=800",
+    "case1": "RTHS base-isolated building, isolated period 1 s, dt=0.1 ms, 10 s ground motion",
+    "case2": "RTHS base-isolated building, isolated period 2 s, dt=0.1 ms, 10 s ground motion",
+}
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: JSON where it parses (numbers, true/false, null,
+    lists), a bare word otherwise."""
+    if text.lower() in ("none", "null"):
+        return None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def set_dotted(tree: dict, dotted: str, value: Any) -> None:
+    """Set ``tree["a"]["b"] = value`` for ``dotted = "a.b"``."""
+    parts = dotted.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        elif not isinstance(child, dict):
+            raise ConfigError(f"{dotted}: {part} is a value, not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def build_config(preset: str | None = None, overrides: dict | None = None,
+                 sets: list[str] | None = None) -> RunConfig:
+    """Preset, then a nested ``overrides`` dictionary (a file or a REST body),
+    then ``key=value`` strings; validated once.  Raises ``ConfigError`` with a
+    message naming each bad key, its value and what is allowed."""
+    if preset is not None and preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}: allowed {', '.join(PRESETS)}")
+    tree = copy.deepcopy(PRESETS[preset]) if preset else {}
+    if overrides:
+        tree = _merge(tree, overrides)
+    for item in sets or []:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: expected dotted.key=value, e.g. compensator.alpha=50")
+        set_dotted(tree, key.strip(), parse_value(text.strip()))
+    if preset:
+        tree["preset"] = preset
+    try:
+        return RunConfig.model_validate(tree)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err)) from err

@@ -1,0 +1,365 @@
+"""A run: one configured test on one rig, from ``created`` to a final state.
+
+The ``Run`` owns configuration, events and I/O; the step itself is compiled
+(``engine.loop``).  It builds every part before anything moves (a bad file or
+value fails here, leaving no half-started run and no file), then runs the loop
+in a worker thread that holds no GIL, and drains the loop's ring in the
+calling thread: rows go to the MCAP recording (every step), to the metrics
+columns and to listeners (``subscribe``), which may be slow without slowing
+the loop.
+"""
+from __future__ import annotations
+
+import math
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import __version__, compensator, estimator, loop, metrics, substructure
+from .config import RunConfig
+from .rigs import make_rig
+from .rigs.simulated import SimulatedRig
+from .signals import make_excitation
+from .telemetry import COL
+
+STATES = ("created", "running", "completed", "stopped", "aborted", "failed")
+FINAL_STATES = STATES[2:]
+
+_EVENT_TEXT = {
+    loop.EV_TAU_FLOOR: ("estimator-guard", "tau_hat reached the floor and is held there"),
+    loop.EV_TAU_FLOOR_OFF: ("estimator-guard", "tau_hat left the floor"),
+    loop.EV_K_FLOOR: ("estimator-guard", "k_hat reached the floor and is held there"),
+    loop.EV_K_FLOOR_OFF: ("estimator-guard", "k_hat left the floor"),
+    loop.EV_FROZEN: ("estimator-guard", "non-finite EKF result: estimates frozen at the last good ones"),
+    loop.EV_FROZEN_OFF: ("estimator-guard", "EKF finite again: estimates released"),
+    loop.EV_SATURATED: ("saturation", "command r saturated at the rig's stroke"),
+    loop.EV_SATURATED_OFF: ("saturation", "command r back within the stroke"),
+    loop.EV_OVERRUN_ABORT: ("overrun", "too many consecutive realtime overruns: run aborted"),
+    loop.EV_RING_FULL: ("recorder", "the recorder fell behind the realtime loop: run aborted to lose no step"),
+}
+_EVENT_VALUES = {
+    loop.EV_TAU_FLOOR: ("tau_hat", "k_hat"), loop.EV_TAU_FLOOR_OFF: ("tau_hat", "k_hat"),
+    loop.EV_K_FLOOR: ("tau_hat", "k_hat"), loop.EV_K_FLOOR_OFF: ("tau_hat", "k_hat"),
+    loop.EV_FROZEN: ("y", "innovation"), loop.EV_FROZEN_OFF: ("y", "innovation"),
+    loop.EV_SATURATED: ("r", "d"), loop.EV_SATURATED_OFF: ("r", "d"),
+    loop.EV_OVERRUN_ABORT: ("consecutive", "overruns"), loop.EV_RING_FULL: ("ring_rows", "unused"),
+}
+# columns kept in memory for the metrics and the live status
+_KEPT = ("t", "xg_dd", "d", "y", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness")
+
+
+def new_run_id(preset: str | None) -> str:
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    return f"{stamp}-{preset or 'custom'}-{secrets.token_hex(2)}"
+
+
+@dataclass
+class _Parts:
+    """Everything a run needs, built and checked before it starts."""
+
+    excitation: object
+    structure: object
+    rig: object
+    xg_dd: np.ndarray
+    d_in: np.ndarray
+    ekf_x: np.ndarray
+    ekf_P: np.ndarray
+    ekf_par: np.ndarray
+    ns_par: np.ndarray
+    ns_state: np.ndarray
+    comp_par: np.ndarray
+    comp_state: np.ndarray
+    loop_state: np.ndarray = field(default_factory=lambda: np.zeros(loop.N_LOOP_STATE))
+
+
+class Run:
+    """One test.  ``execute()`` blocks until the run ends; ``stop()`` may be
+    called from any thread at any step."""
+
+    def __init__(self, config: RunConfig, out_dir: str | Path | None = "recordings",
+                 record: bool = True, run_id: str | None = None, rig=None):
+        self.config = config
+        self.id = run_id or new_run_id(config.preset)
+        self.record = record and out_dir is not None
+        self.path = Path(out_dir) / f"{self.id}.mcap" if self.record else None
+        self.state = "created"
+        self.reason: str | None = None
+        self.events: list[dict] = []
+        self.metrics: dict = {}
+        self.started_at: str | None = None
+        self.steps_done = 0
+        self._rig = rig
+        self._stop = np.zeros(1, dtype=np.int64)
+        self._stop_reason: str | None = None
+        self._listeners: list[Callable[[np.ndarray], None]] = []
+        self._t_start = 0.0
+        self._t_end: float | None = None
+        self._lock = threading.Lock()
+        self.kept = {name: np.zeros(0) for name in _KEPT}
+
+    # --- control -----------------------------------------------------------
+    def stop(self, reason: str = "stop requested") -> None:
+        """Ask the loop to end before its next step; the run ends ``stopped``."""
+        self._stop_reason = reason
+        self._stop[0] = 1
+
+    def subscribe(self, listener: Callable[[np.ndarray], None]) -> None:
+        """``listener(rows)`` is called from the draining thread with each new
+        block of telemetry rows (columns as ``engine.telemetry.FIELDS``)."""
+        self._listeners.append(listener)
+
+    # --- status ------------------------------------------------------------
+    @property
+    def progress(self) -> float:
+        return min(1.0, self.steps_done / max(1, self.config.n_steps))
+
+    def status(self) -> dict:
+        n = self.steps_done
+        latest = {}
+        if n > 0:
+            for name in ("tau_hat", "k_hat", "d", "y"):
+                latest[name] = float(self.kept[name][n - 1])
+            latest["tracking_error"] = latest["y"] - latest["d"]
+        end = self._t_end if self._t_end is not None else time.monotonic()
+        return {
+            "id": self.id, "preset": self.config.preset, "state": self.state, "reason": self.reason,
+            "progress": self.progress, "steps": n, "n_steps": self.config.n_steps,
+            "simulated_s": n * self.config.dt,
+            "elapsed_s": (end - self._t_start) if self._t_start else 0.0,
+            "started_at": self.started_at, "latest": latest, "metrics": self.metrics,
+            "events": list(self.events), "recording": str(self.path) if self.path else None,
+        }
+
+    # --- building ----------------------------------------------------------
+    def _build(self) -> _Parts:
+        cfg = self.config
+        n = cfg.n_steps
+        exc = make_excitation(cfg.excitation, cfg.dt, n)
+        structure = substructure.make_structure(cfg.substructure)
+        if structure is not None:
+            limit = substructure.stable_dt(structure)
+            if cfg.dt >= limit:
+                raise ValueError(f"dt = {cfg.dt} s is too large for central difference on this substructure: "
+                                 f"it must be below {limit:.3g} s (T_min / pi)")
+            ns_par, ns_state = substructure.make(structure, cfg.dt)
+        else:
+            ns_par, ns_state = np.zeros(0), np.zeros(0)
+        rig = self._rig if self._rig is not None else make_rig(cfg.rig, cfg.dt)
+        if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
+            rig.set_reference_frequency(cfg.excitation.frequency)
+        x0, P0 = estimator.initial_state(cfg.estimator)
+        comp_par, comp_state = compensator.make(cfg.compensator, cfg.dt, cfg.rig.stroke)
+        return _Parts(
+            excitation=exc, structure=structure, rig=rig,
+            xg_dd=exc.xg_dd if exc.xg_dd is not None else np.zeros(0),
+            d_in=exc.d if exc.d is not None else np.zeros(0),
+            ekf_x=x0, ekf_P=P0, ekf_par=estimator.make_par(cfg.estimator, cfg.dt),
+            ns_par=ns_par, ns_state=ns_state, comp_par=comp_par, comp_state=comp_state)
+
+    def _info(self, parts: _Parts) -> dict:
+        return {
+            "run_id": self.id, "preset": self.config.preset, "version": __version__,
+            "start_time": self.started_at, "mode": self.config.mode,
+            "rig": getattr(parts.rig, "description", type(parts.rig).__name__),
+            "excitation": parts.excitation.description,
+            "substructure": parts.structure.description if parts.structure else None,
+            "dt": self.config.dt, "n_steps": self.config.n_steps,
+        }
+
+    # --- running -----------------------------------------------------------
+    def execute(self) -> dict:
+        """Build, run, drain and finish; returns ``status()`` at the end.
+
+        Errors in the configuration or its files are raised before a file is
+        created; an error once running ends the run ``failed`` with a
+        finished recording."""
+        parts = self._build()
+        cfg = self.config
+        n = cfg.n_steps
+        self.kept = {name: np.zeros(n) for name in _KEPT}
+        self.started_at = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+        writer = None
+        if self.record:
+            from .recording import RecordingWriter
+
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            writer = RecordingWriter(
+                self.path, run_id=self.id, config=cfg.model_dump(mode="json"), info=self._info(parts),
+                substructure=parts.structure is not None,
+                timing=cfg.mode == "realtime" or not isinstance(parts.rig, SimulatedRig))
+        realtime = cfg.mode == "realtime"
+        capacity = max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 16
+        ring, events, ctrl = loop.new_ring(capacity)
+        self._event_capacity = events.shape[0]
+        worker_error: list[BaseException] = []
+
+        def work():
+            try:
+                self._loop(parts, ring, events, ctrl, realtime)
+            except BaseException as exc:  # reported by the draining thread
+                worker_error.append(exc)
+
+        self.state = "running"
+        self._t_start = time.monotonic()
+        worker = threading.Thread(target=work, name=f"eadc-loop-{self.id}", daemon=True)
+        drained_events = 0
+        try:
+            worker.start()
+            while worker.is_alive():
+                worker.join(0.02 if realtime else 0.005)
+                drained_events = self._drain(ring, events, ctrl, writer, drained_events)
+            drained_events = self._drain(ring, events, ctrl, writer, drained_events)
+            self._t_end = time.monotonic()
+            self._finish(parts, ctrl, writer, worker_error)
+        except BaseException as exc:
+            self._stop[0] = 1
+            worker.join()
+            self._t_end = time.monotonic()
+            self.state, self.reason = "failed", f"{type(exc).__name__}: {exc}"
+            if writer is not None:
+                writer.close(self.state, self.reason, self.metrics)
+            raise
+        finally:
+            close = getattr(parts.rig, "close", None)
+            if close:
+                close()
+        return self.status()
+
+    def _loop(self, p: _Parts, ring, events, ctrl, realtime: bool) -> None:
+        cfg = self.config
+        t_origin = time.monotonic() + 0.001
+        if isinstance(p.rig, SimulatedRig):
+            loop.run_steps(0, cfg.n_steps, cfg.dt, realtime, t_origin, cfg.max_consecutive_overruns,
+                           not realtime, p.xg_dd, p.d_in, p.ekf_x, p.ekf_P, p.ekf_par, p.ns_par, p.ns_state,
+                           p.comp_par, p.comp_state, p.rig.kind_code, p.rig.state, p.rig.par, p.rig.rng,
+                           p.loop_state, ring, events, ctrl, self._stop)
+        else:
+            self._python_loop(p, ring, events, ctrl, realtime, t_origin)
+
+    def _python_loop(self, p: _Parts, ring, events, ctrl, realtime: bool, t_origin: float) -> None:
+        """The same step for a rig that lives in Python (a network rig):
+        read and write in Python around the compiled ``control_step``."""
+        cfg = self.config
+        cap = ring.shape[0]
+        rig, dt = p.rig, cfg.dt
+        truth = getattr(rig, "truth", None)
+        ls = p.loop_state
+        ls[loop.L_END] = loop.END_DONE
+        for k in range(cfg.n_steps):
+            if self._stop[0]:
+                ls[loop.L_END] = loop.END_STOP
+                return
+            while k - ctrl[loop.RING_CONSUMED] >= cap:
+                if realtime:
+                    ls[loop.L_END] = loop.END_RING_FULL
+                    return
+                time.sleep(0.0005)
+            row = ring[k % cap]
+            release = t_origin + k * dt
+            if realtime:
+                while (start := time.monotonic()) < release:
+                    pass
+            t0 = time.perf_counter()
+            y, F = rig.read()
+            tau_true, k_true = truth() if truth else (math.nan, math.nan)
+            xg = p.xg_dd[k] if len(p.xg_dd) else 0.0
+            r = loop.control_step(k, y, F, dt, xg, p.d_in, p.ekf_x, p.ekf_P, p.ekf_par, p.ns_par, p.ns_state,
+                                  p.comp_par, p.comp_state, ls, row, events, ctrl)
+            rig.write(r)
+            row[COL["rtt"]] = time.perf_counter() - t0
+            row[COL["tau_true"]] = tau_true
+            row[COL["k_true"]] = k_true
+            if realtime:
+                row[COL["lateness"]] = start - release
+                if time.monotonic() - release > dt:
+                    ls[loop.L_OVERRUNS] += 1
+                    ls[loop.L_CONSEC] += 1
+                else:
+                    ls[loop.L_CONSEC] = 0
+            else:
+                row[COL["lateness"]] = 0.0
+            ctrl[loop.RING_WRITTEN] = k + 1
+            ls[loop.L_STEPS] = k + 1
+            if realtime and 0 < cfg.max_consecutive_overruns <= ls[loop.L_CONSEC]:
+                ls[loop.L_END] = loop.END_OVERRUNS
+                return
+
+    def _drain(self, ring, events, ctrl, writer, drained_events: int) -> int:
+        """Move what the loop has written to the recording, the kept columns
+        and the listeners; then free the ring space."""
+        written, consumed = int(ctrl[loop.RING_WRITTEN]), int(ctrl[loop.RING_CONSUMED])
+        n_events = int(ctrl[loop.RING_EVENTS])
+        # events first: they may explain the rows
+        for i in range(drained_events, min(n_events, events.shape[0])):
+            self._add_event(events[i], writer)
+        if written > consumed:
+            cap = ring.shape[0]
+            idx = np.arange(consumed, written) % cap
+            block = ring[idx]
+            ctrl[loop.RING_CONSUMED] = written
+            if writer is not None:
+                writer.write_block(block)
+            for name in _KEPT:
+                self.kept[name][consumed:written] = block[:, COL[name]]
+            self.steps_done = written
+            for listener in self._listeners:
+                try:
+                    listener(block)
+                except Exception:  # a listener must never end a run
+                    pass
+        return n_events
+
+    def _add_event(self, row, writer, kind=None, message=None, values=None) -> None:
+        cfg = self.config
+        if kind is None:
+            code = int(row[1])
+            kind, message = _EVENT_TEXT.get(code, ("event", f"event code {code}"))
+            names = _EVENT_VALUES.get(code, ("a", "b"))
+            values = {names[0]: float(row[2]), names[1]: float(row[3])}
+            t = float(row[0]) * cfg.dt
+        else:
+            t = row
+        event = {"t": t, "kind": kind, "message": message, "values": values or {}}
+        self.events.append(event)
+        if writer is not None:
+            writer.write_event(event["t"], kind, message, values or {})
+
+    def _finish(self, parts: _Parts, ctrl, writer, worker_error) -> None:
+        cfg = self.config
+        ls = parts.loop_state
+        n = self.steps_done
+        end = int(ls[loop.L_END])
+        if int(ctrl[loop.RING_EVENTS]) > self._event_capacity:
+            self._add_event(n * cfg.dt, writer, "recorder", "event table overflowed: later guard events were not kept",
+                            {"events": int(ctrl[loop.RING_EVENTS])})
+        if worker_error:
+            exc = worker_error[0]
+            self.state, self.reason = "failed", f"{type(exc).__name__}: {exc}"
+        elif end == loop.END_STOP or (self._stop[0] and n < cfg.n_steps):
+            self.state, self.reason = "stopped", self._stop_reason or "stop requested"
+            self._add_event(n * cfg.dt, writer, "stop", self.reason, {"step": n})
+        elif end == loop.END_OVERRUNS:
+            self.state, self.reason = "aborted", f"{int(ls[loop.L_CONSEC])} consecutive realtime overruns"
+        elif end == loop.END_RING_FULL:
+            self.state, self.reason = "aborted", "the recorder fell behind the realtime loop"
+        else:
+            self.state, self.reason = "completed", None
+        kept = {name: col[:n] for name, col in self.kept.items()}
+        self.metrics = metrics.compute(kept, cfg.dt, cfg.metrics_start) if n > 1 else {"steps": n}
+        self.metrics["wall_s"] = (self._t_end or time.monotonic()) - self._t_start
+        if cfg.mode == "realtime" and n > 0:
+            late = kept["lateness"]
+            self.metrics["overruns"] = int(ls[loop.L_OVERRUNS])
+            self.metrics["overrun_pct"] = 100.0 * ls[loop.L_OVERRUNS] / n
+            self.metrics["lateness_p50_us"] = float(np.percentile(late, 50) * 1e6)
+            self.metrics["lateness_p99_us"] = float(np.percentile(late, 99) * 1e6)
+            self.metrics["lateness_max_us"] = float(np.max(late) * 1e6)
+        if writer is not None:
+            writer.close(self.state, self.reason, self.metrics)
+

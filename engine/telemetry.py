@@ -1,0 +1,28 @@
+"""The per-step telemetry row: what one control step publishes.
+
+The loop's compiled kernel writes rows of ``N_FIELDS`` float64 values in this
+column order; ``engine.recording`` maps them onto MCAP channels.  Keep this the
+one place that knows the order.
+"""
+FIELDS = (
+    "t",           # time of step k, s
+    "xg_dd",       # ground acceleration at step k, m/s^2 (0 without a substructure)
+    "d",           # desired displacement for t_k, m
+    "r",           # command sent at step k, held over [t_k, t_k+1), m
+    "y",           # measured displacement at t_k, m
+    "F",           # measured specimen force at t_k, N
+    "tau_hat",     # a posteriori estimate of tau after step k, s (eq. 15)
+    "k_hat",       # a posteriori estimate of k after step k
+    "P_y",         # a posteriori covariance diagonal (eq. 16)
+    "P_tau",
+    "P_k",
+    "innovation",  # z_k - h(x_k^-), m (eq. 15)
+    "tau_true",    # the simulated plant's tau, s (NaN where unknown)
+    "k_true",      # the simulated plant's k (NaN where unknown)
+    "a_abs",       # absolute acceleration of the interface DOF, m/s^2 (substructure runs)
+    "x_top",       # displacement of the last DOF relative to the ground, m (substructure runs)
+    "lateness",    # realtime: start of step k after its release time, s (0 in fast mode)
+    "rtt",         # network rig: round trip of the step's exchange, s (0 otherwise)
+)
+N_FIELDS = len(FIELDS)
+COL = {name: i for i, name in enumerate(FIELDS)}
