@@ -150,7 +150,7 @@ class RunConfig(_Section):
     duration: float = Field(10.0, gt=0, le=3600.0, description="simulated duration, s")
     dt: float = Field(1e-3, ge=1e-5, le=0.1, description="control period, s")
     mode: Literal["fast", "realtime"] = Field("fast", description="fast: as fast as the machine goes; realtime: paced at dt")
-    metrics_start: float = Field(2.0, ge=0, description="metrics are computed from this time on, s")
+    metrics_start: float = Field(2.0, ge=0, description="metrics are computed from this time on (all of a shorter run), s")
     max_consecutive_overruns: int = Field(0, ge=0, description="realtime: abort after this many overruns in a row; 0: never")
     excitation: ExcitationConfig = Field(default_factory=ExcitationConfig)
     substructure: SubstructureConfig = Field(default_factory=SubstructureConfig)
@@ -170,8 +170,6 @@ class RunConfig(_Section):
                              "set excitation.kind = ground-motion")
         if self.n_steps > 50_000_000:
             raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most 50,000,000")
-        if self.metrics_start >= self.duration:
-            raise ValueError(f"metrics_start = {self.metrics_start} s must be below duration = {self.duration} s")
         return self
 
     @property

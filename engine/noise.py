@@ -1,8 +1,8 @@
 """A small seeded Gaussian generator usable inside compiled kernels.
 
 Simulated rigs draw their measurement noise from it so that the fast kernel
-and the per-step Python path see the same stream.  State: one uint64 array of
-length 2 (splitmix64 counter, cached second normal as bits or 0).
+and the per-step Python path see the same stream.  State: a uint64 array of
+length 2 (the splitmix64 counter; the second word is spare).
 """
 import numpy as np
 from numba import njit, uint64
@@ -14,7 +14,7 @@ _M2 = uint64(0x94D049BB133111EB)
 
 def new_state(seed: int) -> np.ndarray:
     s = np.zeros(2, dtype=np.uint64)
-    s[0] = np.uint64(seed) * np.uint64(0x2545F4914F6CDD1D) + np.uint64(1)
+    s[0] = (int(seed) * 0x2545F4914F6CDD1D + 1) % (1 << 64)  # Python ints: no overflow warning
     return s
 
 

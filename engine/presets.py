@@ -88,9 +88,8 @@ DESCRIPTIONS = {
 
 def parse_value(text: str) -> Any:
     """A ``--set`` value: JSON where it parses (numbers, true/false, null,
-    lists), a bare word otherwise."""
-    if text.lower() in ("none", "null"):
-        return None
+    lists), a bare word otherwise (so ``compensator.kind=none`` is the word
+    "none"; ``excitation.pga=null`` unsets a value)."""
     try:
         return json.loads(text)
     except json.JSONDecodeError:

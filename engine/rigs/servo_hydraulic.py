@@ -15,8 +15,11 @@ the mismatch a real test faces (Fig. 1, Fig. 11 with the feedback action only):
 ``kp`` is in volts of servo-valve command per metre of tracking error: the
 valve is fully open at U_MAX = 10 V, so kp = 400 V/m opens it fully at 25 mm
 of error, and the small-signal loop gain is kp Q_RATED / (A U_MAX) = kp x
-0.056 1/s.  That makes the paper's Kp = 400 and 800 (Test A and Test B) give
-closed loops close to first-order lags of about 44 ms and 22 ms.
+0.060 1/s.  That makes the paper's Kp = 400 and 800 (Test A and Test B) give
+closed loops close to first-order lags: linearised at 1 Hz, tau = 41.8 ms,
+k = 0.967 and tau = 21.2 ms, k = 0.983; simulated with the isolator, about
+48 ms and 24 ms at the tests' 0.10 m, 0.5 Hz (the sqrt flow law loses gain
+under the isolator's hysteretic load), k about 0.955 and 0.977.
 
 The controller acts on the true table displacement (an analog inner loop);
 measurement noise and quantisation are added to what ``read()`` returns only.
@@ -104,7 +107,7 @@ SERVO_VALVE = {
     "command_full_opening": 10.0,            # V
     "natural_frequency": 100.0,              # Hz
     "damping_ratio": 0.7,
-    "rated_flow": 5.6e-3,                    # m^3/s at full opening, no load (336 l/min)
+    "rated_flow": 6.0e-3,                    # m^3/s at full opening, no load (360 l/min)
 }
 ACTUATOR = {
     "supply_pressure": 21e6,                 # Pa
@@ -266,6 +269,8 @@ def equivalent_first_order(cfg: RigConfig, dt: float, frequency: float) -> tuple
     k : float
         Equivalent gain.
     """
+    if cfg.kind != "servo-hydraulic":
+        raise ValueError(f"equivalent_first_order needs rig.kind = servo-hydraulic, not {cfg.kind}")
     return equivalent_at(parameters(cfg, dt), frequency)
 
 

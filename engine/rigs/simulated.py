@@ -12,7 +12,9 @@ so the next ``sim_read`` returns the measurement at t_{k+1}.  ``sim_read``
 adds white noise to y and F (each call draws two normals from ``rng``, always,
 so the stream does not depend on which noise levels are zero) and, when
 enabled, quantises y to 16 bits over +-stroke.  ``sim_truth`` gives the
-plant's current first-order (tau, k) for the telemetry.
+plant's current first-order (tau, k) for the telemetry.  ``SimulatedRig``
+is the Python owner of the arrays, implementing ``engine.rigs.Rig`` with the
+same kernels.
 
 Layout
 ------
@@ -103,7 +105,7 @@ def initial_state(kind: int) -> np.ndarray:
 def quantised(y, stroke):
     """y (m) through a 16-bit converter spanning +-stroke: step 2 stroke / 65536."""
     q = 2.0 * stroke / ADC_LEVELS
-    code = min(max(math.floor(y / q + 0.5), -ADC_LEVELS // 2), ADC_LEVELS // 2 - 1)
+    code = min(max(np.floor(y / q + 0.5), -0.5 * ADC_LEVELS), 0.5 * ADC_LEVELS - 1.0)
     return code * q
 
 
@@ -190,3 +192,69 @@ def sim_response(kind, state, par, rng, r):
         sim_write(kind, state, par, rng, r[i])
     return y, F
 
+
+class SimulatedRig:
+    """A simulated rig: the compiled kernels over arrays this object owns.
+
+    Parameters
+    ----------
+    kind_code : int
+        ``FIRST_ORDER`` or ``SERVO_HYDRAULIC``.
+    state : numpy.ndarray
+        float64 state (layout in the module docstring), updated in place.
+    par : numpy.ndarray
+        float64 parameters (layout in the module docstring).
+    rng : numpy.ndarray
+        uint64 noise state from ``engine.noise.new_state``, updated in place.
+    description : str
+        One line for the run metadata.
+
+    Notes
+    -----
+    A compiled loop may pass ``kind_code``, ``state``, ``par`` and ``rng`` to
+    ``sim_read`` / ``sim_write`` / ``sim_truth`` itself; the arrays are shared,
+    so Python calls and compiled calls continue the same run.
+    """
+
+    def __init__(self, kind_code: int, state: np.ndarray, par: np.ndarray,
+                 rng: np.ndarray, description: str):
+        self.kind_code = int(kind_code)
+        self.state = state
+        self.par = par
+        self.rng = rng
+        self.description = description
+
+    @property
+    def t(self) -> float:
+        """Time of the current plant output, s."""
+        return float(self.state[T])
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return float(self.par[DT])
+
+    def read(self) -> tuple[float, float]:
+        y, F = sim_read(self.kind_code, self.state, self.par, self.rng)
+        return float(y), float(F)
+
+    def write(self, r: float) -> None:
+        sim_write(self.kind_code, self.state, self.par, self.rng, float(r))
+
+    def truth(self) -> tuple[float, float]:
+        """The plant's current first-order (tau in s, k); NaN where unknown."""
+        tau, k = sim_truth(self.kind_code, self.state, self.par)
+        return float(tau), float(k)
+
+    def set_reference_frequency(self, f: float) -> None:
+        """Frequency (Hz) at which ``truth`` reports the servo-hydraulic rig's
+        equivalent first-order lag (default 1 Hz; the first-order rig ignores it)."""
+        if not (math.isfinite(f) and f > 0):
+            raise ValueError(f"reference frequency = {f!r} Hz: allowed a finite number > 0")
+        self.par[REFERENCE_FREQUENCY] = f
+
+    def close(self) -> None:
+        pass
+
+    def __repr__(self) -> str:
+        return f"SimulatedRig({self.description!r}, t={self.t:g} s)"

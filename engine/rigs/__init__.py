@@ -1,0 +1,96 @@
+"""The experimental testing system (ETS) behind one protocol: ``Rig``.
+
+Each control step k the loop calls ``y_k, F_k = rig.read()`` (the measurement
+at t_k; nothing moves) and, later in the step, ``rig.write(r_k)`` (r_k held
+for one dt under a zero-order hold, so the next ``read`` is at t_{k+1}).
+Saturating r to the stroke is the compensator's job; a rig accepts any finite r.
+
+Simulated rigs (``first-order``, ``servo-hydraulic``) are compiled kernels in
+``engine.rigs.simulated`` over plain arrays, so the run loop's compiled kernel
+can call them directly; ``SimulatedRig`` is the Python owner of those arrays.
+``make_rig`` is the one factory from a ``RigConfig``.
+"""
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..config import RigConfig
+from ..noise import new_state
+from . import first_order, servo_hydraulic, simulated
+from .servo_hydraulic import equivalent_first_order
+from .simulated import (
+    FIRST_ORDER,
+    KIND_CODES,
+    SERVO_HYDRAULIC,
+    SimulatedRig,
+    sim_read,
+    sim_response,
+    sim_truth,
+    sim_write,
+)
+
+__all__ = [
+    "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "SimulatedRig", "equivalent_first_order",
+    "make_rig", "sim_read", "sim_response", "sim_truth", "sim_write",
+]
+
+
+@runtime_checkable
+class Rig(Protocol):
+    """What the loop needs from a rig, simulated or real."""
+
+    def read(self) -> tuple[float, float]:
+        """Measured displacement y (m) and specimen force F (N) at the current time."""
+        ...
+
+    def write(self, r: float) -> None:
+        """Send the command r (m), held for one control period."""
+        ...
+
+    def close(self) -> None:
+        """Release the rig (connections, files); idempotent."""
+        ...
+
+
+def make_rig(cfg: RigConfig, dt: float) -> Rig:
+    """The rig a configuration names.
+
+    Parameters
+    ----------
+    cfg : RigConfig
+        The ``rig`` section of the run configuration.
+    dt : float
+        Control period, s.
+
+    Raises
+    ------
+    ConfigError
+        A servo-hydraulic ``kp`` that makes the simulated loop unstable.
+    NotImplementedError
+        ``openfresco-tcp`` (issue 4).
+    """
+    if cfg.kind == "openfresco-tcp":
+        raise NotImplementedError(
+            "rig.kind = openfresco-tcp: the OpenFresco network rig is not implemented yet "
+            "(issue 4); use first-order or servo-hydraulic")
+    kind = KIND_CODES[cfg.kind]
+    par = simulated.parameters(cfg, dt)
+    block = par[simulated.PAR_HEADER:]
+    if kind == SERVO_HYDRAULIC:
+        servo_hydraulic.check_stable(cfg, block)
+        text = servo_hydraulic.describe(cfg, block)
+    else:
+        text = first_order.describe(cfg)
+    extras = [f"dt = {dt:g} s"]
+    if cfg.noise_rms > 0:
+        extras.append(f"y noise {cfg.noise_rms:g} m rms")
+    if cfg.force_noise_rms > 0:
+        extras.append(f"F noise {cfg.force_noise_rms:g} N rms")
+    if cfg.quantise:
+        extras.append(f"16-bit y over +-{cfg.stroke:g} m")
+    extras.append(f"seed {cfg.seed}")
+    with np.errstate(over="ignore"):  # the seed hash wraps around in uint64 by design
+        rng = new_state(cfg.seed)
+    return SimulatedRig(kind, simulated.initial_state(kind), par, rng, f"{text}; {', '.join(extras)}")
