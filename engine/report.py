@@ -1,0 +1,155 @@
+"""PNG figures of a recorded run, like the paper's.
+
+* ``estimates`` -- tau_hat and k_hat against time with the true values (Figs. 3-4, 8, 12-13, 16, 21, 25);
+* ``tracking`` -- d, r and y against time, and the tracking error y - d (Figs. 5-7, 22, 26);
+* ``r-y`` and ``d-y`` -- the controller's and the compensation's diagrams (Figs. 14-17, 23, 27);
+* ``F-y`` -- the specimen's force-displacement loop (Fig. 18), for runs with a specimen;
+* ``accelerations`` -- ground and base acceleration (Figs. 20, 24), for runs with a substructure.
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .recording import Recording, load
+
+FIGURES = ("estimates", "tracking", "r-y", "d-y", "F-y", "accelerations")
+_MAX_POINTS = 20_000
+
+
+def available(rec: Recording) -> tuple[str, ...]:
+    """The figures that mean something for this run."""
+    s = rec.signals
+    names = ["estimates", "tracking", "r-y", "d-y"]
+    if "F" in s and np.any(s["F"] != 0):
+        names.append("F-y")
+    if "a_abs" in s and "xg_dd" in s and np.any(s["xg_dd"] != 0):
+        names.append("accelerations")
+    return tuple(names)
+
+
+def _thin(*arrays):
+    step = max(1, len(arrays[0]) // _MAX_POINTS)
+    return [a[::step] for a in arrays]
+
+
+def _title(rec: Recording, what: str) -> str:
+    return f"{rec.info.get('preset') or 'custom'} - {what}  ({rec.run_id})"
+
+
+def _estimates(fig, rec):
+    s = rec.signals
+    t, tau_hat, k_hat = _thin(s["t"], s["tau_hat"], s["k_hat"])
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    ax1.plot(t, tau_hat * 1e3, label="tau_hat")
+    ax2.plot(t, k_hat, label="k_hat")
+    if "tau_true" in s and np.any(np.isfinite(s["tau_true"])):
+        _, tau_true, k_true = _thin(s["t"], s["tau_true"], s["k_true"])
+        ax1.plot(t, tau_true * 1e3, "k--", label="true")
+        ax2.plot(t, k_true, "k--", label="true")
+    ax1.set_ylabel("time constant tau (ms)")
+    ax2.set_ylabel("amplitude gain k")
+    ax2.set_xlabel("time (s)")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best")
+    ax1.set_title(_title(rec, "EKF estimates"))
+
+
+def _tracking(fig, rec):
+    s = rec.signals
+    t, d, r, y = _thin(s["t"], s["d"], s["r"], s["y"])
+    ax1, ax2 = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    ax1.plot(t, d * 1e3, label="d desired")
+    ax1.plot(t, r * 1e3, label="r command", alpha=0.7)
+    ax1.plot(t, y * 1e3, "--", label="y measured")
+    ax1.set_ylabel("displacement (mm)")
+    ax1.legend(loc="best")
+    ax2.plot(t, (y - d) * 1e3, color="tab:red")
+    ax2.set_ylabel("y - d (mm)")
+    ax2.set_xlabel("time (s)")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    m = rec.metrics
+    extra = ""
+    if m.get("nrms_pct") is not None:
+        extra = f": NRMS {m['nrms_pct']:.2f} %, delay {m.get('delay_ms', float('nan')):.2f} ms"
+    ax1.set_title(_title(rec, "tracking" + extra))
+
+
+def _xy(title, x_name, x_label, y_name, y_label, scale_x=1e3, scale_y=1e3):
+    def draw(fig, rec):
+        s = rec.signals
+        x, y = _thin(s[x_name], s[y_name])
+        ax = fig.subplots()
+        ax.plot(x * scale_x, y * scale_y, lw=0.8)
+        if x_name != "F" and y_name != "F":
+            lim = np.nanmax(np.abs(np.concatenate([x, y]))) * max(scale_x, scale_y)
+            ax.plot([-lim, lim], [-lim, lim], "k:", lw=0.8, label="slope 1")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.legend(loc="best")
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.grid(True, alpha=0.3)
+        ax.set_title(_title(rec, f"diagram ({title})"))
+    return draw
+
+
+def _accelerations(fig, rec):
+    s = rec.signals
+    t, xg, a = _thin(s["t"], s["xg_dd"], s["a_abs"])
+    ax = fig.subplots()
+    ax.plot(t, xg, label=f"ground (peak {np.max(np.abs(s['xg_dd'])):.2f} m/s^2)", alpha=0.8)
+    ax.plot(t, a, label=f"base (peak {np.max(np.abs(s['a_abs'])):.2f} m/s^2)", alpha=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("absolute acceleration (m/s^2)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(_title(rec, "ground and base acceleration"))
+
+
+_DRAW = {
+    "estimates": _estimates,
+    "tracking": _tracking,
+    "r-y": _xy("r-y", "r", "r command (mm)", "y", "y measured (mm)"),
+    "d-y": _xy("d-y", "d", "d desired (mm)", "y", "y measured (mm)"),
+    "F-y": _xy("F-y", "y", "y displacement (mm)", "F", "F force (kN)", 1e3, 1e-3),
+    "accelerations": _accelerations,
+}
+
+
+def render(rec: Recording, name: str) -> bytes:
+    """One figure of a loaded recording as PNG bytes."""
+    if name not in FIGURES:
+        raise KeyError(f"unknown figure {name!r}: allowed {', '.join(FIGURES)}")
+    if name not in available(rec):
+        raise KeyError(f"figure {name!r} does not apply to run {rec.run_id}: it has {', '.join(available(rec))}")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 6) if name in ("estimates", "tracking") else (6.5, 6), dpi=100,
+                 layout="constrained")
+    _DRAW[name](fig, rec)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def render_figure(path: str | Path, name: str) -> bytes:
+    """One figure of the recording at ``path`` as PNG bytes."""
+    return render(load(path), name)
+
+
+def write_report(path: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Write every figure that applies to ``<out>/<run-id>-<figure>.png``;
+    ``out`` defaults to the recording's folder.  Returns the paths."""
+    rec = load(path)
+    out_dir = Path(out) if out else Path(path).parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in available(rec):
+        target = out_dir / f"{rec.run_id}-{name}.png"
+        target.write_bytes(render(rec, name))
+        written.append(target)
+    return written
