@@ -6,23 +6,24 @@ taken from ``start`` on, so the estimator's transient does not count.
 from __future__ import annotations
 
 import numpy as np
+from scipy import signal as sp_signal
 
 
 def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
     """Delay of y behind d by cross-correlation, s (positive: y lags).
 
-    The peak of sum d[i] y[i + L] over integer lags L, refined to a fraction
-    of a sample by a parabola through the peak and its neighbours."""
+    c(L) = sum_i w_i d_i y_{i+L} over a fixed middle window of d (so every lag
+    |L| <= max_lag / dt sums the same number of terms), with a Hann taper w so
+    that the window's edges do not pull the peak; the integer peak is refined
+    to a fraction of a sample by a parabola through it and its neighbours."""
     d = np.asarray(d, float) - np.mean(d)
     y = np.asarray(y, float) - np.mean(y)
     n = len(d)
-    if n < 4 or not np.any(d) or not np.any(y):
+    m = int(min(max_lag / dt, n // 4))
+    if m < 1 or not np.any(d) or not np.any(y):
         return float("nan")
-    m = int(min(max_lag / dt, n // 2))
-    size = 1 << int(np.ceil(np.log2(2 * n)))
-    c = np.fft.irfft(np.conj(np.fft.rfft(d, size)) * np.fft.rfft(y, size), size)
-    lags = np.concatenate([np.arange(-m, 0), np.arange(0, m + 1)])
-    vals = c[lags % size]
+    core = d[m:n - m] * np.hanning(n - 2 * m)
+    vals = sp_signal.correlate(y, core, mode="valid", method="fft")  # vals[j]: lag j - m
     i = int(np.argmax(vals))
     frac = 0.0
     if 0 < i < len(vals) - 1:
@@ -30,7 +31,7 @@ def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> floa
         den = a - 2 * b + e
         if den != 0:
             frac = 0.5 * (a - e) / den
-    return float((lags[i] + frac) * dt)
+    return float((i - m + frac) * dt)
 
 
 def nrms_pct(d: np.ndarray, y: np.ndarray) -> float:

@@ -79,6 +79,9 @@ par block (float64, length ``PAR_SIZE``):
  20   ``BW_N``              Bouc-Wen exponent n
  21   ``K_LINEAR``          specimen's equivalent linear stiffness, N/m (linearisation)
  22   ``N_SUB``             RK4 substeps per control period
+ 23   ``TRUTH_FREQUENCY``   frequency the cached equivalent lag was computed at, Hz (0: none yet)
+ 24   ``TRUTH_TAU``         cached equivalent first-order tau, s
+ 25   ``TRUTH_K``           cached equivalent first-order k
 ====  ====================  ====================================================
 """
 from __future__ import annotations
@@ -97,8 +100,9 @@ STATE_SIZE = 6
 # ---- par block -------------------------------------------------------------
 (KP, U_MAX, VALVE_OMEGA, VALVE_ZETA, FLOW_RATED, SUPPLY_PRESSURE, BULK_MODULUS,
  VOLUME, AREA, MASS, VISCOUS, COULOMB, COULOMB_VELOCITY, LEAKAGE, K_ELASTIC,
- K_CUBIC, Q_D, Y_YIELD, BW_BETA, BW_GAMMA, BW_N, K_LINEAR, N_SUB) = range(23)
-PAR_SIZE = 23
+ K_CUBIC, Q_D, Y_YIELD, BW_BETA, BW_GAMMA, BW_N, K_LINEAR, N_SUB,
+ TRUTH_FREQUENCY, TRUTH_TAU, TRUTH_K) = range(26)
+PAR_SIZE = 26
 
 MAX_SUBSTEP = 1e-4  # s
 
@@ -325,7 +329,9 @@ def _rates(p, r, y, v, p_load, spool, spool_rate, z):
     friction = p[VISCOUS] * v + p[COULOMB] * math.tanh(v / p[COULOMB_VELOCITY])
     v_rate = (area * p_load - specimen_force(p, y, z) - friction) / p[MASS]
     sgn = 1.0 if v * z > 0.0 else -1.0
-    z_rate = v / p[Y_YIELD] * (1.0 - (p[BW_GAMMA] + p[BW_BETA] * sgn) * abs(z) ** p[BW_N])
+    n = p[BW_N]
+    z_n = abs(z) if n == 1.0 else abs(z) ** n  # pow() is the costliest call here; n = 1 is the usual case
+    z_rate = v / p[Y_YIELD] * (1.0 - (p[BW_GAMMA] + p[BW_BETA] * sgn) * z_n)
     return v, v_rate, p_rate, spool_rate, spool_acc, z_rate
 
 
@@ -365,5 +371,11 @@ def advance(s, p, r, t, dt):
 
 @njit(cache=True, nogil=True)
 def truth(s, p, t, dt, f_ref):
-    """Equivalent first-order (tau in s, k) of the linearised loop at ``f_ref`` Hz."""
-    return equivalent_at(p, f_ref)
+    """Equivalent first-order (tau in s, k) of the linearised loop at ``f_ref`` Hz.
+
+    It depends on the parameters only, so it is kept in ``p`` and recomputed
+    only when the reference frequency changes (the loop asks every step)."""
+    if p[TRUTH_FREQUENCY] != f_ref:
+        p[TRUTH_TAU], p[TRUTH_K] = equivalent_at(p, f_ref)
+        p[TRUTH_FREQUENCY] = f_ref
+    return p[TRUTH_TAU], p[TRUTH_K]

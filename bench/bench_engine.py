@@ -1,0 +1,131 @@
+"""Engine speed, measured against references taken in the same run.
+
+    python bench/bench_engine.py [--repeats 3] [--realtime-seconds 10]
+
+1. the EKF's cost per step: the compiled kernel over a whole run, the
+   compiled step called once per step from Python, and filterpy's
+   ExtendedKalmanFilter (the reference backend);
+2. case1 (10 s at dt = 0.1 ms, 100,000 steps): wall time and ratio to real
+   time, with the full MCAP recording and with no recording;
+3. realtime mode at 1 kHz and 10 kHz: overrun fraction and p99 lateness of the
+   loop (case1's rig, NS and EADC, recording on) next to a bare pacing loop
+   (busy-waiting on the same clock, doing no work) measured just before.
+
+Medians of the repeats; this is a shared VM, so only same-run ratios mean much.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from engine import clock, estimator  # noqa: E402
+from engine.presets import build_config  # noqa: E402
+from engine.run import Run  # noqa: E402
+
+
+def _sim1_data(n):
+    cfg = build_config("sim1")
+    rng = np.random.default_rng(1)
+    r = 0.01 * rng.standard_normal(n)
+    a = np.exp(-cfg.dt / cfg.rig.tau)
+    y = np.zeros(n + 1)
+    for i in range(n):
+        y[i + 1] = a * y[i] + cfg.rig.k * (1 - a) * r[i]
+    return cfg, r, y[1:] + 1e-5 * rng.standard_normal(n)
+
+
+def bench_estimator(repeats: int) -> list[tuple[str, float]]:
+    n, n_ref = 200_000, 5_000
+    cfg, r, z = _sim1_data(n)
+    par = estimator.make_par(cfg.estimator, cfg.dt)
+    out = np.zeros((n, 5))
+    x, P = estimator.initial_state(cfg.estimator)
+    estimator.ekf_run(x, P, par, r[:10], z[:10], out)  # compile
+    whole, per_step, ref = [], [], []
+    for _ in range(repeats):
+        x, P = estimator.initial_state(cfg.estimator)
+        t0 = time.perf_counter()
+        estimator.ekf_run(x, P, par, r, z, out)
+        whole.append((time.perf_counter() - t0) / n)
+        x, P = estimator.initial_state(cfg.estimator)
+        step = estimator.ekf_step
+        t0 = time.perf_counter()
+        for i in range(n_ref * 10):
+            step(x, P, par, r[i], z[i])
+        per_step.append((time.perf_counter() - t0) / (n_ref * 10))
+        f = estimator.FilterpyEKF(cfg.estimator, cfg.dt)
+        t0 = time.perf_counter()
+        for i in range(n_ref):
+            f.step(r[i], z[i])
+        ref.append((time.perf_counter() - t0) / n_ref)
+    return [("EKF, whole run compiled (the loop's path)", statistics.median(whole)),
+            ("EKF, compiled step called from Python", statistics.median(per_step)),
+            ("EKF, filterpy ExtendedKalmanFilter", statistics.median(ref))]
+
+
+def bench_case1(repeats: int) -> list[tuple[str, float]]:
+    cfg = build_config("case1")
+    Run(build_config("case1", sets=["duration=0.1"]), out_dir=None).execute()  # compile / load cache
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for record in (True, False):
+            walls = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                Run(cfg, out_dir=tmp if record else None, record=record).execute()
+                walls.append(time.perf_counter() - t0)
+            rows.append((f"case1 100,000 steps, {'full recording' if record else '--no-record'}",
+                         statistics.median(walls)))
+    return rows
+
+
+def bench_realtime(seconds: float) -> list[tuple]:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for rate in (1_000, 10_000):
+            dt = 1.0 / rate
+            n = int(seconds * rate)
+            late = np.zeros(n)
+            over_bare = clock.bare_pacing(n, dt, time.monotonic() + 0.001, late)
+            bare = (100.0 * over_bare / n, float(np.percentile(late, 99) * 1e6))
+            cfg = build_config("case1", sets=[f"dt={dt}", f"duration={seconds}", "mode=realtime"])
+            m = Run(cfg, out_dir=tmp).execute()["metrics"]
+            rows.append((rate, bare, (m["overrun_pct"], m["lateness_p99_us"])))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--realtime-seconds", type=float, default=10.0)
+    args = ap.parse_args()
+
+    est = bench_estimator(args.repeats)
+    print("\n1. EKF cost per step (median of %d)" % args.repeats)
+    print(f"  {'backend':<46} {'us/step':>9} {'x filterpy':>11}")
+    ref = est[-1][1]
+    for name, v in est:
+        print(f"  {name:<46} {v * 1e6:9.3f} {ref / v:10.0f}x")
+
+    print("\n2. case1: 10 s simulated at dt = 0.1 ms (median of %d)" % args.repeats)
+    print(f"  {'run':<46} {'wall s':>9} {'x real time':>12}")
+    for name, wall in bench_case1(args.repeats):
+        print(f"  {name:<46} {wall:9.3f} {10.0 / wall:11.1f}x")
+
+    print(f"\n3. realtime mode, {args.realtime_seconds:g} s each (bare pacing loop measured just before)")
+    print(f"  {'rate':>7} {'bare overrun %':>15} {'loop overrun %':>15} {'diff (pp)':>10} "
+          f"{'bare p99 us':>12} {'loop p99 us':>12}")
+    for rate, bare, run in bench_realtime(args.realtime_seconds):
+        print(f"  {rate:>5} Hz {bare[0]:15.3f} {run[0]:15.3f} {run[0] - bare[0]:10.3f} {bare[1]:12.1f} {run[1]:12.1f}")
+
+
+if __name__ == "__main__":
+    main()
