@@ -93,48 +93,37 @@ def ekf_step(x, P, par, r_prev, z):
     innovation : z_k - h(x_k^-), m
     """
     dt = par[P_DT]
-    y_next, a_y, a_tau, a_k = model(x, r_prev, dt, int(par[P_METHOD]))
-    # a priori covariance, eq. (11): P- = A P A^T + Q with A = [[a_y, a_tau, a_k], I]
-    A0 = (a_y, a_tau, a_k)
-    Pm = np.empty((3, 3))
-    # rows 1, 2 of A are identity: (A P)[i] = P[i] for i >= 1
-    AP0 = np.empty(3)
-    for j in range(3):
-        AP0[j] = A0[0] * P[0, j] + A0[1] * P[1, j] + A0[2] * P[2, j]
-    Pm[0, 0] = AP0[0] * A0[0] + AP0[1] * A0[1] + AP0[2] * A0[2]
-    for i in range(1, 3):
-        v = P[i, 0] * A0[0] + P[i, 1] * A0[1] + P[i, 2] * A0[2]
-        Pm[i, 0] = v
-        Pm[0, i] = v
-        for j in range(1, 3):
-            Pm[i, j] = P[i, j]
-    Pm[0, 0] += par[P_QY]
-    Pm[1, 1] += par[P_QTAU]
-    Pm[2, 2] += par[P_QK]
-    # gain, eq. (14): S = H P- H^T + R, K = P- H^T / S
-    S = Pm[0, 0] + par[P_R]
-    innovation = z - y_next
-    K0 = Pm[0, 0] / S
-    K1 = Pm[1, 0] / S
-    K2 = Pm[2, 0] / S
+    y_next, a, b, c = model(x, r_prev, dt, int(par[P_METHOD]))
+    # P is symmetric: work on its six distinct entries, in scalars (no arrays
+    # to allocate in the hot loop).
+    p00, p01, p02, p11, p12, p22 = P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2]
+    # a priori covariance, eq. (11): P- = A P A^T + L Q L^T, A = [[a, b, c], [0, 1, 0], [0, 0, 1]], L = I
+    m00 = (a * a * p00 + b * b * p11 + c * c * p22
+           + 2.0 * (a * b * p01 + a * c * p02 + b * c * p12) + par[P_QY])
+    m01 = a * p01 + b * p11 + c * p12
+    m02 = a * p02 + b * p12 + c * p22
+    m11 = p11 + par[P_QTAU]
+    m12 = p12
+    m22 = p22 + par[P_QK]
+    # gain, eq. (14), with H = [1 0 0] (eq. 17) and M = 1 (eq. 18): S = P-[0,0] + R
+    S = m00 + par[P_R]
+    k0, k1, k2 = m00 / S, m01 / S, m02 / S
     # a posteriori state, eq. (15)
-    y_new = y_next + K0 * innovation
-    tau_new = x[1] + K1 * innovation
-    k_new = x[2] + K2 * innovation
+    innovation = z - y_next
+    y_new = y_next + k0 * innovation
+    tau_new = x[1] + k1 * innovation
+    k_new = x[2] + k2 * innovation
     # a posteriori covariance, eq. (16): P+ = (I - K H) P-, i.e. P+[i,j] = P-[i,j] - K_i P-[0,j]
-    Kv = (K0, K1, K2)
-    Pn = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            Pn[i, j] = Pm[i, j] - Kv[i] * Pm[0, j]
+    n00 = m00 - k0 * m00
+    n01 = m01 - k0 * m01
+    n02 = m02 - k0 * m02
+    n11 = m11 - k1 * m01
+    n12 = m12 - k1 * m02
+    n22 = m22 - k2 * m02
 
     flags = 0
-    finite = np.isfinite(y_new) and np.isfinite(tau_new) and np.isfinite(k_new) and np.isfinite(innovation)
-    for i in range(3):
-        for j in range(3):
-            if not np.isfinite(Pn[i, j]):
-                finite = False
-    if not finite:
+    # one sum is finite only if every term is: a single test for all of them
+    if not np.isfinite(y_new + tau_new + k_new + innovation + n00 + n01 + n02 + n11 + n12 + n22):
         # keep the last good estimates: x and P are left as they were
         return FROZEN, innovation
     if tau_new < par[P_TAU_FLOOR]:
@@ -146,9 +135,12 @@ def ekf_step(x, P, par, r_prev, z):
     x[0] = y_new
     x[1] = tau_new
     x[2] = k_new
-    for i in range(3):
-        for j in range(3):
-            P[i, j] = Pn[i, j]
+    P[0, 0] = n00
+    P[0, 1] = P[1, 0] = n01
+    P[0, 2] = P[2, 0] = n02
+    P[1, 1] = n11
+    P[1, 2] = P[2, 1] = n12
+    P[2, 2] = n22
     return flags, innovation
 
 

@@ -76,7 +76,8 @@ def make(structure: Structure, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Parameter array and state for ``ns_step``.
 
     par layout: n, j, dt, then n*n blocks of inv(M/dt^2 + C/(2dt)), K - 2M/dt^2,
-    M/dt^2 - C/(2dt), and M @ 1.  state: x_{k-1} (n), x_k (n)."""
+    M/dt^2 - C/(2dt), and M @ 1.  state: x_{k-1} (n), x_k (n), then 2n of
+    scratch space, so the step allocates nothing."""
     n = structure.M.shape[0]
     M, C, K = structure.M, structure.C, structure.K
     lhs = np.linalg.inv(M / dt ** 2 + C / (2 * dt))
@@ -84,7 +85,7 @@ def make(structure: Structure, dt: float) -> tuple[np.ndarray, np.ndarray]:
     b_prev = M / dt ** 2 - C / (2 * dt)
     par = np.concatenate([[n, structure.interface_dof, dt], lhs.ravel(), b_now.ravel(),
                           b_prev.ravel(), M @ np.ones(n)])
-    return par, np.zeros(2 * n)
+    return par, np.zeros(4 * n)
 
 
 @njit(cache=True, nogil=True)
@@ -101,14 +102,14 @@ def ns_step(par, state, xg_dd, F):
     o_now = o_lhs + n * n
     o_prev = o_now + n * n
     o_m1 = o_prev + n * n
-    rhs = np.empty(n)
+    rhs = state[2 * n:3 * n]
+    x_next = state[3 * n:4 * n]
     for i in range(n):
         v = -par[o_m1 + i] * xg_dd
         for c in range(n):
             v -= par[o_now + i * n + c] * state[n + c] + par[o_prev + i * n + c] * state[c]
         rhs[i] = v
     rhs[j] -= F
-    x_next = np.empty(n)
     for i in range(n):
         v = 0.0
         for c in range(n):
