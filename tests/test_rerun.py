@@ -1,0 +1,307 @@
+"""Rerun: replay to .rrd (read back with rerun's own reader), the supervised
+viewer (ports, bind address, process group) and the web viewer in Chromium."""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from engine.presets import build_config
+from engine.recording import load
+from engine.run import Run
+from engine.telemetry import COL, FIELDS
+from server.rerun_log import APP_ID, LiveLogger, _Ring, add_replay_parser, recording_name, replay
+from server.viewer import Viewer, ViewerError
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "tests" / "artifacts"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+TAU_HAT_RGB = (230, 80, 60)      # the tau_hat line's colour in server.rerun_log
+
+
+# --- helpers -------------------------------------------------------------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def eadc(*argv: str) -> int:
+    parser = argparse.ArgumentParser(prog="eadc")
+    add_replay_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(list(argv))
+    return args.func(args)
+
+
+def rrd_series(path: Path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(t in s, values) of a Scalars entity, read with rerun's own RrdReader."""
+    reader = RrdReader(path)
+    [store] = reader.recordings()
+    ts, vs = [], []
+    for chunk in reader.stream(store=store):
+        if chunk.entity_path == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            ts.append(batch.column("t").cast(pa.int64()).to_numpy() * 1e-9)
+            vs.append(batch.column("Scalars:scalars").flatten().to_numpy())
+    assert ts, f"{entity} is not in {path}"
+    t, v = np.concatenate(ts), np.concatenate(vs)
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+
+
+def rrd_property(path: Path, column: str):
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == "/__properties":
+            batch = chunk.to_record_batch()
+            if column in batch.schema.names:
+                return batch.column(column).to_pylist()[0][0]
+    return None
+
+
+def fingerprint(path: Path) -> tuple[str, int, int]:
+    st = path.stat()
+    return hashlib.sha256(path.read_bytes()).hexdigest(), st.st_mtime_ns, st.st_size
+
+
+@pytest.fixture(scope="module")
+def sim3_mcap(tmp_path_factory) -> Path:
+    run = Run(build_config("sim3", sets=["duration=2"]), out_dir=tmp_path_factory.mktemp("recordings"))
+    status = run.execute()
+    assert status["state"] == "completed", status
+    return run.path
+
+
+# --- (a) replay into an .rrd -----------------------------------------------------
+
+@pytest.mark.parametrize("rate, expected", [("500", 1000), ("125", 250), ("5000", 2000)])
+def test_replay_saves_rrd_with_decimated_samples(sim3_mcap, tmp_path, rate, expected):
+    """2 s of sim3 at dt = 1 ms: duration * rate samples, or every step when
+    the rate exceeds the step rate; the values are the recorded ones."""
+    before = fingerprint(sim3_mcap)
+    out = tmp_path / "replay.rrd"
+    assert eadc("replay", str(sim3_mcap), "--speed", "max", "--save", str(out), "--rate", rate) == 0
+    assert fingerprint(sim3_mcap) == before, "the replay altered the recording"
+
+    rec = load(sim3_mcap)
+    stride = max(1, round(1.0 / (float(rate) * rec.config["dt"])))
+    for entity, field in (("/tau/tau_hat", "tau_hat"), ("/displacement/y", "y")):
+        t, v = rrd_series(out, entity)
+        assert len(t) == expected, f"{entity}: {len(t)} samples, expected {expected}"
+        np.testing.assert_allclose(t, rec.signals["t"][::stride], atol=1e-9)
+        np.testing.assert_array_equal(v, rec.signals[field][::stride])
+
+    [store] = RrdReader(out).recordings()
+    assert store.application_id == APP_ID
+    assert store.recording_id.startswith(f"{rec.run_id}-replay-")
+    assert rrd_property(out, "RecordingInfo:name").startswith("sim3 ")
+    assert RrdReader(out).blueprints(), "the .rrd carries no blueprint"
+
+
+def test_replay_is_a_new_recording_each_time_and_keeps_real_time(sim3_mcap, tmp_path):
+    before = fingerprint(sim3_mcap)
+    t0 = time.monotonic()
+    first = replay(sim3_mcap, speed=1, save=tmp_path / "a.rrd")
+    real_time = time.monotonic() - t0
+    t0 = time.monotonic()
+    second = replay(sim3_mcap, speed=10, save=tmp_path / "b.rrd")
+    ten_x = time.monotonic() - t0
+    assert first != second
+    assert 1.8 <= real_time < 10.0, f"speed 1 replayed 2 s of run in {real_time:.2f} s"
+    assert 0.15 <= ten_x < 2.0, f"speed 10 replayed 2 s of run in {ten_x:.2f} s"
+    assert len(rrd_series(tmp_path / "b.rrd", "/tau/tau_hat")[0]) == 1000
+    assert fingerprint(sim3_mcap) == before
+
+
+def test_replay_errors_are_sentences(sim3_mcap, tmp_path, capsys):
+    assert eadc("replay", str(tmp_path / "missing.mcap"), "--save", str(tmp_path / "x.rrd")) == 1
+    assert "no such file" in capsys.readouterr().err
+    port = free_port()           # nothing listens there
+    assert eadc("replay", str(sim3_mcap), "--connect", f"rerun+http://127.0.0.1:{port}/proxy") == 1
+    err = capsys.readouterr().err
+    assert f"no Rerun viewer answers at rerun+http://127.0.0.1:{port}/proxy" in err
+    with pytest.raises(SystemExit):
+        eadc("replay", str(sim3_mcap), "--speed", "fast")
+    assert "use 1 (real time), 10 (10x faster) or max" in capsys.readouterr().err
+
+
+def test_live_logger_to_rrd_keeps_one_recording_per_run(tmp_path):
+    run = Run(build_config("sim3", sets=["duration=2"]), out_dir=None)
+    out = tmp_path / "live.rrd"
+    logger = LiveLogger(run.id, recording_name("sim3", "2026-12-14T10:00:00+00:00"), save_path=out)
+    calls: list[float] = []
+
+    def timed(rows):
+        t = time.perf_counter()
+        logger.listener(rows)
+        calls.append(time.perf_counter() - t)
+    run.subscribe(timed)
+    assert run.execute()["state"] == "completed"
+    logger.close()
+    assert max(calls) < 0.05, f"listener took {max(calls) * 1e3:.1f} ms"
+    assert logger.dropped == 0 and logger.error is None
+    [store] = RrdReader(out).recordings()
+    assert store.recording_id == run.id
+    assert rrd_property(out, "RecordingInfo:name") == "sim3 2026-12-14 10:00:00 UTC"
+    for entity in ("/tau/tau_hat", "/tau/tau_true", "/k/k_hat", "/displacement/y", "/error/y_minus_d"):
+        assert len(rrd_series(out, entity)[0]) == 1000, entity
+
+
+def test_buffer_drops_the_oldest_when_full():
+    ring = _Ring(4, 1)
+    ring.push(np.arange(3.0)[:, None])
+    ring.push(np.arange(3.0, 6.0)[:, None])
+    assert ring.take()[:, 0].tolist() == [2.0, 3.0, 4.0, 5.0] and ring.dropped == 2
+    ring.push(np.arange(10.0)[:, None])
+    assert ring.take()[:, 0].tolist() == [6.0, 7.0, 8.0, 9.0] and ring.dropped == 8
+    assert len(ring.take()) == 0
+
+
+def test_a_real_rig_gets_no_true_values(tmp_path):
+    out = tmp_path / "real.rrd"
+    rows = np.zeros((100, len(FIELDS)))
+    rows[:, COL["t"]] = np.arange(100) * 1e-3
+    rows[:, COL["tau_true"]] = rows[:, COL["k_true"]] = np.nan
+    with LiveLogger("real-rig-run", "test-a 2026-12-14 10:00:00 UTC", simulated=False, save_path=out) as logger:
+        logger.listener(rows[:60])
+        logger.listener(rows[60:])
+    entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
+    assert "/tau/tau_hat" in entities and "/k/k_hat" in entities
+    assert "/tau/tau_true" not in entities and "/k/k_true" not in entities
+    assert len(rrd_series(out, "/tau/tau_hat")[0]) == 50      # 100 steps of 1 ms at 500 Hz
+
+
+# --- (b) the supervised viewer ---------------------------------------------------
+
+def listening(pids: list[int]) -> list[str]:
+    """Local addresses of the TCP and UDP sockets these pids listen on."""
+    out = subprocess.run(["ss", "-ltunpH"], capture_output=True, text=True, check=True).stdout
+    found = []
+    for line in out.splitlines():
+        if any(f"pid={pid}," in line for pid in pids):
+            found.append(line.split()[4])
+    return found
+
+
+def test_viewer_binds_its_host_only_and_leaves_nothing_behind():
+    grpc, web = free_port(), free_port()
+    viewer = Viewer("127.0.0.1", grpc, web).start()
+    try:
+        pids = viewer.pids()
+        assert pids, "no viewer process"
+        addresses = listening(pids)
+        assert sorted(addresses) == sorted([f"127.0.0.1:{grpc}", f"127.0.0.1:{web}"]), addresses
+        assert viewer.grpc_url == f"rerun+http://127.0.0.1:{grpc}/proxy"
+        assert viewer.web_url == (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}"
+                                  "%2Fproxy")
+
+        with pytest.raises(ViewerError, match=f"port {grpc} on 127.0.0.1 is taken") as err:
+            Viewer("127.0.0.1", grpc, free_port()).start()
+        assert err.value.port == grpc and err.value.role == "grpc"
+        assert "choose another port" in str(err.value)
+        with pytest.raises(ViewerError, match=f"port {web} on 127.0.0.1 is taken"):
+            Viewer("127.0.0.1", free_port(), web).start()
+        assert viewer.running, "a refused second viewer disturbed the first"
+    finally:
+        viewer.stop()
+    assert viewer.pids() == [] and not any(_alive(p) for p in pids), pids
+    assert listening(pids) == []
+    Viewer("127.0.0.1", grpc, web).start().stop()    # the ports are free again
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_viewer_through_the_wrapper_script_ends_its_whole_group():
+    """The ``rerun`` script starts the binary as a second process; stop()
+    ends both."""
+    wrapper = shutil.which("rerun")
+    if wrapper is None:
+        pytest.skip("no rerun script on PATH")
+    viewer = Viewer("127.0.0.1", free_port(), free_port(), executable=wrapper).start()
+    try:
+        deadline = time.monotonic() + 5
+        while len(viewer.pids()) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pids = viewer.pids()
+        assert len(pids) >= 2, f"expected the wrapper and the binary, found {pids}"
+    finally:
+        viewer.stop()
+    assert not any(_alive(p) for p in pids), pids
+
+
+# --- (c) the web viewer in headless Chromium -------------------------------------
+
+def _tau_pixels(png: bytes) -> tuple[int, float]:
+    """Pixels of the tau_hat colour in the top-left view, and the whole
+    screenshot's pixel standard deviation."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    h, w, _ = img.shape
+    top_left = img[: h // 4, : w // 2]
+    near = np.abs(top_left - np.array(TAU_HAT_RGB)).sum(axis=2) < 60
+    return int(near.sum()), float(img.std())
+
+
+def test_web_viewer_shows_the_live_tau_hat_plot():
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is absent (Debian package chromium)")
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "rerun_viewer.png"
+    viewer = Viewer("127.0.0.1", free_port(), free_port()).start()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                page.goto(viewer.web_url, wait_until="domcontentloaded")
+                assert page.title() == "Rerun Viewer"
+                page.wait_for_selector("canvas", state="attached", timeout=30_000)
+
+                run = Run(build_config("sim3", sets=["duration=3", "mode=realtime"]), out_dir=None)
+                now = datetime.now(timezone.utc).isoformat()
+                logger = LiveLogger(run.id, recording_name("sim3", now), viewer.grpc_url)
+                run.subscribe(logger.listener)
+                worker = threading.Thread(target=run.execute, daemon=True)
+                worker.start()
+                worker.join(30)
+                logger.close()
+                assert run.state == "completed" and logger.sent == 1500 and logger.error is None
+
+                deadline = time.monotonic() + 40
+                while True:
+                    png = page.screenshot()
+                    red, spread = _tau_pixels(png)
+                    if red > 200 or time.monotonic() > deadline:
+                        break
+                    time.sleep(1.0)
+                shot.write_bytes(png)
+                assert page.locator("canvas").count() >= 1
+                assert spread > 10, f"the viewer page is blank (pixel std {spread:.1f}); see {shot}"
+                assert red > 200, f"no tau_hat line drawn ({red} pixels of its colour); see {shot}"
+            finally:
+                browser.close()
+    finally:
+        viewer.stop()
