@@ -1,4 +1,4 @@
-"""The ``eadc`` command line: presets, run, report, recover.
+"""The ``eadc`` command line: presets, run, report, recover, rig-emulator.
 
 ``add_commands`` lets another layer (the server) add its own sub-commands to
 the same parser without the engine importing it.
@@ -150,6 +150,34 @@ def cmd_recover(args) -> int:
     return EXIT_OK
 
 
+def cmd_rig_emulator(args) -> int:
+    from .emulator import Emulator, Faults
+
+    try:
+        overrides = load_config_file(args.config) if args.config else {}
+        preset = args.preset or overrides.pop("preset", None)
+        sets = list(args.set or [])
+        if args.rig:
+            sets.append(f"rig.kind={args.rig}")
+        cfg = build_config(preset, overrides, sets)
+        faults = Faults(
+            latency=args.latency_ms * 1e-3, jitter=args.jitter_ms * 1e-3, drop_after=args.drop_after,
+            stall_after=args.stall_after, nan_after=args.nan_after, out_of_range_after=args.out_of_range_after,
+            out_of_range_value=args.out_of_range_value, bad_handshake=args.bad_handshake, seed=args.seed)
+        emulator = Emulator(cfg, host=args.host, port=args.port, faults=faults, command_log=args.command_log)
+    except (ConfigError, ValueError) as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    except OSError as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    try:
+        emulator.serve_forever(max_sessions=args.max_sessions)
+    except KeyboardInterrupt:
+        emulator.close()
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eadc", description="EKF-based adaptive compensation of actuator "
                                      "dynamics (EADC) for real-time hybrid simulation")
@@ -178,6 +206,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", metavar="FILE.mcap")
     p.add_argument("--out", metavar="FILE.mcap", help="write here instead of replacing (the original is kept as .cut)")
     p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("rig-emulator", help="serve a simulated rig over OpenFresco's generic TCP protocol",
+                       description="Serve a simulated rig of the engine as an OpenFresco generic TCP server "
+                       "(the controller side of ECGenericTCP), for rig.kind = openfresco-tcp runs, with "
+                       "faults injected on demand. Fault counts are commands (setTrialResponse) received "
+                       "in a session. The rig's dt must be the run's.")
+    p.add_argument("--port", type=int, required=True, help="TCP port to listen on (0: a free one, printed)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
+    p.add_argument("--rig", choices=["first-order", "servo-hydraulic"], help="the simulated rig (rig.kind)")
+    p.add_argument("--preset", choices=list(PRESETS), help="take the rig and dt of one of the paper's scenarios")
+    p.add_argument("--config", metavar="FILE.toml", help="config file (its rig section and dt are used)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one key, e.g. rig.kp=400, dt=0.002")
+    p.add_argument("--command-log", metavar="FILE.csv", help="append every message received (session,seq,code,value)")
+    p.add_argument("--max-sessions", type=int, metavar="N", help="exit after N sessions (default: serve until killed)")
+    g = p.add_argument_group("faults")
+    g.add_argument("--latency-ms", type=float, default=0.0, metavar="MS", help="delay every reply by this much")
+    g.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS", help="and by up to this much more (uniform)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the jitter")
+    g.add_argument("--drop-after", type=int, metavar="N", help="close the connection after N commands")
+    g.add_argument("--stall-after", type=int, metavar="N", help="stop replying after N commands")
+    g.add_argument("--nan-after", type=int, metavar="N", help="reply y = NaN after N commands")
+    g.add_argument("--out-of-range-after", type=int, metavar="N", help="reply an out-of-range y after N commands")
+    g.add_argument("--out-of-range-value", type=float, default=10.0, metavar="M",
+                   help="the y of --out-of-range-after, m (default 10)")
+    g.add_argument("--bad-handshake", choices=["close", "echo"],
+                   help="close the connection after the handshake, or send the handshake back")
+    p.set_defaults(func=cmd_rig_emulator)
     return parser
 
 

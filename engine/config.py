@@ -81,6 +81,52 @@ class ScheduleStep(_Section):
     k: float | None = Field(None, gt=0, le=10.0, description="new gain")
 
 
+class SafetyConfig(_Section):
+    """Interlocks of one rig and the safe state a run ends in (``engine.safety``).
+
+    Every step is checked between read and write: the reading (finite,
+    |y|, |F|, the tracking error |r_{k-1} - y_k| of the rig) and the new
+    command (finite, |r|, the rate |r_k - r_{k-1}| / dt).  A trip, a stop
+    request, a lost realtime deadline or the recorder falling behind put the
+    command into the safe state: hold the last command sent for
+    ``hold_time``, then ramp it linearly to ``rest_position`` over
+    ``ramp_time`` (longer if ``max_rate`` needs it), while the rig still
+    answers.  A limit left at none is derived from the rig's stroke (and dt).
+
+    The defaults are loose on purpose, so that every preset runs to the end
+    on the simulated rigs: the shear-test presets jump the command from 0 to
+    the full stroke in their fourth step (about 240 m/s, k_hat at its floor)
+    and the polynomial baseline from +stroke to -stroke in its first two
+    (500 m/s).  On a real rig set ``max_error``, ``max_rate`` and ``max_F``
+    to what the rig and the specimen allow.
+    """
+
+    max_r: float | None = Field(
+        None, gt=0, le=10.0, allow_inf_nan=False, description="limit on |r|, m; none: rig.stroke")
+    max_y: float | None = Field(
+        None, gt=0, le=10.0, allow_inf_nan=False, description="limit on |y|, m; none: rig.stroke")
+    max_F: float = Field(
+        250e3, gt=0, le=1e9, allow_inf_nan=False,
+        description="limit on |F|, N (the simulated actuator delivers at most 210 kN); "
+        "set the load cell's or the specimen's rating")
+    max_error: float | None = Field(
+        None, gt=0, le=20.0, allow_inf_nan=False,
+        description="limit on the rig's tracking error |r_{k-1} - y_k|, m; none: 1.5 rig.stroke")
+    max_rate: float | None = Field(
+        None, gt=0, le=1e6, allow_inf_nan=False,
+        description="limit on the command rate |r_k - r_{k-1}| / dt, m/s; none: no limit "
+        "(set the actuator's velocity for a real rig)")
+    hold_time: float = Field(
+        0.5, ge=0, le=60.0, allow_inf_nan=False,
+        description="safe state: hold the last command sent this long (at least one step), s")
+    ramp_time: float = Field(
+        2.0, ge=0, le=600.0, allow_inf_nan=False,
+        description="safe state: then ramp the command to rest_position over this time, s")
+    rest_position: float = Field(
+        0.0, ge=-10.0, le=10.0, allow_inf_nan=False,
+        description="safe state: where the ramp ends, m (within the stroke and max_r)")
+
+
 class RigConfig(_Section):
     """The experimental testing system (ETS) behind the ``Rig`` protocol."""
 
@@ -106,6 +152,16 @@ class RigConfig(_Section):
     data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
     connect_timeout: float = Field(5.0, gt=0, le=120.0, description="openfresco-tcp: connect timeout, s")
     step_timeout: float = Field(0.5, gt=0, le=60.0, description="openfresco-tcp: per-step reply timeout, s")
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+
+    @model_validator(mode="after")
+    def _rest_within_limits(self):
+        rest = abs(self.safety.rest_position)
+        limit = min(self.stroke, self.safety.max_r or self.stroke)
+        if rest > limit:
+            raise ValueError(f"rig.safety.rest_position = {self.safety.rest_position} m is outside the command "
+                             f"limit: allowed within +-{limit:g} m (rig.stroke, rig.safety.max_r)")
+        return self
 
 
 class EstimatorConfig(_Section):

@@ -60,7 +60,9 @@ def test_step_order_read_estimate_compensate_write():
 
 
 def test_stop_from_another_thread_ends_stopped():
-    cfg = build_config("case1", sets=["mode=realtime", "duration=30"])
+    # a stop goes through the safe state (hold, then ramp to rest): keep it short here
+    cfg = build_config("case1", sets=["mode=realtime", "duration=30", "rig.safety.hold_time=0.1",
+                                      "rig.safety.ramp_time=0.5"])
     run = Run(cfg, out_dir=None)
     threading.Timer(0.5, run.stop).start()
     t0 = time.monotonic()

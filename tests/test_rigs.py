@@ -200,9 +200,14 @@ def test_rig_description_is_one_line():
     assert "kp = 400 V/m" in servo_rig(kp=400.0).description
 
 
-def test_network_rig_is_not_implemented_yet():
-    with pytest.raises(NotImplementedError, match="issue 4"):
-        make_rig(RigConfig(kind="openfresco-tcp"), 1e-3)
+def test_network_rig_without_a_server_names_host_port_and_the_emulator():
+    import socket
+
+    with socket.socket() as s:  # a port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(OSError, match=f"127.0.0.1:{port}: connection refused.*eadc rig-emulator --port {port}"):
+        make_rig(RigConfig(kind="openfresco-tcp", port=port, connect_timeout=2.0), 1e-3)
 
 
 def test_unstable_controller_gain_is_refused():

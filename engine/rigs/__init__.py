@@ -8,7 +8,10 @@ Saturating r to the stroke is the compensator's job; a rig accepts any finite r.
 Simulated rigs (``first-order``, ``servo-hydraulic``) are compiled kernels in
 ``engine.rigs.simulated`` over plain arrays, so the run loop's compiled kernel
 can call them directly; ``SimulatedRig`` is the Python owner of those arrays.
-``make_rig`` is the one factory from a ``RigConfig``.
+``openfresco-tcp`` is a real rig reached over OpenFresco's generic TCP
+protocol (``engine.rigs.openfresco``); its ``read`` and ``write`` raise
+``RigLinkError`` when the rig cannot be reached any more.  ``make_rig`` is
+the one factory from a ``RigConfig``.
 """
 from __future__ import annotations
 
@@ -32,14 +35,36 @@ from .simulated import (
 )
 
 __all__ = [
-    "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "SimulatedRig", "equivalent_first_order",
+    "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "RigLinkError", "SimulatedRig", "equivalent_first_order",
     "make_rig", "sim_read", "sim_response", "sim_truth", "sim_write",
 ]
 
 
+class RigLinkError(ConnectionError):
+    """The rig cannot be reached any more: a step timed out, the connection
+    was lost, or the peer's reply is not a reply.  No command can reach the
+    rig after this, so the run ends at once (no safe state).
+
+    The message names the rig (host and port) and what happened; ``values``
+    holds the same as data for the run's event (``host``, ``port``,
+    ``what``, ...)."""
+
+    def __init__(self, message: str, **values):
+        super().__init__(message)
+        self.values = values
+
+
 @runtime_checkable
 class Rig(Protocol):
-    """What the loop needs from a rig, simulated or real."""
+    """What the loop needs from a rig, simulated or real.
+
+    ``read`` and ``write`` of a rig that can lose its link raise
+    ``RigLinkError``.  ``engine.run.Run`` also uses, where a rig has them:
+    ``description`` (one line for the recording), ``truth()`` (the plant's
+    tau and k), ``initial_reading`` ((y, F) before the first step, checked
+    against the interlocks before the run starts) and ``last_rtt`` (the
+    round trip of the last ``read``, s).
+    """
 
     def read(self) -> tuple[float, float]:
         """Measured displacement y (m) and specimen force F (N) at the current time."""
@@ -68,13 +93,15 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
     ------
     ConfigError
         A servo-hydraulic ``kp`` that makes the simulated loop unstable.
-    NotImplementedError
-        ``openfresco-tcp`` (issue 4).
+    OSError
+        ``openfresco-tcp``: the controller cannot be reached, or it does not
+        speak the protocol (``engine.rigs.openfresco.OpenFrescoError``).
     """
     if cfg.kind == "openfresco-tcp":
-        raise NotImplementedError(
-            "rig.kind = openfresco-tcp: the OpenFresco network rig is not implemented yet "
-            "(issue 4); use first-order or servo-hydraulic")
+        from .openfresco import OpenFrescoRig
+
+        return OpenFrescoRig.connect(cfg.host, cfg.port, data_size=cfg.data_size,
+                                     connect_timeout=cfg.connect_timeout, step_timeout=cfg.step_timeout)
     kind = KIND_CODES[cfg.kind]
     par = simulated.parameters(cfg, dt)
     block = par[simulated.PAR_HEADER:]

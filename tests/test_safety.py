@@ -1,0 +1,230 @@
+"""Interlocks and the safe state (engine.safety): every trip ends a run aborted
+with its reason and values, the command held and then ramped to rest, all of
+it in a readable recording; a stop request takes the same path and ends
+stopped."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine import safety
+from engine.config import RigConfig
+from engine.presets import build_config
+from engine.recording import load
+from engine.rigs import make_rig
+from engine.run import Run
+from engine.telemetry import COL
+
+SHORT_SAFE_STATE = ["rig.safety.hold_time=0.05", "rig.safety.ramp_time=0.2"]
+
+
+class PythonRig:
+    """A simulated rig seen only through the Rig protocol (the per-step path),
+    optionally reading NaN from step ``nan_from`` on, or taking ``delay`` s per read."""
+
+    def __init__(self, cfg, nan_from=None, delay=0.0, initial_reading=None):
+        self._rig = make_rig(cfg.rig, cfg.dt)
+        self.nan_from, self.delay = nan_from, delay
+        self.commands = []
+        self.steps = 0
+        if initial_reading is not None:
+            self.initial_reading = initial_reading
+
+    def read(self):
+        if self.delay:
+            time.sleep(self.delay)
+        y, F = self._rig.read()
+        if self.nan_from is not None and self.steps >= self.nan_from:
+            y = math.nan
+        self.steps += 1
+        return y, F
+
+    def write(self, r):
+        self.commands.append(r)
+        self._rig.write(r)
+
+    def close(self):
+        pass
+
+
+def _safe_state(rec):
+    """(first step of the safe state, hold steps, ramp steps) from the recording's events."""
+    events = [e for e in rec.events if e["kind"] == "safe-state"]
+    assert len(events) == 2, rec.events
+    dt = rec.config["dt"]
+    k0 = round(events[0]["t"] / dt)
+    k1 = round(events[1]["t"] / dt)
+    return k0, k1
+
+
+def assert_hold_then_ramp(r, k0, k1, cfg):
+    """r[k0:] holds r[k0 - 1] for the hold steps, then runs linearly to the rest position."""
+    lim = safety.limits(cfg.rig, cfg.dt)
+    n_hold = max(1, round(lim["hold_time"] / cfg.dt))
+    r_hold = r[k0 - 1] if k0 > 0 else 0.0
+    rest = lim["rest_position"]
+    assert len(r) == k1 + 1, "the run ends with the step that reaches the rest position"
+    np.testing.assert_array_equal(r[k0:k0 + n_hold], r_hold)
+    ramp = r[k0 + n_hold:k1 + 1]
+    n_ramp = len(ramp)
+    assert n_ramp >= round(lim["ramp_time"] / cfg.dt)
+    np.testing.assert_allclose(ramp, r_hold + (rest - r_hold) * np.arange(1, n_ramp + 1) / n_ramp, atol=1e-15)
+    assert ramp[-1] == rest
+
+
+@pytest.mark.parametrize("preset,sets,key,value_name", [
+    ("sim3", ["rig.safety.max_r=0.03"], "max_r", "r"),
+    ("sim3", ["rig.safety.max_y=0.03"], "max_y", "y"),
+    ("test-c", ["duration=3", "rig.safety.max_F=20000"], "max_F", "F"),
+    ("sim3", ["compensator.kind=none", "rig.safety.max_error=0.005"], "max_error", "error"),
+    ("sim3", ["rig.safety.max_rate=5", "rig.safety.rest_position=-0.01"], "max_rate", "rate"),
+])
+def test_each_interlock_trips_with_its_reason_and_ramps_to_rest(tmp_path, preset, sets, key, value_name):
+    cfg = build_config(preset, sets=sets + SHORT_SAFE_STATE)
+    status = Run(cfg, out_dir=tmp_path, run_id="trip").execute()
+    assert status["state"] == "aborted"
+    assert status["reason"].startswith("interlock: ") and f"rig.safety.{key}" in status["reason"]
+    rec = load(tmp_path / "trip.mcap")
+    assert rec.complete and rec.state == "aborted" and rec.reason == status["reason"]
+    kinds = [e["kind"] for e in rec.events]
+    assert kinds[-4:] == ["interlock", "safe-state", "safe-state", "abort"]
+    trip = rec.events[kinds.index("interlock")]
+    value, limit = trip["values"][value_name], trip["values"][key]
+    assert abs(value) > limit == safety.limits(cfg.rig, cfg.dt)[key]
+    k0, k1 = _safe_state(rec)
+    assert round(trip["t"] / cfg.dt) == k0, "the trip step is the safe state's first"
+    assert rec.n_steps == k1 + 1 and np.all(np.isfinite(rec.signals["y"]))
+    assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
+    # the steps before the trip are the test's, the ones after hold frozen estimates
+    assert np.all(np.isfinite(rec.signals["d"][:k0])) and np.all(np.isnan(rec.signals["d"][k0:]))
+    assert np.all(rec.signals["k_hat"][k0:] == rec.signals["k_hat"][k0])
+    assert status["metrics"]["test_steps"] == k0
+
+
+def test_a_tripped_command_is_never_sent():
+    cfg = build_config("sim3", sets=["rig.safety.max_r=0.03"] + SHORT_SAFE_STATE)
+    rig = PythonRig(cfg)
+    status = Run(cfg, out_dir=None, rig=rig).execute()
+    assert status["state"] == "aborted"
+    assert max(abs(r) for r in rig.commands) <= 0.03
+
+
+def test_non_finite_reading_trips_before_the_estimator_sees_it(tmp_path):
+    cfg = build_config("sim3", sets=["duration=2"] + SHORT_SAFE_STATE)
+    status = Run(cfg, out_dir=tmp_path, run_id="nan", rig=PythonRig(cfg, nan_from=700)).execute()
+    assert status["state"] == "aborted" and "non-finite reading" in status["reason"]
+    rec = load(tmp_path / "nan.mcap")
+    k0, k1 = _safe_state(rec)
+    assert k0 == 700
+    assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
+    assert np.isfinite(rec.signals["tau_hat"]).all() and np.isfinite(rec.signals["k_hat"]).all()
+    assert [e["kind"] for e in rec.events if e["kind"].startswith("estimator")] == []
+    trip = next(e for e in rec.events if e["kind"] == "interlock")
+    assert trip["values"]["y"] is None  # NaN is stored as null: the events stay JSON
+    json.dumps(status, allow_nan=False)  # status() is JSON as it is (REST)
+
+
+def test_compiled_and_per_step_paths_agree_through_a_trip():
+    cfg = build_config("test-c", sets=["duration=2", "rig.safety.max_F=30000"] + SHORT_SAFE_STATE)
+
+    def rows(run):
+        out = []
+        run.subscribe(lambda block: out.append(block.copy()))
+        status = run.execute()
+        return status, np.concatenate(out)
+
+    s_fast, fast = rows(Run(cfg, out_dir=None))
+    s_slow, slow = rows(Run(cfg, out_dir=None, rig=PythonRig(cfg)))
+    assert s_fast["reason"] == s_slow["reason"] and s_fast["state"] == "aborted"
+    for name in ("r", "y", "F", "d", "tau_hat", "k_hat"):
+        np.testing.assert_array_equal(fast[:, COL[name]], slow[:, COL[name]], err_msg=name)
+
+
+def test_stop_request_holds_at_the_next_step_and_ends_stopped(tmp_path):
+    cfg = build_config("sim3", sets=["mode=realtime", "duration=30"] + SHORT_SAFE_STATE)
+    run = Run(cfg, out_dir=tmp_path, run_id="stop")
+    threading.Timer(0.4, run.stop, args=("operator pressed stop",)).start()
+    t0 = time.monotonic()
+    status = run.execute()
+    assert time.monotonic() - t0 < 10
+    assert status["state"] == "stopped" and status["reason"] == "operator pressed stop"
+    assert status["events"][-1]["kind"] == "stop"
+    rec = load(tmp_path / "stop.mcap")
+    assert rec.state == "stopped" and rec.complete
+    k0, k1 = _safe_state(rec)
+    assert 0 < k0 < cfg.n_steps
+    assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
+    # paced in realtime like the test's steps
+    assert time.monotonic() - t0 >= (k1 + 1) * cfg.dt
+    assert np.all(rec.signals["lateness"][k0:] >= 0)
+
+
+def test_consecutive_overruns_abort_through_the_safe_state(tmp_path):
+    cfg = build_config("sim3", sets=["mode=realtime", "duration=5", "max_consecutive_overruns=5"]
+                       + SHORT_SAFE_STATE)
+    rig = PythonRig(cfg, delay=0.003)  # every step takes 3 periods
+    status = Run(cfg, out_dir=tmp_path, run_id="late", rig=rig).execute()
+    assert status["state"] == "aborted"
+    assert status["reason"] == "5 consecutive realtime overruns (max_consecutive_overruns)"
+    rec = load(tmp_path / "late.mcap")
+    k0, k1 = _safe_state(rec)
+    assert k0 == 5
+    assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
+    assert rec.metrics["overruns"] >= 5
+
+
+def test_a_rig_away_from_zero_does_not_start(tmp_path):
+    cfg = build_config("sim3", sets=["rig.safety.max_error=0.01"])
+    with pytest.raises(ValueError, match="refusing to start.*max_error"):
+        Run(cfg, out_dir=tmp_path, rig=PythonRig(cfg, initial_reading=(0.05, 0.0))).execute()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_defaults_derive_from_the_stroke_and_are_loose_enough_for_the_presets():
+    lim = safety.limits(RigConfig(stroke=0.2), 1e-3)
+    assert lim == {"max_r": 0.2, "max_y": 0.2, "max_F": 250e3, "max_error": pytest.approx(0.3), "max_rate": None,
+                   "hold_time": 0.5, "ramp_time": 2.0, "rest_position": 0.0}
+    with pytest.raises(Exception, match="rest_position"):
+        build_config("sim3", sets=["rig.safety.rest_position=0.3"])
+
+
+def test_safe_state_ramp_is_stretched_to_respect_max_rate():
+    cfg = RigConfig(safety={"max_rate": 0.1, "hold_time": 0.01, "ramp_time": 0.05})
+    dt = 1e-3
+    par = safety.make_par(cfg, dt)
+    n_ramp = safety.ramp_steps(par, 0.2, dt)
+    assert n_ramp == 2000  # 0.2 m at 0.1 m/s, not the 50 steps of ramp_time
+    r = [safety.safe_command(par, i, 0.2, n_ramp) for i in range(10 + 2000)]
+    assert all(v == 0.2 for v, _ in r[:10]) and r[-1] == (0.0, True)
+    assert not any(done for _, done in r[:-1])
+    assert max(abs(np.diff([v for v, _ in r]))) / dt <= 0.1 + 1e-9
+
+
+def test_ctrl_c_in_eadc_run_stops_through_the_safe_state(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    sets = [arg for s in ["duration=60", *SHORT_SAFE_STATE] for arg in ("--set", s)]
+    p = subprocess.Popen([sys.executable, "-m", "engine.cli", "run", "--preset", "sim3", "--mode", "realtime",
+                          "--out", str(tmp_path), *sets],
+                         cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stderr.readline().startswith("run ")  # the run is built and starting
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert p.returncode == 3, out  # EXIT_STOPPED
+    assert "stopped (interrupted by the operator)" in out
+    rec = load(next(tmp_path.glob("*.mcap")))
+    assert rec.state == "stopped" and rec.complete
+    k0, k1 = _safe_state(rec)
+    assert_hold_then_ramp(rec.signals["r"], k0, k1, build_config("sim3", sets=SHORT_SAFE_STATE))
