@@ -1,0 +1,24 @@
+# One service: `eadc serve` with the dashboard/API, the Rerun gRPC server and
+# the Rerun web viewer, and the run files in ./recordings.
+#
+#   docker compose up          then open http://127.0.0.1:8000/
+#
+# Inside the container the server listens on 0.0.0.0, so POST and DELETE need
+# a token: set EADC_TOKEN before `up`, or read the generated one from the log
+# (`docker compose logs eadc`).  The ports are published on the host's
+# loopback interface only; drop the "127.0.0.1:" prefixes to reach the
+# service from other machines of the lab.
+services:
+  eadc:
+    build: .
+    image: eadc-lab
+    command: ["eadc", "serve", "--host", "0.0.0.0", "--recordings", "/app/recordings"]
+    ports:
+      - "127.0.0.1:8000:8000"   # dashboard + REST API (--port)
+      - "127.0.0.1:9876:9876"   # Rerun gRPC server (--grpc-port)
+      - "127.0.0.1:9090:9090"   # Rerun web viewer (--web-port)
+    volumes:
+      - ./recordings:/app/recordings
+    environment:
+      EADC_TOKEN: ${EADC_TOKEN:-}
+    restart: unless-stopped

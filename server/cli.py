@@ -1,0 +1,205 @@
+"""The ``eadc`` console script: the engine's commands (``presets``, ``run``,
+``report``, ``recover``) plus ``serve`` (and ``replay``, from
+``server.rerun_log``, where it is installed).
+
+``eadc serve`` binds the API's socket itself before anything else starts, so
+a taken port is a one-line message naming the flag that changes it, and the
+process exits non-zero with nothing left running.
+"""
+from __future__ import annotations
+
+import argparse
+import errno
+import logging
+import os
+import secrets
+import socket
+import sys
+
+from engine import cli as engine_cli
+
+from .settings import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_PORT, DEFAULT_WEB_PORT, Settings, is_loopback
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _err(message: str) -> None:
+    print(f"eadc serve: {message}", file=sys.stderr)
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a port: allowed 1-65535")
+    return value
+
+
+def add_serve_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "serve", help="serve the dashboard, the REST API and the Rerun viewer",
+        description="Serve the dashboard and REST API (OpenAPI at /docs), a Rerun gRPC server and "
+        "the Rerun web viewer, all on --host only.")
+    p.add_argument("--host", default=DEFAULT_HOST,
+                   help=f"address to listen on (default {DEFAULT_HOST}); any other than a loopback "
+                   "address requires a token")
+    p.add_argument("--port", type=_port, default=DEFAULT_PORT,
+                   help=f"port of the dashboard and API (default {DEFAULT_PORT})")
+    p.add_argument("--recordings", default="recordings", metavar="DIR",
+                   help="folder of the run files (default recordings)")
+    p.add_argument("--rig", choices=["first-order", "servo-hydraulic"],
+                   help="the rig of this server: every run whose request does not set rig.kind uses it, "
+                   "presets included (default: each preset's own rig, first-order for other configs)")
+    p.add_argument("--grpc-port", type=_port, default=DEFAULT_GRPC_PORT,
+                   help=f"port of the Rerun gRPC server (default {DEFAULT_GRPC_PORT})")
+    p.add_argument("--web-port", type=_port, default=DEFAULT_WEB_PORT,
+                   help=f"port of the Rerun web viewer (default {DEFAULT_WEB_PORT})")
+    p.add_argument("--no-viewer", action="store_true", help="no Rerun viewer and no live Rerun logging")
+    p.add_argument("--token", default=os.environ.get("EADC_TOKEN") or None,
+                   help="require 'Authorization: Bearer TOKEN' on POST and DELETE requests (default: "
+                   "$EADC_TOKEN if set; else none on a loopback --host, generated and printed on any other)")
+    p.add_argument("--rerun-rate", type=float, default=500.0, metavar="HZ",
+                   help="rows per simulated second sent to Rerun during a live run (default 500)")
+    p.add_argument("--web-dir", metavar="DIR", help="serve the dashboard from here (default: web/ of the install)")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
+                   help="server log level (default warning)")
+    p.set_defaults(func=cmd_serve)
+    return p
+
+
+def _subcommands(parser: argparse.ArgumentParser):
+    """The sub-command action of ``engine.cli.build_parser()``."""
+    for action in parser._actions:  # argparse keeps the sub-parsers action there
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    raise RuntimeError("engine.cli.build_parser() has no sub-commands")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .service import optional_module
+
+    parser = engine_cli.build_parser()
+    sub = _subcommands(parser)
+    add_serve_parser(sub)
+    rerun_log = optional_module("server.rerun_log")
+    if rerun_log is not None and hasattr(rerun_log, "add_replay_parser"):
+        rerun_log.add_replay_parser(sub)
+    return parser
+
+
+def bind(host: str, port: int, flag: str) -> socket.socket:
+    """A listening TCP socket on ``host:port``; ``OSError`` with a message
+    naming the port and ``flag`` when it cannot be had."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise OSError(f"--host {host}: not an address of this machine ({exc.strerror})") from None
+    family, kind, proto, _, address = infos[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn: a TIME_WAIT leftover is no obstacle
+        sock.bind(address)
+        sock.listen(2048)
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise OSError(f"port {port} on {host} is taken (another eadc serve, or another program, listens "
+                          f"there): choose another with {flag} PORT") from None
+        if exc.errno == errno.EACCES:
+            raise OSError(f"port {port} on {host} needs privileges: choose one above 1023 with {flag} PORT") from None
+        if exc.errno == errno.EADDRNOTAVAIL:
+            raise OSError(f"--host {host} is not an address of this machine") from None
+        raise OSError(f"cannot listen on {host}:{port} ({exc.strerror}); change it with {flag}") from None
+    return sock
+
+
+def _url(host: str, port: int) -> str:
+    return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"
+
+
+def settings_from_args(args) -> tuple[Settings, bool]:
+    """Settings, and whether the token was generated here."""
+    token = args.token or None
+    generated = False
+    if token is None and not is_loopback(args.host):
+        token, generated = secrets.token_urlsafe(18), True
+    return Settings(host=args.host, port=args.port, recordings=args.recordings, rig=args.rig,
+                    grpc_port=args.grpc_port, web_port=args.web_port, viewer=not args.no_viewer,
+                    token=token, rerun_rate=args.rerun_rate, web_dir=args.web_dir), generated
+
+
+def cmd_serve(args) -> int:
+    import uvicorn
+
+    from .app import create_app
+    from .service import RunService
+
+    settings, generated = settings_from_args(args)
+    ports = {"--port": settings.port}
+    if settings.viewer:
+        ports |= {"--grpc-port": settings.grpc_port, "--web-port": settings.web_port}
+    if len(set(ports.values())) < len(ports):
+        _err("the ports must differ: " + ", ".join(f"{f} {p}" for f, p in ports.items()))
+        return EXIT_USAGE
+    try:
+        sock = bind(settings.host, settings.port, "--port")
+    except OSError as exc:
+        _err(str(exc))
+        return EXIT_USAGE
+    try:
+        for flag in ("--grpc-port", "--web-port"):
+            if flag in ports:
+                bind(settings.host, ports[flag], flag).close()  # probe: the viewer binds it next
+    except OSError as exc:
+        sock.close()
+        _err(str(exc))
+        return EXIT_USAGE
+
+    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    service = RunService(settings)
+    try:
+        service.start()
+    except Exception as exc:  # the viewer could not start: nothing may be left running
+        service.close()
+        sock.close()
+        flag = {"grpc": "--grpc-port", "web": "--web-port"}.get(getattr(exc, "role", None))
+        hint = f"choose another port with {flag} PORT, or serve" if flag else "or serve"
+        _err(f"the Rerun viewer did not start: {exc}\n  ({hint} without the viewer: --no-viewer)")
+        return EXIT_FAILED
+    try:
+        base = _url(settings.host, settings.port)
+        print(f"eadc-lab dashboard and API: {base}/  (API docs: {base}/docs)", flush=True)
+        viewer = service.viewer_info()
+        if viewer:
+            print(f"Rerun web viewer:           {viewer['web_url']}", flush=True)
+            print(f"Rerun gRPC server:          {viewer['grpc_url']}", flush=True)
+        else:
+            why = "--no-viewer" if not settings.viewer else "server.viewer is not installed"
+            print(f"Rerun viewer:               off ({why})", flush=True)
+        print(f"recordings:                 {service.recordings}", flush=True)
+        if generated:
+            print(f"API token (generated, as --host {settings.host} is not a loopback address): "
+                  f"{settings.token}\n  POST and DELETE requests need 'Authorization: Bearer <token>'; "
+                  "give your own with --token", flush=True)
+        elif settings.token:
+            print("API token: the one given with --token; POST and DELETE requests need "
+                  "'Authorization: Bearer <token>'", flush=True)
+        if not is_loopback(settings.host):
+            print(f"listening on {settings.host}: reachable from other machines", flush=True)
+        config = uvicorn.Config(create_app(settings, service), log_level=args.log_level, access_log=False,
+                                lifespan="on", timeout_graceful_shutdown=3, ws_per_message_deflate=False)
+        uvicorn.Server(config).run(sockets=[sock])
+    finally:
+        service.close()
+        sock.close()
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    return engine_cli.main(argv, build_parser())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

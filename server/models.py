@@ -1,0 +1,152 @@
+"""The API's pydantic models: request bodies and responses (and so the
+OpenAPI schema at /docs).  The run configuration itself is
+``engine.config.RunConfig``; its schema is served at /api/config/schema."""
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class FieldError(BaseModel):
+    """One bad field of a request."""
+
+    key: str = Field(description="dotted key, e.g. rig.tau; (config) for a rule across fields")
+    value: Any = Field(None, description="the value given (null for a whole section)")
+    message: str = Field(description="what is wrong and what is allowed")
+
+
+class ValidationErrorResponse(BaseModel):
+    detail: list[FieldError]
+
+
+class MessageResponse(BaseModel):
+    detail: str = Field(description="what went wrong and what to do about it")
+
+
+class Event(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    t: float = Field(description="run time of the event, s")
+    kind: str
+    message: str
+    values: dict[str, Any] = {}
+
+
+class RunStatus(BaseModel):
+    """A run as ``engine.run.Run.status()`` reports it, plus where to find its
+    recording in this API.  Fields the engine adds later pass through."""
+
+    model_config = ConfigDict(extra="allow")
+
+    id: str
+    preset: str | None
+    state: str = Field(description="created, running, completed, stopped, aborted or failed")
+    reason: str | None = Field(None, description="why the run ended, where it did not complete")
+    progress: float = Field(description="0-1")
+    steps: int = Field(description="steps done")
+    n_steps: int = Field(description="steps planned")
+    simulated_s: float = Field(description="simulated time reached, s")
+    elapsed_s: float = Field(description="wall time since the start, s")
+    started_at: str | None = Field(None, description="ISO 8601, UTC")
+    latest: dict[str, float | None] = Field(
+        description="tau_hat (s), k_hat, d (m), y (m), tracking_error y - d (m) of the last step drained")
+    metrics: dict[str, Any] = Field(description="metrics (when the run has ended)")
+    events: list[Event] = []
+    recording: str | None = Field(None, description="path of the MCAP file on the server")
+    recording_id: str | None = Field(None, description="id of the file in /api/recordings")
+    mode: str = Field(description="fast or realtime")
+    rig: str = Field(description="rig kind")
+
+
+class RunRequest(BaseModel):
+    """Either a preset with overrides, or a full configuration."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"preset": "sim3"},
+        {"preset": "case1", "overrides": {"mode": "realtime", "compensator": {"alpha": 20}}},
+        {"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0}}},
+    ]})
+
+    preset: str | None = Field(None, description="one of GET /api/presets")
+    overrides: dict[str, Any] | None = Field(
+        None, description="nested keys of the run config applied on top of the preset")
+    config: dict[str, Any] | None = Field(
+        None, description="a full run config (schema: GET /api/config/schema); missing keys take defaults")
+
+
+class Preset(BaseModel):
+    name: str
+    description: str
+    config: dict[str, Any] = Field(description="the full config a run of this preset starts from")
+
+
+class ViewerInfo(BaseModel):
+    web_url: str = Field(description="Rerun web viewer, connected to the gRPC server")
+    grpc_url: str = Field(description="Rerun gRPC server (rerun+http://...): `rerun URL` connects a native viewer")
+    web_port: int
+    grpc_port: int
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+    active_run: str | None = Field(None, description="id of the run the rig is busy with")
+    rig: str | None = Field(None, description="rig kind forced by `eadc serve --rig`, or null")
+    recordings: str = Field(description="folder of the run files")
+    viewer: ViewerInfo | None = Field(None, description="null when started with --no-viewer")
+    token_required: bool = Field(description="POST and DELETE need Authorization: Bearer <token>")
+    figures: list[str] = Field(description="report figures available for recordings")
+
+
+class RecordingSummary(BaseModel):
+    """A run file, read from its MCAP metadata (no steps decoded)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    id: str = Field(description="file name without .mcap (= the run id)")
+    run_id: str | None = None
+    preset: str | None = None
+    start_time: str | None = Field(None, description="ISO 8601, UTC")
+    state: str = Field(description="completed, stopped, aborted, failed, incomplete (cut file), "
+                       "running (being written) or unreadable")
+    reason: str | None = None
+    duration_s: float | None = Field(None, description="simulated time recorded, s")
+    n_steps: int = 0
+    n_events: int = 0
+    mode: str | None = None
+    dt: float | None = Field(None, description="control period, s")
+    rig: str | None = None
+    excitation: str | None = None
+    metrics: dict[str, Any] = {}
+    complete: bool = False
+    size_bytes: int = 0
+    recovered_note: str | None = None
+    error: str | None = Field(None, description="why the file cannot be read (state unreadable)")
+
+
+class RecordingDetail(RecordingSummary):
+    config: dict[str, Any] | None = None
+    info: dict[str, Any] | None = None
+    figures: list[str] = Field([], description="names for /api/recordings/{id}/report/{figure}.png")
+    replays: list[Replay] = Field([], description="replays into the viewer started by this server")
+
+
+class ReplayRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    speed: Literal[1, 10, "max"] = Field(1, description="1: real time, 10: ten times faster, max: as fast as possible")
+
+
+class Replay(BaseModel):
+    replay_id: str = Field(description="this server's id of the replay")
+    recording_id: str
+    speed: Literal[1, 10, "max"]
+    state: Literal["replaying", "done", "failed"]
+    rerun_recording_id: str | None = Field(
+        None, description="id of the new recording in the Rerun viewer, known once the replay is done")
+    error: str | None = None
+
+
+class ReplayStarted(Replay):
+    viewer: ViewerInfo

@@ -1,0 +1,1 @@
+"""One thin router per resource: runs, recordings, presets (and health/schema)."""

@@ -1,0 +1,45 @@
+"""What one ``eadc serve`` is configured with: addresses, folders, the rig
+default, the viewer and the token.  ``server.cli`` fills it from the command
+line; tests build it directly."""
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8000
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    host: str = Field(DEFAULT_HOST, description="the one address the API and the viewer listen on")
+    port: int = Field(DEFAULT_PORT, ge=1, le=65535, description="port of the API and dashboard")
+    recordings: Path = Field(Path("recordings"), description="folder of the run files (<run-id>.mcap)")
+    rig: Literal["first-order", "servo-hydraulic"] | None = Field(
+        None, description="rig kind for every run whose request does not name rig.kind, presets "
+        "included; None: each preset keeps its own rig, other configs the engine default")
+    grpc_port: int = Field(DEFAULT_GRPC_PORT, ge=1, le=65535, description="Rerun gRPC port")
+    web_port: int = Field(DEFAULT_WEB_PORT, ge=1, le=65535, description="Rerun web viewer port")
+    viewer: bool = Field(True, description="start the Rerun viewer and log live runs to it")
+    token: str | None = Field(None, description="bearer token required on POST and DELETE; None: open")
+    rerun_rate: float = Field(500.0, gt=0, le=100_000, description="rows per simulated second sent to Rerun")
+    stream_points: float = Field(250.0, gt=0, le=10_000,
+                                 description="samples per simulated second on the live WebSocket stream")
+    web_dir: Path | None = Field(None, description="dashboard files; None: the web/ folder of the checkout")
+    keep_runs: int = Field(50, ge=1, description="finished runs kept in the runs table (their files stay)")
+
+
+def is_loopback(host: str) -> bool:
+    """True for addresses only this machine can reach (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False

@@ -1,0 +1,373 @@
+"""The control API against a real server: ``python -m server.cli serve`` in a
+subprocess on a free loopback port, driven over HTTP with httpx and over a
+WebSocket, its recordings read back with the stock ``mcap`` reader."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from mcap.reader import make_reader
+from websockets.sync.client import connect as ws_connect
+
+REPO = Path(__file__).resolve().parents[1]
+LONG_CASE1 = {"preset": "case1", "overrides": {"mode": "realtime", "duration": 60}}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``eadc serve`` as a child process, stopped with SIGTERM (as an operator's Ctrl-C)."""
+
+    def __init__(self, recordings: Path, *extra: str, viewer: bool = False):
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.recordings = recordings
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--recordings", str(recordings),
+             *([] if viewer else ["--no-viewer"]), *extra],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.http = httpx.Client(base_url=self.url, timeout=10.0)
+        deadline = time.monotonic() + 60
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"eadc serve exited: {self.proc.stdout.read()}")
+            try:
+                if self.http.get("/api/health").status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                self.close()
+                raise RuntimeError("eadc serve did not answer within 60 s")
+            time.sleep(0.1)
+
+    def close(self) -> str:
+        self.http.close()
+        self.proc.terminate()
+        try:
+            out, _ = self.proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return out
+
+    def wait_for(self, run_id: str, states=("completed", "stopped", "aborted", "failed"), timeout=60.0) -> dict:
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self.http.get(f"/api/runs/{run_id}").json()
+            if s["state"] in states or time.monotonic() > deadline:
+                return s
+            time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = Server(tmp_path_factory.mktemp("recordings"))
+    yield srv
+    srv.close()
+
+
+@pytest.fixture
+def long_run(server):
+    """A realtime case1 run of 60 s, moving; stopped at the end of the test if still running."""
+    r = server.http.post("/api/runs", json=LONG_CASE1)
+    assert r.status_code == 201, r.text
+    status = r.json()
+    deadline = time.monotonic() + 60      # a cold numba cache compiles the loop first
+    while server.http.get(f"/api/runs/{status['id']}").json()["simulated_s"] < 0.5:
+        assert time.monotonic() < deadline, "the realtime run does not move"
+        time.sleep(0.05)
+    yield status
+    server.http.post(f"/api/runs/{status['id']}/stop")
+    assert server.wait_for(status["id"])["state"] == "stopped"
+
+
+def signal_messages(path: Path) -> int:
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        return sum(1 for _ in reader.iter_messages(topics=["/eadc/signals"]))
+
+
+def test_sim3_over_rest_completes_and_is_recorded(server, tmp_path):
+    r = server.http.post("/api/runs", json={"preset": "sim3"})
+    assert r.status_code == 201, r.text
+    run = r.json()
+    assert run["state"] in ("created", "running") and run["preset"] == "sim3"
+    assert run["n_steps"] == 10_000
+
+    done = server.wait_for(run["id"])
+    assert done["state"] == "completed", done
+    assert done["progress"] == 1.0 and done["steps"] == 10_000
+    assert done["simulated_s"] == pytest.approx(10.0)
+    assert abs(done["latest"]["tau_hat"] - 0.025) < 0.002      # converged to the plant's tau
+    assert done["metrics"]["nrms_pct"] < 5
+
+    listed = {rec["id"]: rec for rec in server.http.get("/api/recordings").json()}
+    rec = listed[done["recording_id"]]
+    assert rec["state"] == "completed" and rec["preset"] == "sim3" and rec["complete"]
+    assert rec["n_steps"] == 10_000 and rec["duration_s"] == pytest.approx(10.0)
+    assert rec["start_time"] and rec["metrics"]["nrms_pct"] == done["metrics"]["nrms_pct"]
+
+    r = server.http.get(f"/api/recordings/{rec['id']}/mcap")
+    assert r.status_code == 200
+    assert r.headers["content-type"] == "application/octet-stream"
+    assert f'filename="{rec["id"]}.mcap"' in r.headers["content-disposition"]
+    path = tmp_path / "download.mcap"
+    path.write_bytes(r.content)
+    assert signal_messages(path) == 10_000
+
+    detail = server.http.get(f"/api/recordings/{rec['id']}").json()
+    assert detail["config"]["preset"] == "sim3" and detail["info"]["run_id"] == run["id"]
+    if detail["figures"]:        # engine.report is there
+        png = server.http.get(f"/api/recordings/{rec['id']}/report/{detail['figures'][0]}.png")
+        assert png.status_code == 200 and png.headers["content-type"] == "image/png"
+        assert png.content[:8] == b"\x89PNG\r\n\x1a\n"
+        bad = server.http.get(f"/api/recordings/{rec['id']}/report/nonsense.png")
+        assert bad.status_code == 404 and detail["figures"][0] in bad.json()["detail"]
+
+
+def test_stop_leaves_readable_recording(server, long_run, tmp_path):
+    run = long_run
+    assert run["mode"] == "realtime" and run["n_steps"] == 600_000
+
+    r = server.http.post(f"/api/runs/{run['id']}/stop")
+    assert r.status_code == 200
+    stopped = r.json()
+    assert stopped["state"] == "stopped", stopped
+    assert 0 < stopped["progress"] < 0.5 and stopped["reason"]
+    assert any(e["kind"] == "stop" for e in stopped["events"])
+
+    rec = server.http.get(f"/api/recordings/{stopped['recording_id']}").json()
+    assert rec["state"] == "stopped" and rec["complete"] and rec["n_steps"] == stopped["steps"]
+    path = tmp_path / "stopped.mcap"
+    path.write_bytes(server.http.get(f"/api/recordings/{rec['id']}/mcap").content)
+    assert signal_messages(path) == stopped["steps"]
+    # stopping again changes nothing
+    again = server.http.post(f"/api/runs/{run['id']}/stop")
+    assert again.status_code == 200 and again.json()["steps"] == stopped["steps"]
+
+
+def test_second_run_refused_while_one_runs(server, long_run):
+    r = server.http.post("/api/runs", json={"preset": "sim3"})
+    assert r.status_code == 409
+    message = r.json()["detail"]
+    assert long_run["id"] in message and f"/api/runs/{long_run['id']}/stop" in message
+    assert server.http.get("/api/health").json()["active_run"] == long_run["id"]
+    # nor may its file be deleted while it is written
+    r = server.http.delete(f"/api/recordings/{long_run['recording_id']}")
+    assert r.status_code == 409 and "running" in r.json()["detail"]
+    assert any(x["id"] == long_run["recording_id"] and x["state"] == "running"
+               for x in server.http.get("/api/recordings").json())
+
+
+def test_stream_delivers_status_and_samples(server, long_run):
+    url = f"ws://127.0.0.1:{server.port}/api/runs/{long_run['id']}/stream?rate=20"
+    seen = {"status": [], "samples": []}
+    with ws_connect(url, open_timeout=10) as ws:
+        deadline = time.monotonic() + 15
+        while (len(seen["samples"]) < 3 or len(seen["status"]) < 3) and time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=5))
+            seen[msg["type"]].append(msg)
+    status = seen["status"][-1]
+    assert status["id"] == long_run["id"] and status["state"] == "running"
+    assert "events" not in status and "n_events" in status and 0 < status["progress"] < 1
+    assert status["latest"]["tau_hat"] > 0
+    s = seen["samples"][-1]
+    n = len(s["t"])
+    assert n > 0 and all(len(s[k]) == n for k in ("d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true"))
+    steps = [round(t / 1e-4) for t in s["t"]]
+    assert steps[-1] == s["last_step"] and s["last_t"] == s["t"][-1]
+    assert all(b - a == 40 for a, b in zip(steps, steps[1:]))   # 250 per simulated second at dt = 0.1 ms
+    assert s["wall"] >= s["step_wall"] and s["wall"] - s["step_wall"] < 5
+    # the messages follow one another without gaps
+    firsts = [round(m["t"][0] / 1e-4) for m in seen["samples"]]
+    lasts = [m["last_step"] for m in seen["samples"]]
+    assert all(f > prev for prev, f in zip(lasts, firsts[1:]))
+
+
+def test_stream_of_unknown_run_says_so(server):
+    with ws_connect(f"ws://127.0.0.1:{server.port}/api/runs/nope/stream") as ws:
+        msg = json.loads(ws.recv(timeout=5))
+        assert msg["type"] == "error" and "nope" in msg["message"]
+
+
+def test_bad_config_names_each_field(server):
+    r = server.http.post("/api/runs", json={"preset": "sim3", "overrides": {
+        "dt": 5, "rig": {"tau": -1, "tua": 1}, "compensator": {"alpha": 0.5}}})
+    assert r.status_code == 422
+    errors = {e["key"]: e for e in r.json()["detail"]}
+    assert set(errors) == {"dt", "rig.tau", "rig.tua", "compensator.alpha"}
+    assert errors["dt"]["value"] == 5 and "1e-05 <= dt <= 0.1" in errors["dt"]["message"]
+    assert "0 < rig.tau <= 10" in errors["rig.tau"]["message"]
+    assert "1 < compensator.alpha" in errors["compensator.alpha"]["message"]
+    assert "unknown key" in errors["rig.tua"]["message"] and "kp" in errors["rig.tua"]["message"]
+
+    r = server.http.post("/api/runs", json={"config": {"duration": -1, "excitation": {"kind": "square"}}})
+    assert r.status_code == 422
+    assert {e["key"] for e in r.json()["detail"]} == {"duration", "excitation.kind"}
+
+    r = server.http.post("/api/runs", json={"preset": "sim9"})
+    assert r.status_code == 422 and "sim3" in r.json()["detail"][0]["message"]
+    r = server.http.post("/api/runs", json={"preset": "sim3", "config": {}})
+    assert r.status_code == 422 and r.json()["detail"][0]["key"] == "config"
+    r = server.http.post("/api/runs", json={"presett": "sim3"})
+    assert r.status_code == 422 and r.json()["detail"][0]["key"] == "presett"
+
+
+def test_bad_ground_motion_file_is_refused_before_anything_moves(server, tmp_path):
+    bad = tmp_path / "record.txt"
+    bad.write_text("0.0 0.01\n0.01 oops\n")
+    before = {x["id"] for x in server.http.get("/api/recordings").json()}
+    for file in (bad, tmp_path / "missing.AT2"):
+        r = server.http.post("/api/runs", json={"preset": "case1", "overrides": {"excitation": {"file": str(file)}}})
+        assert r.status_code == 422, r.text
+        (e,) = r.json()["detail"]
+        assert e["key"] == "excitation.file" and e["value"] == str(file) and str(file) in e["message"]
+    assert {x["id"] for x in server.http.get("/api/recordings").json()} == before   # nothing recorded
+    assert server.http.get("/api/health").json()["active_run"] is None               # the rig is free
+
+
+def test_not_found_says_what(server):
+    r = server.http.get("/api/runs/nope")
+    assert r.status_code == 404 and "nope" in r.json()["detail"]
+    for path in ("/api/recordings/nope", "/api/recordings/nope/mcap", "/api/recordings/../etc/mcap"):
+        r = server.http.get(path)
+        assert r.status_code == 404, path
+
+
+def test_presets_schema_docs_and_dashboard(server):
+    presets = {p["name"]: p for p in server.http.get("/api/presets").json()}
+    assert {"sim1", "sim3", "case1", "test-a"} <= set(presets)
+    assert presets["case1"]["config"]["dt"] == 1e-4 and presets["case1"]["description"]
+    assert presets["case1"]["config"]["rig"]["kind"] == "servo-hydraulic"  # no --rig: the preset's own
+    schema = server.http.get("/api/config/schema").json()
+    assert {"rig", "estimator", "compensator", "dt"} <= set(schema["properties"])
+    assert server.http.get("/docs").status_code == 200
+    paths = server.http.get("/openapi.json").json()["paths"]
+    assert {"/api/runs", "/api/runs/{run_id}/stop", "/api/recordings/{rec_id}/mcap"} <= set(paths)
+    page = server.http.get("/")
+    assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+
+
+def test_token_required_when_configured(tmp_path):
+    srv = Server(tmp_path, "--token", "s3cret", "--rig", "first-order")
+    try:
+        assert srv.http.get("/api/health").json()["token_required"] is True
+        r = srv.http.post("/api/runs", json={"preset": "sim3"})
+        assert r.status_code == 401 and "Authorization: Bearer" in r.json()["detail"]
+        r = srv.http.post("/api/runs", json={"preset": "sim3"}, headers={"Authorization": "Bearer wrong"})
+        assert r.status_code == 401
+        r = srv.http.delete("/api/recordings/anything")
+        assert r.status_code == 401
+        # --rig given: it replaces the preset's rig kind, unless the request names one
+        auth = {"Authorization": "Bearer s3cret"}
+        r = srv.http.post("/api/runs", json={"preset": "test-a", "overrides": {"duration": 0.5}}, headers=auth)
+        assert r.status_code == 201, r.text
+        assert r.json()["rig"] == "first-order"
+        assert srv.wait_for(r.json()["id"])["state"] == "completed"
+        r = srv.http.post("/api/runs", headers=auth, json={
+            "preset": "test-a", "overrides": {"duration": 0.5, "rig": {"kind": "servo-hydraulic"}}})
+        assert r.status_code == 201 and r.json()["rig"] == "servo-hydraulic"
+        assert srv.wait_for(r.json()["id"])["state"] == "completed"
+    finally:
+        out = srv.close()
+    assert "s3cret" not in out      # a token given is not echoed to the log
+
+
+def test_taken_port_is_named_with_its_flag(tmp_path):
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        p = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--no-viewer",
+                            "--recordings", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0
+    assert f"port {port}" in p.stderr and "--port" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_token_generated_for_a_non_loopback_host(monkeypatch):
+    from server.cli import build_parser, settings_from_args
+
+    monkeypatch.delenv("EADC_TOKEN", raising=False)
+
+    args = build_parser().parse_args(["serve", "--host", "0.0.0.0"])
+    settings, generated = settings_from_args(args)
+    assert generated and len(settings.token) >= 20
+    args = build_parser().parse_args(["serve"])
+    assert settings_from_args(args)[0].token is None
+    monkeypatch.setenv("EADC_TOKEN", "from-env")
+    args = build_parser().parse_args(["serve", "--host", "0.0.0.0"])
+    assert settings_from_args(args) == (settings_from_args(args)[0], False)
+    assert settings_from_args(args)[0].token == "from-env"
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+            return True
+        except OSError:
+            return False
+
+
+def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
+    api, grpc = free_port(), free_port()
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        web = holder.getsockname()[1]
+        p = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--port", str(api), "--grpc-port", str(grpc),
+                            "--web-port", str(web), "--recordings", str(tmp_path)],
+                           cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0
+    assert f"port {web}" in p.stderr and "--web-port" in p.stderr
+    assert _bindable(api) and _bindable(grpc)
+
+
+def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_path):
+    from server.service import optional_module
+
+    viewer_mod = optional_module("server.viewer")
+    if viewer_mod is None:
+        pytest.skip("server.viewer is not installed")
+    try:
+        viewer_mod.rerun_executable()
+    except viewer_mod.ViewerError as exc:
+        pytest.skip(str(exc))
+    grpc, web = free_port(), free_port()
+    srv = Server(tmp_path, "--grpc-port", str(grpc), "--web-port", str(web), viewer=True)
+    try:
+        health = srv.http.get("/api/health").json()
+        viewer = health["viewer"]
+        assert viewer["grpc_port"] == grpc and viewer["web_port"] == web
+        assert f":{grpc}/proxy" in viewer["grpc_url"] and viewer["web_url"].startswith(f"http://127.0.0.1:{web}/")
+        assert httpx.get(viewer["web_url"], timeout=10).status_code == 200
+
+        run = srv.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 2}}).json()
+        assert srv.wait_for(run["id"])["state"] == "completed"
+        r = srv.http.post(f"/api/recordings/{run['recording_id']}/replay", json={"speed": "max"})
+        assert r.status_code == 202, r.text
+        assert r.json()["state"] == "replaying" and r.json()["viewer"]["grpc_url"] == viewer["grpc_url"]
+        deadline = time.monotonic() + 30
+        while (rep := srv.http.get(f"/api/recordings/{run['recording_id']}").json()["replays"][0])["state"] == "replaying":
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        assert rep["state"] == "done" and rep["rerun_recording_id"].startswith(run["id"])
+    finally:
+        out = srv.close()
+    for line in ("dashboard and API: http://127.0.0.1:", "Rerun web viewer:", "Rerun gRPC server:"):
+        assert line in out, out
+    assert _bindable(srv.port) and _bindable(grpc) and _bindable(web)   # nothing of it outlives the server
