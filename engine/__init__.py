@@ -2,4 +2,31 @@
 
 Computation only; the engine never imports ``server`` or ``web``.
 """
+import hashlib
+from pathlib import Path
+
 __version__ = "0.1.0"
+
+
+def _drop_stale_kernels() -> None:
+    """Delete the engine's cached numba kernels when any engine source changed.
+
+    numba keys its on-disk cache on the file of each compiled function only,
+    so ``loop.run_steps``, which inlines the estimator, the compensator, the
+    substructure and the rigs, would keep running their old code after they
+    change.  One stamp over all engine sources closes that hole."""
+    root = Path(__file__).resolve().parent
+    try:
+        stamp = hashlib.sha1(b"".join(p.read_bytes() for p in sorted(root.rglob("*.py")))).hexdigest()
+        marker = root / "__pycache__" / "kernels.stamp"
+        if marker.exists() and marker.read_text() == stamp:
+            return
+        for cached in root.rglob("__pycache__/*.nb[ic]"):
+            cached.unlink(missing_ok=True)
+        marker.parent.mkdir(exist_ok=True)
+        marker.write_text(stamp)
+    except OSError:  # a read-only install: numba then compiles in memory as needed
+        pass
+
+
+_drop_stale_kernels()

@@ -30,6 +30,8 @@ class ExcitationConfig(_Section):
     rms: float = Field(0.01, gt=0, le=1.0, description="band-limited noise rms, m")
     cutoff: float = Field(20.0, gt=0, le=1000.0, description="band-limited noise cut-off, Hz")
     seed: int = Field(1, ge=0, description="seed of the noise or of the synthetic accelerogram")
+    ramp: float = Field(0.0, ge=0, le=60.0, description="sine or noise: half-cosine fade-in of d over this time, s "
+                        "(a command that starts at full speed or off zero jumps the actuator)")
     file: str | None = Field(
         None, description="ground-motion file (.AT2, or text/CSV with one or two columns); "
         "none: the embedded synthetic accelerogram")
@@ -93,12 +95,11 @@ class SafetyConfig(_Section):
     ``ramp_time`` (longer if ``max_rate`` needs it), while the rig still
     answers.  A limit left at none is derived from the rig's stroke (and dt).
 
-    The defaults are loose on purpose, so that every preset runs to the end
-    on the simulated rigs: the shear-test presets jump the command from 0 to
-    the full stroke in their fourth step (about 240 m/s, k_hat at its floor)
-    and the polynomial baseline from +stroke to -stroke in its first two
-    (500 m/s).  On a real rig set ``max_error``, ``max_rate`` and ``max_F``
-    to what the rig and the specimen allow.
+    The defaults stop what no test should do (a tracking error of a quarter
+    of the stroke, a command moving faster than 10 m/s) and let every preset
+    run to the end on the simulated rigs, whose worst are about 35 mm and
+    3 m/s (the noise of sim1 and sim2).  On a real rig set ``max_error``, ``max_rate`` and ``max_F`` to
+    what the actuator and the specimen allow.
     """
 
     max_r: float | None = Field(
@@ -111,9 +112,9 @@ class SafetyConfig(_Section):
         "set the load cell's or the specimen's rating")
     max_error: float | None = Field(
         None, gt=0, le=20.0, allow_inf_nan=False,
-        description="limit on the rig's tracking error |r_{k-1} - y_k|, m; none: 1.5 rig.stroke")
+        description="limit on the rig's tracking error |r_{k-1} - y_k|, m; none: 0.25 rig.stroke")
     max_rate: float | None = Field(
-        None, gt=0, le=1e6, allow_inf_nan=False,
+        10.0, gt=0, le=1e6, allow_inf_nan=False,
         description="limit on the command rate |r_k - r_{k-1}| / dt, m/s; none: no limit "
         "(set the actuator's velocity for a real rig)")
     hold_time: float = Field(

@@ -21,17 +21,26 @@ _IDENTIFICATION = {
     "excitation": {"kind": "noise", "rms": 0.01, "cutoff": 20.0, "seed": 1},
     "rig": {"kind": "first-order", "noise_rms": 1e-5},
     "compensator": {"kind": "none"},
-    "estimator": {"tau0": 0.01, "k0": 0.1, "R": 1e-10},
+    # R ten times the noise's variance (1e-5 m rms): while the input is still
+    # near zero the filter then does not read the noise as a change of tau
+    "estimator": {"tau0": 0.01, "k0": 0.1, "R": 1e-9, "P0": [1e-6, 1e-4, 1e-2]},
 }
 
 # Sect. 3: the isolator shear-test rig, P controller of gain Kp driving an
 # elastomeric isolator (Bouc-Wen) through a servo-valve and an oil column.
 _SHEAR_TEST = {
     "duration": 20.0, "dt": 1e-3,
-    "excitation": {"kind": "sine", "amplitude": 0.10, "frequency": 0.5},
+    # faded in over 0.5 s, as an operator would: a sine started at full
+    # speed is a velocity step, which the lead of eq. (19) amplifies by alpha
+    "excitation": {"kind": "sine", "amplitude": 0.10, "frequency": 0.5, "ramp": 0.5},
     "rig": {"kind": "servo-hydraulic", "specimen": "bouc-wen", "noise_rms": 2e-6, "kp": 400.0},
     "compensator": {"kind": "eadc", "alpha": 10.0},
-    "estimator": {"tau0": 0.01, "k0": 1.0},
+    # A controlled actuator has k close to 1: a tight prior on k (and tau)
+    # keeps the EKF from reading the valve's and oil column's first
+    # milliseconds (which a first-order model sees as dead time) as a
+    # collapse of k, which would make the compensator command a jump to the
+    # stroke at the start.
+    "estimator": {"tau0": 0.01, "k0": 1.0, "P0": [1e-6, 1e-4, 1e-4]},
 }
 
 # Sect. 4: RTHS of a base-isolated building, central difference at dt = 0.1 ms,
@@ -43,7 +52,7 @@ _RTHS = {
                      "damping_ratio": 0.02, "isolator_stiffness": 800e3},
     "rig": {"kind": "servo-hydraulic", "specimen": "bouc-wen", "noise_rms": 2e-6, "kp": 800.0},
     "compensator": {"kind": "eadc", "alpha": 10.0},
-    "estimator": {"tau0": 0.01, "k0": 1.0},
+    "estimator": {"tau0": 0.01, "k0": 1.0, "P0": [1e-6, 1e-4, 1e-4]},
 }
 
 
@@ -62,7 +71,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "sim2": _merge(_IDENTIFICATION, {"rig": {"tau": 0.04, "k": 0.15}}),
     "sim3": {
         "duration": 10.0, "dt": 1e-3,
-        "excitation": {"kind": "sine", "amplitude": 0.05, "frequency": 2.0},
+        "excitation": {"kind": "sine", "amplitude": 0.05, "frequency": 2.0, "ramp": 0.5},
         "rig": {"kind": "first-order", "tau": 0.025, "k": 0.97, "noise_rms": 1e-5},
         "compensator": {"kind": "eadc", "alpha": 10.0},
         "estimator": {"tau0": 0.01, "k0": 1.0, "R": 1e-10},

@@ -73,7 +73,7 @@ TRIP_TEXT = {
                 ("rate", "max_rate")),
 }
 
-ERROR_STROKES = 1.5  # default max_error, in strokes
+ERROR_STROKES = 0.25  # default max_error, in strokes
 
 
 def limits(cfg: RigConfig, dt: float) -> dict:

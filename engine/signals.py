@@ -217,7 +217,8 @@ def band_limited_noise(rms: float, cutoff: float, dt: float, n: int, seed: int) 
     Returns
     -------
     numpy.ndarray
-        ``n`` samples, m.  Note that ``x[0]`` is in general not zero.
+        ``n`` samples, m, starting at a zero crossing (``|x[0]|`` is within
+        one step's change of zero).
     """
     _check_grid(dt, n)
     nyquist = 0.5 / dt
@@ -227,10 +228,17 @@ def band_limited_noise(rms: float, cutoff: float, dt: float, n: int, seed: int) 
     if n == 0:
         return np.zeros(0)
     burn_in = int(math.ceil(10.0 / (cutoff * dt)))
+    search = burn_in  # room to find a zero crossing: ten periods of the cut-off
     rng = np.random.Generator(np.random.PCG64(seed))
-    white = rng.standard_normal(burn_in + n)
+    white = rng.standard_normal(burn_in + search + n)
     sos = signal.butter(NOISE_FILTER_ORDER, cutoff, btype="low", fs=1.0 / dt, output="sos")
-    x = signal.sosfilt(sos, white)[burn_in:]
+    x = signal.sosfilt(sos, white)
+    # start at the first zero crossing after the burn-in, so the command
+    # begins near zero instead of jumping the actuator to a random value
+    tail = x[burn_in:burn_in + search + 1]
+    crossings = np.nonzero(np.signbit(tail[:-1]) != np.signbit(tail[1:]))[0]
+    start = burn_in + (int(crossings[0]) + 1 if len(crossings) else 0)
+    x = x[start:start + n]
     x_rms = math.sqrt(float(np.mean(x * x)))
     return x * (rms / x_rms)
 
@@ -597,12 +605,23 @@ def resample(gm: GroundMotion, dt: float, n: int) -> np.ndarray:
 # The factory
 
 
+def fade_in(x: np.ndarray, dt: float, ramp: float) -> np.ndarray:
+    """x with its first ``ramp`` seconds multiplied by a half-cosine rising from 0 to 1."""
+    m = min(len(x), int(round(ramp / dt)))
+    if m == 0:
+        return x
+    out = x.copy()
+    out[:m] *= 0.5 * (1.0 - np.cos(np.pi * np.arange(m) / m))
+    return out
+
+
 def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitation:
     """Turn the run's excitation configuration into samples on ``t_k = k dt``.
 
     - ``sine``: ``d`` = ``sine(amplitude, frequency)`` over ``n_steps + 1`` samples;
     - ``noise``: ``d`` = ``band_limited_noise(rms, cutoff, seed)`` over
       ``n_steps + 1`` samples;
+    - both faded in over ``ramp`` seconds (``fade_in``) when it is set;
     - ``ground-motion``: the record from ``cfg.file`` (``.AT2`` by its
       extension, any other as text with ``file_dt`` and ``units``) or, with no
       file, ``synthetic_accelerogram(seed)``; scaled to ``pga`` g when set;
@@ -635,7 +654,7 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitat
         if cfg.frequency >= nyquist:
             raise ValueError(f"excitation.frequency = {cfg.frequency:g} Hz is at or above the Nyquist frequency "
                              f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.frequency or dt")
-        d = sine(cfg.amplitude, cfg.frequency, dt, n_steps + 1)
+        d = fade_in(sine(cfg.amplitude, cfg.frequency, dt, n_steps + 1), dt, cfg.ramp)
         info = {"kind": "sine", "amplitude_m": cfg.amplitude, "frequency_hz": cfg.frequency,
                 "dt": dt, "n_samples": n_steps + 1}
         return Excitation(d=d, xg_dd=None, info=info,
@@ -644,7 +663,7 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitat
         if cfg.cutoff >= nyquist:
             raise ValueError(f"excitation.cutoff = {cfg.cutoff:g} Hz is at or above the Nyquist frequency "
                              f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.cutoff or dt")
-        d = band_limited_noise(cfg.rms, cfg.cutoff, dt, n_steps + 1, cfg.seed)
+        d = fade_in(band_limited_noise(cfg.rms, cfg.cutoff, dt, n_steps + 1, cfg.seed), dt, cfg.ramp)
         info = {"kind": "noise", "rms_m": cfg.rms, "cutoff_hz": cfg.cutoff, "seed": cfg.seed,
                 "filter": f"causal Butterworth low-pass, order {NOISE_FILTER_ORDER}, -3 dB at the cut-off",
                 "peak_m": float(np.max(np.abs(d))) if d.size else 0.0, "dt": dt, "n_samples": n_steps + 1}

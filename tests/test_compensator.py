@@ -43,12 +43,14 @@ def test_model_based_uses_the_fixed_parameters():
 
 
 def test_polynomial_extrapolates_a_cubic_exactly():
-    dt, delay = 1e-3, 0.0075
+    dt, delay = 1e-3, 0.008
     par, state = make(CompensatorConfig(kind="polynomial", delay=delay), dt, 10.0)
-    t = np.arange(50) * dt
+    t = np.arange(80) * dt
     cubic = lambda x: 0.3 + 2 * x - 40 * x**2 + 500 * x**3
     r = np.array([compensate(par, state, cubic(ti), 0, 1)[0] for ti in t])
-    np.testing.assert_allclose(r[3:], cubic(t[3:] + delay), rtol=1e-10)
+    # once the history spans three delays, r is the cubic one delay ahead
+    np.testing.assert_allclose(r[24:], cubic(t[24:] + delay), rtol=1e-9)
+    assert r[0] == pytest.approx(cubic(0.0), rel=1e-12)  # primed: no jump at the start
 
 
 def test_none_passes_d_and_saturation_limits_to_the_stroke():

@@ -49,7 +49,7 @@ def test_compiled_and_per_step_paths_agree(preset):
 
 def test_step_order_read_estimate_compensate_write():
     """Row k: y_k is the plant's response to r_{k-1}; r_k is Gc applied to d_{k+1}."""
-    cfg = build_config("sim3", sets=["duration=1", "rig.noise_rms=0", "compensator.kind=none"])
+    cfg = build_config("sim3", sets=["duration=1", "rig.noise_rms=0", "compensator.kind=none", "excitation.ramp=0"])
     rows = _rows(Run(cfg, out_dir=None))
     a = np.exp(-cfg.dt / cfg.rig.tau)
     y, r, d = rows[:, COL["y"]], rows[:, COL["r"]], rows[:, COL["d"]]

@@ -85,7 +85,7 @@ def assert_hold_then_ramp(r, k0, k1, cfg):
     ("sim3", ["rig.safety.max_y=0.03"], "max_y", "y"),
     ("test-c", ["duration=3", "rig.safety.max_F=20000"], "max_F", "F"),
     ("sim3", ["compensator.kind=none", "rig.safety.max_error=0.005"], "max_error", "error"),
-    ("sim3", ["rig.safety.max_rate=5", "rig.safety.rest_position=-0.01"], "max_rate", "rate"),
+    ("sim3", ["rig.safety.max_rate=0.5", "rig.safety.rest_position=-0.01"], "max_rate", "rate"),
 ])
 def test_each_interlock_trips_with_its_reason_and_ramps_to_rest(tmp_path, preset, sets, key, value_name):
     cfg = build_config(preset, sets=sets + SHORT_SAFE_STATE)
@@ -190,7 +190,7 @@ def test_a_rig_away_from_zero_does_not_start(tmp_path):
 
 def test_defaults_derive_from_the_stroke_and_are_loose_enough_for_the_presets():
     lim = safety.limits(RigConfig(stroke=0.2), 1e-3)
-    assert lim == {"max_r": 0.2, "max_y": 0.2, "max_F": 250e3, "max_error": pytest.approx(0.3), "max_rate": None,
+    assert lim == {"max_r": 0.2, "max_y": 0.2, "max_F": 250e3, "max_error": pytest.approx(0.05), "max_rate": 10.0,
                    "hold_time": 0.5, "ramp_time": 2.0, "rest_position": 0.0}
     with pytest.raises(Exception, match="rest_position"):
         build_config("sim3", sets=["rig.safety.rest_position=0.3"])

@@ -439,3 +439,21 @@ def test_frequency_above_nyquist_of_the_run_is_refused_naming_the_key():
         make_excitation(ExcitationConfig(kind="sine", frequency=60.0), 0.01, 100)
     with pytest.raises(ValueError, match="excitation.cutoff"):
         make_excitation(ExcitationConfig(kind="noise", cutoff=60.0), 0.01, 100)
+
+
+def test_noise_starts_at_a_zero_crossing():
+    for seed in range(5):
+        x = band_limited_noise(0.01, 20.0, 1e-3, 2000, seed=seed)
+        assert abs(x[0]) <= np.max(np.abs(np.diff(x)))
+
+
+def test_ramp_fades_the_command_in_from_zero():
+    from engine.signals import fade_in
+
+    cfg = ExcitationConfig(kind="noise", rms=0.01, cutoff=20.0, seed=3, ramp=0.1)
+    d = make_excitation(cfg, 1e-3, 1000).d
+    raw = band_limited_noise(0.01, 20.0, 1e-3, 1001, seed=3)
+    assert d[0] == 0.0
+    np.testing.assert_array_equal(d[100:], raw[100:])
+    np.testing.assert_allclose(d[50], raw[50] * 0.5)
+    np.testing.assert_array_equal(fade_in(raw, 1e-3, 0.0), raw)
