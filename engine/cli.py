@@ -1,7 +1,8 @@
 """The ``eadc`` command line: presets, run, report, recover, rig-emulator.
 
-``add_commands`` lets another layer (the server) add its own sub-commands to
-the same parser without the engine importing it.
+``build_parser(*extensions)`` lets another layer (the server) add its own
+sub-commands to the same parser without the engine importing it: each
+extension is called with the sub-parsers object.
 """
 from __future__ import annotations
 
@@ -178,7 +179,7 @@ def cmd_rig_emulator(args) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(*extensions) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eadc", description="EKF-based adaptive compensation of actuator "
                                      "dynamics (EADC) for real-time hybrid simulation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -233,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--bad-handshake", choices=["close", "echo"],
                    help="close the connection after the handshake, or send the handshake back")
     p.set_defaults(func=cmd_rig_emulator)
+    for extend in extensions:
+        extend(sub)
     return parser
 
 

@@ -9,8 +9,11 @@ applied on top of these defaults.
 from __future__ import annotations
 
 import math
+import re
+import typing
 from typing import Literal
 
+from annotated_types import Ge, Gt, Le, Lt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
@@ -239,24 +242,86 @@ class ConfigError(ValueError):
     value and what is allowed."""
 
 
-def describe_validation_error(err: ValidationError) -> list[dict]:
-    """Turn pydantic's errors into one entry per bad field: dotted key, value,
-    and a sentence saying what is allowed."""
+# "rig.kp = 3000 makes ..." or "excitation.kind = ground-motion needs ...":
+# the key a cross-field message is about
+LEADING_KEY = re.compile(r"^([a-z_]+(?:\.[a-zA-Z_0-9]+)*) (?:=|must|is)")
+
+
+def describe_validation_error(err: ValidationError, model: type[BaseModel] | None = None) -> list[dict]:
+    """One entry per bad field: its dotted key, its value, and a sentence
+    saying what is wrong and what is allowed (range and meaning of a number,
+    the choices, the known keys of a section for a misspelt one).  The CLI
+    and the REST API both speak through this."""
+    model = model or RunConfig
     out = []
     for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"])
+        loc = [str(p) for p in e["loc"]]
         ctx = e.get("ctx") or {}
-        msg = e["msg"]
+        message = e["msg"].removeprefix("Value error, ")
         if "expected" in ctx:
-            msg = f"allowed: {ctx['expected']}"
-        out.append({"key": key or "(config)", "value": e.get("input"), "message": msg})
+            message = f"allowed: {ctx['expected']}"
+        key = ".".join(loc)
+        m = LEADING_KEY.match(message)
+        if e["type"] == "value_error" and m and (not key or m.group(1).startswith(key)):
+            key = m.group(1)  # a rule over several fields names its field first
+        allowed = _allowed(model, loc, e["type"])
+        if allowed and allowed not in message:
+            message = f"{message}; {allowed}"
+        value = e.get("input")
+        if isinstance(value, dict) and e["type"] != "extra_forbidden":
+            value = None  # a whole section: the key says which field
+        out.append({"key": key or "(config)", "value": value, "message": message})
     return out
+
+
+def _allowed(model: type[BaseModel], loc: list[str], kind: str) -> str | None:
+    """'allowed: 0 < rig.tau <= 10 (first-order: plant time constant, s)' for
+    a number, the known keys of a section for a misspelt key."""
+    section, name = section_of(model, loc[:-1]), loc[-1] if loc else None
+    if section is None or name is None:
+        return None
+    if kind == "extra_forbidden":
+        where = ".".join(p for p in loc[:-1] if not p.isdigit()) or "the run config"
+        return f"unknown key: {where} takes {', '.join(section.model_fields)}"
+    info = section.model_fields.get(name)
+    if info is None:
+        return None
+    dotted = ".".join(loc)
+    lo = hi = ""
+    for m in info.metadata:
+        if isinstance(m, Gt):
+            lo = f"{m.gt:g} < "
+        elif isinstance(m, Ge):
+            lo = f"{m.ge:g} <= "
+        elif isinstance(m, Lt):
+            hi = f" < {m.lt:g}"
+        elif isinstance(m, Le):
+            hi = f" <= {m.le:g}"
+    text = f"allowed: {lo}{dotted}{hi}" if (lo or hi) else None
+    if info.description:
+        text = f"{text} ({info.description})" if text else f"{dotted}: {info.description}"
+    return text
+
+
+def section_of(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | None:
+    """The section model a dotted location (list indexes included) ends in."""
+    current = model
+    for part in parts:
+        if part.isdigit():
+            args = typing.get_args(current)
+            current = args[0] if args else None
+        elif isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
+            current = current.model_fields[part].annotation
+        else:
+            return None
+    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
 
 
 def format_validation_error(err: ValidationError) -> str:
     lines = []
     for e in describe_validation_error(err):
         value = e["value"]
-        shown = "" if isinstance(value, dict) else f" = {value!r}"
+        # a rule over several fields quotes its values itself
+        shown = "" if value is None or isinstance(value, dict) or e["message"].startswith(e["key"]) else f" = {value!r}"
         lines.append(f"{e['key']}{shown}: {e['message']}")
     return "invalid configuration:\n  " + "\n  ".join(lines)

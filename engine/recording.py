@@ -529,6 +529,14 @@ class RecordingWriter:
                 self._close_chunk()
                 self._f.flush()
 
+    def tick(self) -> None:
+        """Close the chunk being filled if it is older than ``chunk_seconds``:
+        the owner calls this when nothing new arrives, so that a stalled run
+        still has its last second on disk."""
+        with self._lock:
+            if not self.closed:
+                self._close_chunk_if_old()
+
     def close(self, state: str, reason: str | None = None, metrics: dict | None = None) -> None:
         """Finish the file: last chunk, "run_end" metadata, summary, footer.
         ``state`` is one of ``STATES``.  A second call does nothing."""

@@ -19,15 +19,21 @@ FIGURES = ("estimates", "tracking", "r-y", "d-y", "F-y", "accelerations")
 _MAX_POINTS = 20_000
 
 
-def available(rec: Recording) -> tuple[str, ...]:
-    """The figures that mean something for this run."""
-    s = rec.signals
+def figures_for(config: dict, substructure: bool) -> tuple[str, ...]:
+    """The figures that mean something for a run of this config: F-y where
+    the rig measures a specimen force, the accelerations where a
+    substructure turns a ground motion into d."""
     names = ["estimates", "tracking", "r-y", "d-y"]
-    if "F" in s and np.any(s["F"] != 0):
+    if (config.get("rig") or {}).get("kind") != "first-order":
         names.append("F-y")
-    if "a_abs" in s and "xg_dd" in s and np.any(s["xg_dd"] != 0):
+    if substructure:
         names.append("accelerations")
     return tuple(names)
+
+
+def available(rec: Recording) -> tuple[str, ...]:
+    """``figures_for`` a loaded recording."""
+    return figures_for(rec.config, "a_abs" in rec.signals)
 
 
 def _thin(*arrays):

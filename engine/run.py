@@ -292,9 +292,10 @@ class Run:
             self._stop[0] = loop.STOP_ABANDON
             finished.wait()
             self._t_end = time.monotonic()
-            self.state, self.reason = "failed", f"{type(exc).__name__}: {exc}"
+            reason = f"{type(exc).__name__}: {exc}"
             if writer is not None:
-                writer.close(self.state, self.reason, self.metrics)
+                writer.close("failed", reason, self.metrics)
+            self.state, self.reason = "failed", reason
             raise
         return self.status()
 
@@ -406,6 +407,8 @@ class Run:
                     listener(block)
                 except Exception:  # a listener must never end a run
                     pass
+        elif writer is not None:
+            writer.tick()
         return n_events
 
     def _add_event(self, row, writer, kind=None, message=None, values=None) -> None:
@@ -431,6 +434,8 @@ class Run:
             writer.write_event(event["t"], kind, message, values)
 
     def _finish(self, parts: _Parts, ctrl, writer, worker_error) -> None:
+        """The end state and reason, the closing events, the metrics, and the
+        finished file."""
         cfg = self.config
         ls = parts.loop_state
         n = self.steps_done
@@ -444,23 +449,23 @@ class Run:
         why = self._end_reason(ls, cause)
         if worker_error:
             exc = worker_error[0]
-            self.state, self.reason = "failed", f"{type(exc).__name__}: {exc}"
+            state, reason = "failed", f"{type(exc).__name__}: {exc}"
         elif end == loop.END_NETWORK:
             k, exc, _ = self._link_failure
-            self.state, self.reason = "aborted", f"network rig: {exc}"
+            state, reason = "aborted", f"network rig: {exc}"
             if safe and why:
-                self.reason += f" (during the safe state, entered at step {n_test} for: {why})"
+                reason += f" (during the safe state, entered at step {n_test} for: {why})"
             self._add_event(k * cfg.dt, writer, "network", str(exc), {"step": k, **exc.values})
         elif end == loop.END_STOP:
-            self.state, self.reason = "stopped", why
+            state, reason = "stopped", why
         elif end == loop.END_DONE:
-            self.state, self.reason = "completed", None
+            state, reason = "completed", None
         else:
-            self.state, self.reason = "aborted", why
-        if self.state == "stopped":
-            self._add_event(n * cfg.dt, writer, "stop", self.reason, {"step": n_test, "steps": n})
-        elif self.state == "aborted":
-            self._add_event(n * cfg.dt, writer, "abort", self.reason, {"step": n_test, "steps": n})
+            state, reason = "aborted", why
+        if state == "stopped":
+            self._add_event(n * cfg.dt, writer, "stop", reason, {"step": n_test, "steps": n})
+        elif state == "aborted":
+            self._add_event(n * cfg.dt, writer, "abort", reason, {"step": n_test, "steps": n})
         self.kept = {name: col[:n] for name, col in self.kept.items()}
         kept = {name: col[:n_test] for name, col in self.kept.items()}
         self.metrics = metrics.compute(kept, cfg.dt, cfg.metrics_start) if n_test > 1 else {"steps": n_test}
@@ -482,7 +487,10 @@ class Run:
             self.metrics["rtt_p99_us"] = float(np.percentile(rtt, 99) * 1e6)
             self.metrics["rtt_max_us"] = float(np.max(rtt) * 1e6)
         if writer is not None:
-            writer.close(self.state, self.reason, self.metrics)
+            writer.close(state, reason, self.metrics)
+        # the final state is shown only once the file is finished, so whoever
+        # sees "completed" can take the recording at once
+        self.state, self.reason = state, reason
 
     def _end_reason(self, ls, end: int) -> str | None:
         """Why the safe state began (the reason of a stopped or aborted run)."""

@@ -69,24 +69,16 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def _subcommands(parser: argparse.ArgumentParser):
-    """The sub-command action of ``engine.cli.build_parser()``."""
-    for action in parser._actions:  # argparse keeps the sub-parsers action there
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    raise RuntimeError("engine.cli.build_parser() has no sub-commands")
-
-
 def build_parser() -> argparse.ArgumentParser:
+    """The engine's commands (presets, run, report, recover, rig-emulator)
+    with ``serve`` and, where Rerun is importable, ``replay``."""
     from .service import optional_module
 
-    parser = engine_cli.build_parser()
-    sub = _subcommands(parser)
-    add_serve_parser(sub)
+    extensions = [add_serve_parser]
     rerun_log = optional_module("server.rerun_log")
     if rerun_log is not None and hasattr(rerun_log, "add_replay_parser"):
-        rerun_log.add_replay_parser(sub)
-    return parser
+        extensions.append(rerun_log.add_replay_parser)
+    return engine_cli.build_parser(*extensions)
 
 
 def bind(host: str, port: int, flag: str) -> socket.socket:

@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import math
-import re
-import typing
 from typing import Any
 
-from annotated_types import Ge, Gt, Le, Lt
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
-from engine.config import RunConfig, describe_validation_error
+from engine.config import LEADING_KEY, RunConfig, describe_validation_error, section_of
 from engine.signals import SignalFileError
 
 
@@ -42,67 +39,10 @@ class InvalidConfig(ServiceError):
         self.errors = errors
 
 
-def field_errors(err: ValidationError, model: type[BaseModel] = RunConfig) -> list[dict]:
-    """Every bad field of ``err`` with its dotted key, its value and a message
-    naming what is allowed (range, choices or known keys)."""
-    out = []
-    for raw, e in zip(err.errors(), describe_validation_error(err)):
-        key = e["key"]
-        message = e["message"].removeprefix("Value error, ")
-        allowed = _allowed(model, [str(p) for p in raw["loc"]], raw["type"])
-        if allowed and allowed not in message:
-            message = f"{message}; {allowed}"
-        value = e["value"]
-        if isinstance(value, dict) and raw["type"] != "extra_forbidden":
-            value = None  # a whole section or config: the key says which
-        out.append({"key": key, "value": value, "message": message})
-    return out
-
-
-def _allowed(model: type[BaseModel], loc: list[str], kind: str) -> str | None:
-    """'allowed: 0 < rig.tau <= 10 (first-order: plant time constant, s)' for
-    a number out of range, the known keys of a section for a misspelt key."""
-    section, field = _walk(model, loc[:-1]), loc[-1] if loc else None
-    if section is None or field is None:
-        return None
-    if kind == "extra_forbidden":
-        where = ".".join(p for p in loc[:-1] if not p.isdigit()) or "the run config"
-        return f"unknown key: {where} takes {', '.join(section.model_fields)}"
-    info = section.model_fields.get(field)
-    if info is None:
-        return None
-    name = ".".join(loc)
-    lo = hi = None
-    for m in info.metadata:
-        if isinstance(m, Gt):
-            lo = f"{m.gt:g} < "
-        elif isinstance(m, Ge):
-            lo = f"{m.ge:g} <= "
-        elif isinstance(m, Lt):
-            hi = f" < {m.lt:g}"
-        elif isinstance(m, Le):
-            hi = f" <= {m.le:g}"
-    text = f"allowed: {lo or ''}{name}{hi or ''}" if (lo or hi) else None
-    if info.description:
-        text = f"{text} ({info.description})" if text else f"{name}: {info.description}"
-    return text
-
-
-def _walk(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | None:
-    """The section model a dotted location (list indexes included) ends in."""
-    current: Any = model
-    for part in parts:
-        if part.isdigit():
-            args = typing.get_args(current)
-            current = args[0] if args else None
-        elif isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
-            current = current.model_fields[part].annotation
-        else:
-            return None
-    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
-
-
-_LEADING_KEY = re.compile(r"^([a-z_]+(?:\.[a-z_0-9]+)*) = ")
+def field_errors(err: ValidationError) -> list[dict]:
+    """Every bad field of ``err`` with its dotted key, its value and what is
+    allowed: the engine's wording, so the CLI and the API say the same."""
+    return describe_validation_error(err)
 
 
 def refusal(exc: BaseException, cfg: RunConfig) -> list[dict]:
@@ -112,10 +52,10 @@ def refusal(exc: BaseException, cfg: RunConfig) -> list[dict]:
     if isinstance(exc, SignalFileError):
         return [{"key": "excitation.file", "value": cfg.excitation.file, "message": str(exc)}]
     message = str(exc)
-    m = _LEADING_KEY.match(message)
+    m = LEADING_KEY.match(message)
     if m:
         parts = m.group(1).split(".")
-        section = _walk(RunConfig, parts[:-1])
+        section = section_of(RunConfig, parts[:-1])
         if section is not None and parts[-1] in section.model_fields:
             value: Any = cfg
             for p in parts:

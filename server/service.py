@@ -350,8 +350,11 @@ class RunService:
         return [self._present(s) for s in summaries]
 
     def recording(self, rec_id: str) -> dict:
-        out = self._present(self._summary(self._path(rec_id)), detail=True)
-        out["figures"] = list(self.figures())
+        summary = self._summary(self._path(rec_id))
+        out = self._present(summary, detail=True)
+        report = optional_module("engine.report")
+        has_ns = bool((summary.get("info") or {}).get("substructure"))
+        out["figures"] = list(report.figures_for(summary.get("config") or {}, has_ns) if report else ())
         out["replays"] = self.replays(rec_id)
         return out
 
@@ -389,6 +392,8 @@ class RunService:
                     png = report.render_figure(path, name)
                 except RecordingError as exc:
                     raise Conflict(f"recording {rec_id} cannot be read: {exc}") from None
+                except KeyError as exc:  # a figure that does not apply to this run
+                    raise NotFound(exc.args[0]) from None
                 self._figures[key] = png
                 while len(self._figures) > 64:
                     self._figures.popitem(last=False)

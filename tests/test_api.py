@@ -130,12 +130,14 @@ def test_sim3_over_rest_completes_and_is_recorded(server, tmp_path):
 
     detail = server.http.get(f"/api/recordings/{rec['id']}").json()
     assert detail["config"]["preset"] == "sim3" and detail["info"]["run_id"] == run["id"]
-    if detail["figures"]:        # engine.report is there
-        png = server.http.get(f"/api/recordings/{rec['id']}/report/{detail['figures'][0]}.png")
-        assert png.status_code == 200 and png.headers["content-type"] == "image/png"
-        assert png.content[:8] == b"\x89PNG\r\n\x1a\n"
-        bad = server.http.get(f"/api/recordings/{rec['id']}/report/nonsense.png")
-        assert bad.status_code == 404 and detail["figures"][0] in bad.json()["detail"]
+    assert detail["figures"] == ["estimates", "tracking", "r-y", "d-y"]  # no specimen, no substructure
+    png = server.http.get(f"/api/recordings/{rec['id']}/report/estimates.png")
+    assert png.status_code == 200 and png.headers["content-type"] == "image/png"
+    assert png.content[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = server.http.get(f"/api/recordings/{rec['id']}/report/nonsense.png")
+    assert bad.status_code == 404 and "estimates" in bad.json()["detail"]
+    inapplicable = server.http.get(f"/api/recordings/{rec['id']}/report/F-y.png")
+    assert inapplicable.status_code == 404 and "does not apply" in inapplicable.json()["detail"]
 
 
 def test_stop_leaves_readable_recording(server, long_run, tmp_path):
@@ -371,3 +373,4 @@ def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_
     for line in ("dashboard and API: http://127.0.0.1:", "Rerun web viewer:", "Rerun gRPC server:"):
         assert line in out, out
     assert _bindable(srv.port) and _bindable(grpc) and _bindable(web)   # nothing of it outlives the server
+
