@@ -9,7 +9,7 @@
    time, with the full MCAP recording and with no recording;
 3. realtime mode at 1 kHz and 10 kHz: overrun fraction and p99 lateness of the
    loop (case1's rig, NS and EADC, recording on) next to a bare pacing loop
-   (busy-waiting on the same clock, doing no work) measured just before.
+   (busy-waiting on the same clock, doing no work), the two alternated.
 
 Medians of the repeats; this is a shared VM, so only same-run ratios mean much.
 """
@@ -87,18 +87,25 @@ def bench_case1(repeats: int) -> list[tuple[str, float]]:
     return rows
 
 
-def bench_realtime(seconds: float) -> list[tuple]:
+def bench_realtime(seconds: float, repeats: int) -> list[tuple]:
+    """Bare pacing and the loop, alternated ``repeats`` times per rate (the
+    VM's stolen time comes in bursts: alternating shares them out), medians."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rate in (1_000, 10_000):
             dt = 1.0 / rate
             n = int(seconds * rate)
-            late = np.zeros(n)
-            over_bare = clock.bare_pacing(n, dt, time.monotonic() + 0.001, late)
-            bare = (100.0 * over_bare / n, float(np.percentile(late, 99) * 1e6))
-            cfg = build_config("case1", sets=[f"dt={dt}", f"duration={seconds}", "mode=realtime"])
-            m = Run(cfg, out_dir=tmp).execute()["metrics"]
-            rows.append((rate, bare, (m["overrun_pct"], m["lateness_p99_us"])))
+            bare, run = [], []
+            for _ in range(repeats):
+                late = np.zeros(n)
+                over = clock.bare_pacing(n, dt, time.monotonic() + 0.001, late)
+                bare.append((100.0 * over / n, float(np.percentile(late, 99) * 1e6)))
+                cfg = build_config("case1", sets=[f"dt={dt}", f"duration={seconds}", "mode=realtime"])
+                m = Run(cfg, out_dir=tmp).execute()["metrics"]
+                run.append((float(m["overrun_pct"]), float(m["lateness_p99_us"])))
+            med = lambda xs, i: statistics.median(x[i] for x in xs)
+            rows.append((rate, (med(bare, 0), med(bare, 1)), (med(run, 0), med(run, 1)),
+                         [round(b[0], 2) for b in bare], [round(r[0], 2) for r in run]))
     return rows
 
 
@@ -120,11 +127,13 @@ def main() -> None:
     for name, wall in bench_case1(args.repeats):
         print(f"  {name:<46} {wall:9.3f} {10.0 / wall:11.1f}x")
 
-    print(f"\n3. realtime mode, {args.realtime_seconds:g} s each (bare pacing loop measured just before)")
+    print(f"\n3. realtime mode, {args.realtime_seconds:g} s per run, bare pacing loop and the loop alternated "
+          f"{args.repeats} times (medians)")
     print(f"  {'rate':>7} {'bare overrun %':>15} {'loop overrun %':>15} {'diff (pp)':>10} "
-          f"{'bare p99 us':>12} {'loop p99 us':>12}")
-    for rate, bare, run in bench_realtime(args.realtime_seconds):
-        print(f"  {rate:>5} Hz {bare[0]:15.3f} {run[0]:15.3f} {run[0] - bare[0]:10.3f} {bare[1]:12.1f} {run[1]:12.1f}")
+          f"{'bare p99 us':>12} {'loop p99 us':>12}   each run's overrun %: bare / loop")
+    for rate, bare, run, bare_all, run_all in bench_realtime(args.realtime_seconds, args.repeats):
+        print(f"  {rate:>5} Hz {bare[0]:15.3f} {run[0]:15.3f} {run[0] - bare[0]:10.3f} {bare[1]:12.1f} {run[1]:12.1f}"
+              f"   {bare_all} / {run_all}")
 
 
 if __name__ == "__main__":

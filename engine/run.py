@@ -252,7 +252,7 @@ class Run:
                 substructure=parts.structure is not None,
                 timing=cfg.mode == "realtime" or not isinstance(parts.rig, SimulatedRig))
         realtime = cfg.mode == "realtime"
-        capacity = max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 16
+        capacity = max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17
         ring, events, ctrl = loop.new_ring(capacity)
         self._event_capacity = events.shape[0]
         worker_error: list[BaseException] = []
@@ -276,7 +276,7 @@ class Run:
             worker.start()
             while not finished.is_set():
                 try:
-                    finished.wait(0.02 if realtime else 0.005)
+                    finished.wait(0.005)  # the drain period: part of the delay to live viewers
                     drained_events = self._drain(ring, events, ctrl, writer, drained_events)
                 except KeyboardInterrupt:
                     if self._stop[0] != 0:  # a second interrupt: give up the run
