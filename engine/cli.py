@@ -81,16 +81,19 @@ def format_metrics(metrics: dict) -> str:
     return "\n".join(lines)
 
 
+def config_from_args(args, *sets: str):
+    """--preset, then --config FILE.toml (whose own ``preset`` is used when
+    --preset is not given), then --set, then ``sets`` from other flags."""
+    overrides = load_config_file(args.config) if args.config else {}
+    preset = args.preset or overrides.pop("preset", None)
+    return build_config(preset, overrides, [*(args.set or []), *sets])
+
+
 def cmd_run(args) -> int:
     from .run import Run
 
     try:
-        overrides = load_config_file(args.config) if args.config else {}
-        preset = args.preset or overrides.pop("preset", None)
-        sets = list(args.set or [])
-        if args.mode:
-            sets.append(f"mode={args.mode}")
-        cfg = build_config(preset, overrides, sets)
+        cfg = config_from_args(args, *([f"mode={args.mode}"] if args.mode else []))
     except ConfigError as exc:
         _err(str(exc))
         return EXIT_CONFIG
@@ -155,12 +158,7 @@ def cmd_rig_emulator(args) -> int:
     from .emulator import Emulator, Faults
 
     try:
-        overrides = load_config_file(args.config) if args.config else {}
-        preset = args.preset or overrides.pop("preset", None)
-        sets = list(args.set or [])
-        if args.rig:
-            sets.append(f"rig.kind={args.rig}")
-        cfg = build_config(preset, overrides, sets)
+        cfg = config_from_args(args, *([f"rig.kind={args.rig}"] if args.rig else []))
         faults = Faults(
             latency=args.latency_ms * 1e-3, jitter=args.jitter_ms * 1e-3, drop_after=args.drop_after,
             stall_after=args.stall_after, nan_after=args.nan_after, out_of_range_after=args.out_of_range_after,
