@@ -340,15 +340,6 @@ def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
 
 
 def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_path):
-    from server.service import optional_module
-
-    viewer_mod = optional_module("server.viewer")
-    if viewer_mod is None:
-        pytest.skip("server.viewer is not installed")
-    try:
-        viewer_mod.rerun_executable()
-    except viewer_mod.ViewerError as exc:
-        pytest.skip(str(exc))
     grpc, web = free_port(), free_port()
     srv = Server(tmp_path, "--grpc-port", str(grpc), "--web-port", str(web), viewer=True)
     try:

@@ -11,10 +11,9 @@ import tomllib
 from pathlib import Path, PurePosixPath
 
 import pytest
+import yaml
 
-yaml = pytest.importorskip("yaml")
-
-from server.cli import build_parser  # noqa: E402
+from server.cli import build_parser
 
 REPO = Path(__file__).resolve().parents[1]
 
