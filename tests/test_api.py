@@ -4,7 +4,6 @@ WebSocket, its recordings read back with the stock ``mcap`` reader."""
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -16,60 +15,9 @@ import pytest
 from mcap.reader import make_reader
 from websockets.sync.client import connect as ws_connect
 
-REPO = Path(__file__).resolve().parents[1]
+from serving import REPO, Server, free_port
+
 LONG_CASE1 = {"preset": "case1", "overrides": {"mode": "realtime", "duration": 60}}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """``eadc serve`` as a child process, stopped with SIGTERM (as an operator's Ctrl-C)."""
-
-    def __init__(self, recordings: Path, *extra: str, viewer: bool = False):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.recordings = recordings
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--recordings", str(recordings),
-             *([] if viewer else ["--no-viewer"]), *extra],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        self.http = httpx.Client(base_url=self.url, timeout=10.0)
-        deadline = time.monotonic() + 60
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"eadc serve exited: {self.proc.stdout.read()}")
-            try:
-                if self.http.get("/api/health").status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                self.close()
-                raise RuntimeError("eadc serve did not answer within 60 s")
-            time.sleep(0.1)
-
-    def close(self) -> str:
-        self.http.close()
-        self.proc.terminate()
-        try:
-            out, _ = self.proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _ = self.proc.communicate()
-        return out
-
-    def wait_for(self, run_id: str, states=("completed", "stopped", "aborted", "failed"), timeout=60.0) -> dict:
-        deadline = time.monotonic() + timeout
-        while True:
-            s = self.http.get(f"/api/runs/{run_id}").json()
-            if s["state"] in states or time.monotonic() > deadline:
-                return s
-            time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
