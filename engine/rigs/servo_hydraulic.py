@@ -82,6 +82,12 @@ par block (float64, length ``PAR_SIZE``):
  23   ``TRUTH_FREQUENCY``   frequency the cached equivalent lag was computed at, Hz (0: none yet)
  24   ``TRUTH_TAU``         cached equivalent first-order tau, s
  25   ``TRUTH_K``           cached equivalent first-order k
+ 26   ``INV_U_MAX``         1 / U_MAX, and below the other divisions of the
+ 27   ``OIL_STIFFNESS``     rates (4 beta / V_t, 1 / M, 1 / yield displacement,
+ 28   ``INV_MASS``          1 / v_c, 1 / sqrt(Ps)), taken once: the rates are
+ 29   ``INV_Y_YIELD``       evaluated four times a substep, and a division costs
+ 30   ``INV_COULOMB_VELOCITY`` several multiplications
+ 31   ``INV_SQRT_PS``
 ====  ====================  ====================================================
 """
 from __future__ import annotations
@@ -101,8 +107,9 @@ STATE_SIZE = 6
 (KP, U_MAX, VALVE_OMEGA, VALVE_ZETA, FLOW_RATED, SUPPLY_PRESSURE, BULK_MODULUS,
  VOLUME, AREA, MASS, VISCOUS, COULOMB, COULOMB_VELOCITY, LEAKAGE, K_ELASTIC,
  K_CUBIC, Q_D, Y_YIELD, BW_BETA, BW_GAMMA, BW_N, K_LINEAR, N_SUB,
- TRUTH_FREQUENCY, TRUTH_TAU, TRUTH_K) = range(26)
-PAR_SIZE = 26
+ TRUTH_FREQUENCY, TRUTH_TAU, TRUTH_K,
+ INV_U_MAX, OIL_STIFFNESS, INV_MASS, INV_Y_YIELD, INV_COULOMB_VELOCITY, INV_SQRT_PS) = range(32)
+PAR_SIZE = 32
 
 MAX_SUBSTEP = 1e-4  # s
 
@@ -184,6 +191,12 @@ def parameters(cfg: RigConfig, dt: float) -> np.ndarray:
         p[K_ELASTIC] = cfg.spring_stiffness
         p[K_LINEAR] = cfg.spring_stiffness
     p[N_SUB] = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9))
+    p[INV_U_MAX] = 1.0 / p[U_MAX]
+    p[OIL_STIFFNESS] = 4.0 * p[BULK_MODULUS] / p[VOLUME]
+    p[INV_MASS] = 1.0 / p[MASS]
+    p[INV_Y_YIELD] = 1.0 / p[Y_YIELD]
+    p[INV_COULOMB_VELOCITY] = 1.0 / p[COULOMB_VELOCITY]
+    p[INV_SQRT_PS] = 1.0 / math.sqrt(p[SUPPLY_PRESSURE])
     return p
 
 
@@ -319,19 +332,20 @@ def _rates(p, r, y, v, p_load, spool, spool_rate, z):
     u_max = p[U_MAX]
     u = min(max(p[KP] * (r - y), -u_max), u_max)
     w = p[VALVE_OMEGA]
-    spool_acc = w * w * (u / u_max - spool) - 2.0 * p[VALVE_ZETA] * w * spool_rate
+    spool_acc = w * w * (u * p[INV_U_MAX] - spool) - 2.0 * p[VALVE_ZETA] * w * spool_rate
     x = min(max(spool, -1.0), 1.0)
     ps = p[SUPPLY_PRESSURE]
     drop = ps - p_load if x >= 0.0 else ps + p_load
-    flow = p[FLOW_RATED] * x * drop / math.sqrt(ps * math.sqrt(drop * drop + (0.01 * ps) ** 2))
+    # Q = Q_rated x drop / sqrt(Ps |drop|), |drop| smoothed within 1 % of Ps
+    flow = p[FLOW_RATED] * x * drop * p[INV_SQRT_PS] / math.sqrt(math.sqrt(drop * drop + (0.01 * ps) ** 2))
     area = p[AREA]
-    p_rate = 4.0 * p[BULK_MODULUS] / p[VOLUME] * (flow - area * v - p[LEAKAGE] * p_load)
-    friction = p[VISCOUS] * v + p[COULOMB] * math.tanh(v / p[COULOMB_VELOCITY])
-    v_rate = (area * p_load - specimen_force(p, y, z) - friction) / p[MASS]
+    p_rate = p[OIL_STIFFNESS] * (flow - area * v - p[LEAKAGE] * p_load)
+    friction = p[VISCOUS] * v + p[COULOMB] * math.tanh(v * p[INV_COULOMB_VELOCITY])
+    v_rate = (area * p_load - specimen_force(p, y, z) - friction) * p[INV_MASS]
     sgn = 1.0 if v * z > 0.0 else -1.0
     n = p[BW_N]
     z_n = abs(z) if n == 1.0 else abs(z) ** n  # pow() is the costliest call here; n = 1 is the usual case
-    z_rate = v / p[Y_YIELD] * (1.0 - (p[BW_GAMMA] + p[BW_BETA] * sgn) * z_n)
+    z_rate = v * p[INV_Y_YIELD] * (1.0 - (p[BW_GAMMA] + p[BW_BETA] * sgn) * z_n)
     return v, v_rate, p_rate, spool_rate, spool_acc, z_rate
 
 
