@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal as sp_signal
 
+from .jsonable import jsonable
+
 
 def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
     """Delay of y behind d by cross-correlation, s (positive: y lags).
@@ -84,4 +86,4 @@ def compute(signals: dict[str, np.ndarray], dt: float, start: float) -> dict:
         out["pga"] = float(np.max(np.abs(signals["xg_dd"])))
         out["peak_base_acceleration"] = float(np.max(np.abs(signals["a_abs"])))
         out["peak_isolator_displacement"] = float(np.max(np.abs(signals["y"])))
-    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}
+    return jsonable(out)  # a metric that cannot be computed is None, not NaN

@@ -37,6 +37,7 @@ import numpy as np
 import zstandard
 
 from engine import __version__
+from engine.jsonable import jsonable
 from engine.telemetry import COL, N_FIELDS
 
 __all__ = [
@@ -309,26 +310,8 @@ class _StepLayout:
 # --------------------------------------------------------------------------
 # JSON for metadata and events: strict JSON (no NaN), numpy-friendly.
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if x is None or isinstance(x, (str, bool, int)):
-        return x
-    if hasattr(x, "model_dump"):
-        return _jsonable(x.model_dump())
-    return str(x)
-
-
 def _dumps(x: Any) -> str:
-    return json.dumps(_jsonable(x), allow_nan=False, separators=(",", ":"))
+    return json.dumps(jsonable(x), allow_nan=False, separators=(",", ":"))
 
 
 def _iso(ns: int) -> str:

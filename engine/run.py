@@ -32,6 +32,7 @@ import numpy as np
 
 from . import __version__, compensator, estimator, loop, metrics, safety, substructure
 from .config import RunConfig
+from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
 from .rigs.simulated import SimulatedRig
 from .signals import make_excitation
@@ -146,9 +147,8 @@ class Run:
             for name in ("tau_hat", "k_hat", "d", "y"):
                 latest[name] = float(self.kept[name][n - 1])
             latest["tracking_error"] = latest["y"] - latest["d"]
-            # JSON has no NaN: a value that is not a number (the safe state's d,
-            # a non-finite reading) is reported as None
-            latest = {k: (v if math.isfinite(v) else None) for k, v in latest.items()}
+            # JSON has no NaN: the safe state's d or a non-finite reading is None
+            latest = jsonable(latest)
         end = self._t_end if self._t_end is not None else time.monotonic()
         return {
             "id": self.id, "preset": self.config.preset, "state": self.state, "reason": self.reason,
@@ -426,8 +426,7 @@ class Run:
             t = float(row[0]) * cfg.dt
         else:
             t = row
-        # JSON has no NaN: a value that is not a number (a non-finite reading) becomes None
-        values = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in (values or {}).items()}
+        values = jsonable(values or {})  # JSON has no NaN: a non-finite reading becomes None
         event = {"t": t, "kind": kind, "message": message, "values": values}
         self.events.append(event)
         if writer is not None:

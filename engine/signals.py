@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import signal
 
+from .jsonable import jsonable
+
 if TYPE_CHECKING:  # the config tree is only needed for the factory's signature
     from .config import ExcitationConfig
 
@@ -720,7 +722,7 @@ def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) 
         "record_duration_s": float(gm.duration), "pga_g_recorded": float(pga_recorded),
         "pga_g": float(gm.pga_g), "scale_factor": float(gm.header.get("scale_factor", 1.0)),
         "dt": dt, "n_steps": n_steps, "truncated": bool(truncated),
-        "header": _jsonable(gm.header), "notes": notes,
+        "header": jsonable(gm.header), "notes": notes,
     }
     if fmt == "synthetic":
         info["seed"] = int(cfg.seed)
@@ -770,13 +772,3 @@ def _parse_floats(tokens: list[str]) -> list[float] | None:
     if not all(math.isfinite(v) for v in row):
         return None
     return row
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj

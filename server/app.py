@@ -18,9 +18,10 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from engine import __version__
+from engine.jsonable import jsonable
 
 from . import stream
-from .errors import InvalidConfig, ServiceError, jsonable
+from .errors import InvalidConfig, ServiceError
 from .routers import presets, recordings, runs
 from .service import RunService
 from .settings import Settings

@@ -2,11 +2,11 @@
 (``server.app``), and config validation errors as one entry per bad field."""
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from pydantic import ValidationError
 
+from engine.jsonable import jsonable
 from engine.config import LEADING_KEY, RunConfig, describe_validation_error, section_of
 from engine.signals import SignalFileError
 
@@ -62,18 +62,3 @@ def refusal(exc: BaseException, cfg: RunConfig) -> list[dict]:
                 value = getattr(value, p)
             return [{"key": m.group(1), "value": jsonable(value), "message": message}]
     return [{"key": "(config)", "value": None, "message": message}]
-
-
-def jsonable(x: Any) -> Any:
-    """Plain JSON values: NaN and infinities become None, numpy scalars floats."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, bool) or x is None or isinstance(x, (str, int)):
-        return x
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return str(x)
-    return v if math.isfinite(v) else None

@@ -30,9 +30,10 @@ from engine import __version__
 from engine.config import ConfigError, RunConfig
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
 from engine.recording import RecordingError, summary
+from engine.jsonable import jsonable
 from engine.run import FINAL_STATES, Run
 
-from .errors import Conflict, InvalidConfig, NotFound, Unavailable, field_errors, jsonable, refusal
+from .errors import Conflict, InvalidConfig, NotFound, Unavailable, field_errors, refusal
 from .settings import Settings
 from .stream import SampleBuffer
 
