@@ -163,7 +163,8 @@ def cmd_rig_emulator(args) -> int:
             latency=args.latency_ms * 1e-3, jitter=args.jitter_ms * 1e-3, drop_after=args.drop_after,
             stall_after=args.stall_after, nan_after=args.nan_after, out_of_range_after=args.out_of_range_after,
             out_of_range_value=args.out_of_range_value, bad_handshake=args.bad_handshake, seed=args.seed)
-        emulator = Emulator(cfg, host=args.host, port=args.port, faults=faults, command_log=args.command_log)
+        emulator = Emulator(cfg, host=args.host, port=args.port, faults=faults, command_log=args.command_log,
+                            poll=args.receive == "poll")
     except (ConfigError, ValueError) as exc:
         _err(str(exc))
         return EXIT_CONFIG
@@ -219,6 +220,9 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one key, e.g. rig.kp=400, dt=0.002")
     p.add_argument("--command-log", metavar="FILE.csv", help="append every message received (session,seq,code,value)")
     p.add_argument("--max-sessions", type=int, metavar="N", help="exit after N sessions (default: serve until killed)")
+    p.add_argument("--receive", choices=["block", "poll"], default="block",
+                   help="wait for each message asleep in poll(2) (default) or by polling the socket in a "
+                   "loop (the lowest latency, a core busy for the whole session: for benchmarks)")
     g = p.add_argument_group("faults")
     g.add_argument("--latency-ms", type=float, default=0.0, metavar="MS", help="delay every reply by this much")
     g.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS", help="and by up to this much more (uniform)")

@@ -129,6 +129,10 @@ class SafetyConfig(_Section):
     rest_position: float = Field(
         0.0, ge=-10.0, le=10.0, allow_inf_nan=False,
         description="safe state: where the ramp ends, m (within the stroke and max_r)")
+    emergency_ramp_time: float = Field(
+        0.5, gt=0, le=60.0, allow_inf_nan=False,
+        description="emergency stop: no hold, ramp to rest_position at max_rate, or over this time "
+        "where max_rate is none, s")
 
 
 class RigConfig(_Section):
@@ -156,6 +160,9 @@ class RigConfig(_Section):
     data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
     connect_timeout: float = Field(5.0, gt=0, le=120.0, description="openfresco-tcp: connect timeout, s")
     step_timeout: float = Field(0.5, gt=0, le=60.0, description="openfresco-tcp: per-step reply timeout, s")
+    poll: bool = Field(True, description="openfresco-tcp: wait for each reply by polling the socket in a loop "
+                       "(lowest round trip; the loop's core is busy anyway) rather than asleep in poll(2); "
+                       "docs/real-rig.md")
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
 
     @model_validator(mode="after")
@@ -211,7 +218,17 @@ class RunConfig(_Section):
     dt: float = Field(1e-3, ge=1e-5, le=0.1, description="control period, s")
     mode: Literal["fast", "realtime"] = Field("fast", description="fast: as fast as the machine goes; realtime: paced at dt")
     metrics_start: float = Field(2.0, ge=0, description="metrics are computed from this time on (all of a shorter run), s")
-    max_consecutive_overruns: int = Field(0, ge=0, description="realtime: abort after this many overruns in a row; 0: never")
+    max_consecutive_overruns: int | None = Field(
+        None, ge=0, le=1_000_000_000,
+        description="realtime watchdog: enter the safe state after this many late steps in a row (a step "
+        "that ends more than dt after its release); none: max(10 steps, 10 ms); 0: never")
+    max_overrun_fraction: float = Field(
+        0.25, gt=0, le=1.0, allow_inf_nan=False,
+        description="realtime watchdog: enter the safe state when more than this fraction of the steps of "
+        "one overrun_window were late; 1: never")
+    overrun_window: float = Field(
+        1.0, gt=0, le=3600.0, allow_inf_nan=False,
+        description="realtime watchdog: the window of max_overrun_fraction, s (at least 100 steps)")
     excitation: ExcitationConfig = Field(default_factory=ExcitationConfig)
     substructure: SubstructureConfig = Field(default_factory=SubstructureConfig)
     rig: RigConfig = Field(default_factory=RigConfig)
@@ -235,6 +252,19 @@ class RunConfig(_Section):
     @property
     def n_steps(self) -> int:
         return int(round(self.duration / self.dt))
+
+    @property
+    def watchdog_consecutive(self) -> int:
+        """Late steps in a row before the safe state (0: off): the config's,
+        or max(10 steps, 10 ms) when it is none."""
+        if self.max_consecutive_overruns is not None:
+            return self.max_consecutive_overruns
+        return max(10, math.ceil(0.01 / self.dt - 1e-9))
+
+    @property
+    def watchdog_window(self) -> int:
+        """Steps per window of ``max_overrun_fraction``."""
+        return max(100, int(round(self.overrun_window / self.dt)))
 
 
 class ConfigError(ValueError):

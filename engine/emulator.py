@@ -34,7 +34,7 @@ it goes, so a test can read the commands of a safe state.
 """
 from __future__ import annotations
 
-import math
+import os
 import socket
 import sys
 import threading
@@ -46,20 +46,20 @@ from typing import TextIO
 import numpy as np
 
 from .config import ConfigError, RunConfig
-from .rigs import make_rig
+from .noise import new_state
+from .rigs import make_rig, serving
+from .rigs.compiled import parts as compiled_parts
 from .rigs.openfresco import (
     CODE_NAMES,
     CTRL_SIZES,
     DTYPE,
-    GET_DAQ_RESPONSE,
     HANDSHAKE,
-    SET_TRIAL_RESPONSE,
-    SHUTDOWN,
     TERMINATE,
     parse_handshake,
 )
 
 MAX_DATA_SIZE = 65536
+LOG_ROWS = 4096  # command-log rows the compiled loop buffers before Python writes them
 BUSY_WAIT = 2.0  # s: how long a new client waits for the session before it to end
 
 
@@ -117,13 +117,22 @@ def _recv_exact(conn: socket.socket, view: memoryview) -> None:
         got += n
 
 
-def _wait(seconds: float) -> None:
-    """Sleep, then spin the last millisecond (a reply delay of a fraction of a ms)."""
-    end = time.perf_counter() + seconds
-    if seconds > 0.002:
-        time.sleep(seconds - 0.001)
-    while time.perf_counter() < end:
-        pass
+def _warm_kernel() -> None:
+    """Load the compiled serving loop before listening, so the first client's
+    handshake is not answered late by a kernel still loading (or compiling)."""
+    a, b = socket.socketpair()
+    try:
+        b.setblocking(False)
+        bye = np.zeros(2, dtype=DTYPE)
+        bye[0] = TERMINATE
+        a.sendall(bye.tobytes())
+        rig = make_rig(RunConfig().rig, 1e-3)
+        serving.serve(b.fileno(), np.zeros(2, dtype=DTYPE), np.zeros(2, dtype=DTYPE), compiled_parts(rig),
+                      serving.new_faults(0.0, 0.0, None, None, None, None, 0.0),
+                      serving.new_session(0, 1, 1.0, False), new_state(0), np.zeros((LOG_ROWS, 3)))
+    finally:
+        a.close()
+        b.close()
 
 
 class Emulator:
@@ -143,11 +152,15 @@ class Emulator:
         Where the session lines go.
     idle_timeout : float
         A session whose client sends nothing for this long is closed, s.
+    poll : bool
+        Wait for each message by polling the socket in a loop (a core busy
+        all session long; for benchmarks on a machine with a core to spare)
+        rather than asleep in poll(2).
     """
 
     def __init__(self, config: RunConfig, host: str = "127.0.0.1", port: int = 8090,
                  faults: Faults | None = None, command_log: str | Path | None = None,
-                 out: TextIO | None = None, idle_timeout: float = 60.0):
+                 out: TextIO | None = None, idle_timeout: float = 60.0, poll: bool = False):
         if config.rig.kind == "openfresco-tcp":
             raise ConfigError("the emulator serves a simulated rig: set --rig first-order or servo-hydraulic "
                               "(rig.kind = openfresco-tcp is the client's side)")
@@ -156,11 +169,16 @@ class Emulator:
         self.faults = faults or Faults()
         self.out = out or sys.stdout
         self.idle_timeout = idle_timeout
+        self.poll = poll
+        f = self.faults
+        self._faults = serving.new_faults(f.latency, f.jitter, f.drop_after, f.stall_after, f.nan_after,
+                                          f.out_of_range_after, f.out_of_range_value)
+        _warm_kernel()
         self._log = open(command_log, "a", encoding="utf-8") if command_log else None
         self._log_lock = threading.Lock()
         self._out_lock = threading.Lock()
         self._busy = threading.Lock()
-        self._rng = np.random.default_rng(self.faults.seed)
+        self._rng = new_state(self.faults.seed)  # the jitter's
         self._stopping = threading.Event()
         self.sessions = 0
         try:
@@ -269,55 +287,53 @@ class Emulator:
             return
         rig = make_rig(self.config.rig, self.config.dt)
         self.say(f"{who}: accepted, sizes {shown}; serving {self.config.rig.kind}, dt = {self.config.dt:g} s")
-        message = np.zeros(data_size, dtype=DTYPE)
+        msg = np.zeros(data_size, dtype=DTYPE)
         reply = np.zeros(data_size, dtype=DTYPE)
-        m_bytes, r_bytes = memoryview(message).cast("B"), memoryview(reply).cast("B")
-        commands, seq, stalled, r = 0, 0, False, 0.0
-        y_slot = 0 if daq[0] else None
-        f_slot = daq[0] if daq[3] else None
+        st = serving.new_session(0 if daq[0] else None, daq[0] if daq[3] else None, self.idle_timeout,
+                                 self.poll)
+        log = np.zeros((LOG_ROWS, 3))
+        conn.setblocking(False)  # the compiled loop waits on the socket itself
+        fd, parts = conn.fileno(), compiled_parts(rig)
         while True:
-            try:
-                _recv_exact(conn, m_bytes)
-            except _Closed as exc:
-                self.say(f"{who}: the client closed the connection after {commands} commands"
-                         + (f" (in a message, {exc.args[0]} bytes)" if exc.args[0] else ""))
-                return
-            seq += 1
-            code = message[0]
-            self._log_message(number, seq, code, float(message[1]))
-            if code == SET_TRIAL_RESPONSE:
-                value = float(message[1])
-                if math.isfinite(value):
-                    r = value
-                else:
-                    self.say(f"{who}: non-finite command {value} ignored: holding r = {r:g} m")
-                rig.write(r)
-                commands += 1
-            elif code == GET_DAQ_RESPONSE:
-                if f.drop_after is not None and commands >= f.drop_after:
-                    self.say(f"{who}: fault: dropping the connection after {commands} commands")
+            why = serving.serve(fd, msg, reply, parts, self._faults, st, self._rng, log)
+            self._write_log(number, log, st)
+            commands, value = int(st[serving.COMMANDS]), st[serving.VALUE]
+            if why == serving.SERVE_TICK:
+                if self._stopping.is_set():
+                    self.say(f"{who}: the emulator is shutting down: closing")
                     return
-                if f.stall_after is not None and commands >= f.stall_after:
-                    if not stalled:
-                        self.say(f"{who}: fault: stalling after {commands} commands (no more replies)")
-                        stalled = True
-                    continue
-                y, F = rig.read()
-                if f.nan_after is not None and commands >= f.nan_after:
-                    y = math.nan
-                if f.out_of_range_after is not None and commands >= f.out_of_range_after:
-                    y = f.out_of_range_value
-                if y_slot is not None:
-                    reply[y_slot] = y
-                if f_slot is not None:
-                    reply[f_slot] = F
-                delay = f.latency + (f.jitter * self._rng.random() if f.jitter else 0.0)
-                if delay > 0:
-                    _wait(delay)
-                conn.sendall(r_bytes)
-            elif code in (TERMINATE, SHUTDOWN):
-                self.say(f"{who}: {CODE_NAMES[int(code)]} ({int(code)}) after {commands} commands; "
-                         f"last command r = {r:.6g} m")
+            elif why == serving.SERVE_DELAY:
+                time.sleep(max(0.0, st[serving.SEND_AT] - time.monotonic() - 0.001))  # the kernel spins the rest
+            elif why == serving.SERVE_NONFINITE:
+                self.say(f"{who}: non-finite command {value} ignored: holding r = {st[serving.R]:g} m")
+            elif why == serving.SERVE_STALL:
+                self.say(f"{who}: fault: stalling after {commands} commands (no more replies)")
+            elif why == serving.SERVE_UNKNOWN:
+                self.say(f"{who}: unknown message code {value:g} ignored")
+            elif why == serving.SERVE_CLOSED:
+                got = int(st[serving.GOT])
+                self.say(f"{who}: the client closed the connection after {commands} commands"
+                         + (f" (in a message, {got} bytes)" if got else ""))
                 return
-            elif code not in CODE_NAMES:
-                self.say(f"{who}: unknown message code {code:g} ignored")
+            elif why == serving.SERVE_DROP:
+                self.say(f"{who}: fault: dropping the connection after {commands} commands")
+                return
+            elif why == serving.SERVE_TERMINATE:
+                self.say(f"{who}: {CODE_NAMES[int(value)]} ({int(value)}) after {commands} commands; "
+                         f"last command r = {st[serving.R]:.6g} m")
+                return
+            elif why == serving.SERVE_IDLE:
+                raise TimeoutError
+            elif why == serving.SERVE_LOST:
+                raise OSError(int(st[serving.ERRNO]), os.strerror(int(st[serving.ERRNO])))
+
+    def _write_log(self, session: int, log: np.ndarray, st: np.ndarray) -> None:
+        """Append the rows the kernel logged since the last call to the command log."""
+        n = int(st[serving.LOGGED])
+        st[serving.LOGGED] = 0
+        if self._log is None or n == 0:
+            return
+        text = "".join(f"{session},{int(seq)},{code:g},{value!r}\n" for seq, code, value in log[:n].tolist())
+        with self._log_lock:
+            self._log.write(text)
+            self._log.flush()

@@ -1,4 +1,4 @@
-"""The control step and the runner that paces it.
+"""The control step and the one skeleton that paces it, for every rig.
 
 One step k, in the order of DESIGN.md (paper Figs. 1-2):
 
@@ -12,29 +12,49 @@ One step k, in the order of DESIGN.md (paper Figs. 1-2):
     publish     the step's telemetry row
 
 ``control_step`` is estimate -> integrate -> compensate -> publish on numbers
-and arrays.  ``guarded_step`` puts the interlocks of ``engine.safety``
-around it (check the reading, then the command) and, once the run is in
-its safe state, publishes the safe state's steps instead (``safe_step``:
-hold the last command, ramp to rest; the estimates stay frozen).
-``run_steps`` wraps that with read and write for the simulated rigs and
-runs the whole run inside compiled code, paced in ``realtime`` mode by
-busy-waiting on the monotonic clock, without the GIL; ``engine.run.Run``
-does the same in Python around ``guarded_step`` for a rig that lives in
-Python (the network rig).  Rows leave through a ring buffer that the owner
-drains: the loop never waits on a consumer in realtime mode (a full ring
-ends the run through the safe state instead, since a recording must not
-lose a step).
+and arrays.  ``guarded_step`` puts the interlocks around it and, once the
+run is in its safe state, publishes the safe state's steps instead
+(``safe_step``: hold the last command, ramp to rest; estimates frozen).
 
-How a run ends (``loop_state[L_END]``): the last step (END_DONE), or the
-last step of the safe state, entered at step ``loop_state[L_SAFE_K0]`` for
-a stop request (END_STOP), an interlock trip (END_TRIP, the trip in
-``L_TRIP``/``L_TRIP_A``/``L_TRIP_B``), too many overruns in a row
-(END_OVERRUNS) or a full ring (END_RING_FULL).  END_NETWORK is set by the
-Python loop when the rig cannot be reached any more (no safe state is
-possible then).  ``stop[0] = STOP_REQUEST`` asks for the safe state at the
-next step; ``STOP_ABANDON`` (the owner is gone) ends at once.
+The skeleton around the step exists once: ``begin_step`` (stop requests, the
+ring's room, pacing) and ``end_step`` (the row published, overruns, the
+real-time watchdog, the schedule).  ``run_steps`` is that skeleton with the
+rig's read and write for every rig the compiled code can drive
+(``engine.rigs.compiled``: the simulated rigs and the network rig), the
+whole run inside compiled code without the GIL; ``engine.run`` calls the same
+three pieces from a thin Python loop for a rig written in Python.
+
+Realtime pacing.  Step k is released at ``loop.state[L_NEXT]`` and the loop
+busy-waits for it on CLOCK_MONOTONIC.  Time is never compressed: a step that
+starts more than dt/2 late re-anchors the schedule at its own start (the
+next release is dt after it), so a stall of the machine stretches the test
+instead of being replayed as a burst of steps, which a physical specimen
+would feel as a velocity spike.  Two steps therefore never start less than
+dt/2 apart; the time the schedule moved is the run's ``stretched_s``.  A
+late step still counts: an overrun is a step that ended more than dt after
+its release.  The watchdog enters the safe state after
+``max_consecutive_overruns`` in a row, or when more than
+``max_overrun_fraction`` of the steps of one window (``P_WINDOW`` steps)
+overran.
+
+Rows leave through a ring buffer that the owner drains: the loop never waits
+on a consumer in realtime mode (a full ring ends the run through the safe
+state instead, since a recording must not lose a step).
+
+How a run ends (``loop.state[L_END]``): the last step (END_DONE), or the
+last step of the safe state, entered at step ``L_SAFE_K0`` for a stop
+request (END_STOP), an emergency stop (END_EMERGENCY), an interlock trip
+(END_TRIP, the trip in ``L_TRIP``/``L_TRIP_A``/``L_TRIP_B``), too many
+overruns in a row (END_OVERRUNS) or in a window (END_LATE_FRACTION), a full
+ring (END_RING_FULL) or a recording that failed (END_WRITE_ERROR).
+END_NETWORK: the rig cannot be reached any more at step ``L_LINK_K`` (no
+safe state is possible then; ``L_END_BEFORE`` keeps what was under way).
+``stop[0]``: STOP_REQUEST, STOP_EMERGENCY or STOP_WRITE_ERROR ask for the
+safe state at the next step; STOP_ABANDON (the owner is gone) ends at once.
 """
 from __future__ import annotations
+
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -42,10 +62,28 @@ from numba import njit
 from .clock import monotonic, wait_until
 from .compensator import compensate
 from .estimator import FROZEN, K_FLOOR, TAU_FLOOR, ekf_step
-from .safety import REST, TRIP_NONE, check_command, check_reading, ramp_steps, safe_command
-from .rigs.simulated import sim_read, sim_truth, sim_write
+from .rigs.compiled import rig_read, rig_rtt, rig_truth, rig_write
+from .safety import (
+    HOLD_STEPS,
+    REST,
+    TRIP_NONE,
+    check_command,
+    check_reading,
+    emergency_ramp_steps,
+    ramp_steps,
+    safe_command,
+)
 from .substructure import ns_step
 from .telemetry import COL, N_FIELDS
+
+# The parts of a run, grouped as the paper's step reads (numba named tuples
+# of arrays; each part's layout is documented in its module).
+Drive = namedtuple("Drive", "xg_dd d")                # ground motion xg_dd (NS runs) or prescribed d (n+1)
+Estimator = namedtuple("Estimator", "x P par")        # engine.estimator
+Substructure = namedtuple("Substructure", "par state")  # engine.substructure; empty par: none
+Compensator = namedtuple("Compensator", "par state")  # engine.compensator
+Ring = namedtuple("Ring", "rows events ctrl")         # telemetry rows, events, counters
+Loop = namedtuple("Loop", "state par safety stop")    # loop state, loop par, engine.safety par, stop flag
 
 # telemetry columns as plain ints, which the compiled code takes as constants
 _FORCE = COL["F"]
@@ -61,17 +99,29 @@ _LATENESS = COL["lateness"]
 _R = COL["r"]
 _RTT = COL["rtt"]
 _T = COL["t"]
+_T_WALL = COL["t_wall"]
 _TAU_HAT = COL["tau_hat"]
 _TAU_TRUE = COL["tau_true"]
 _X_TOP = COL["x_top"]
 _XG_DD = COL["xg_dd"]
 _Y = COL["y"]
 
-# loop_state layout
+# loop.par layout: what the skeleton is told
+P_DT = 0               # control period dt, s
+P_STEPS = 1            # steps of the test
+P_REALTIME = 2         # 1: pace every step at dt
+P_PACE_SAFE = 3        # 1: pace the safe state at dt in fast mode too (a rig that may be real)
+P_WAIT_FOR_RING = 4    # 1: a full ring waits for the owner (fast mode); 0: it is a safe-state cause
+P_MAX_CONSECUTIVE = 5  # watchdog: overruns in a row before the safe state; 0: off
+P_WINDOW = 6           # watchdog: steps per window of the overrun fraction
+P_MAX_FRACTION = 7     # watchdog: overrun fraction of a window before the safe state; >= 1: off
+N_LOOP_PAR = 8
+
+# loop.state layout
 L_R_PREV = 0      # r_{k-1}: the command held over the interval that ends at t_k
 L_D = 1           # d_k: the desired displacement for the current step
 L_GUARDS = 2      # guard bits active after the previous step, to record changes only
-L_OVERRUNS = 3    # realtime: steps that did not finish within their period
+L_OVERRUNS = 3    # realtime: steps that ended more than dt after their release
 L_CONSEC = 4      # realtime: overruns in a row
 L_STEPS = 5       # steps completed
 L_END = 6         # why the run ended (END_* codes)
@@ -82,29 +132,77 @@ L_RAMP = 10       # steps of the safe state's ramp
 L_TRIP = 11       # the interlock trip (engine.safety TRIP_* code), 0: none
 L_TRIP_A = 12     # its values (engine.safety.TRIP_TEXT)
 L_TRIP_B = 13
-N_LOOP_STATE = 14
+L_HOLD_N = 14     # steps of the safe state's hold
+L_T0 = 15         # monotonic time of step 0's release: the origin of t_wall, s
+L_NEXT = 16       # realtime: release time of the next step, monotonic s
+L_RELEASE = 17    # release time of the current step, monotonic s
+L_START = 18      # start of the current step, monotonic s
+L_LAST_START = 19  # start of the previous step, monotonic s
+L_STRETCH = 20    # realtime: how far late steps moved the schedule, in all, s
+L_WIN_K0 = 21     # watchdog: first step of the current window
+L_WIN_OVER = 22   # watchdog: overruns in the current window
+L_LINK_K = 23     # END_NETWORK: the step at which the rig was lost
+L_END_BEFORE = 24  # END_NETWORK: the END_* code under way when the rig was lost
+L_EMERGENCY = 25  # 1 once an emergency stop's ramp is under way
+L_PLAN_K0 = 26    # first step of the hold and ramp under way (an emergency stop re-plans them)
+N_LOOP_STATE = 27
 
 END_DONE, END_STOP, END_OVERRUNS, END_RING_FULL, END_TRIP, END_NETWORK = 0, 1, 2, 3, 4, 5
-STOP_REQUEST, STOP_ABANDON = 1, 2   # values of stop[0]
+END_LATE_FRACTION, END_EMERGENCY, END_WRITE_ERROR = 6, 7, 8
+STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR, STOP_ABANDON = 1, 2, 3, 9   # values of stop[0]
+
+# begin_step's answers
+BEGIN_GO, BEGIN_WAIT, BEGIN_END = 0, 1, 2
 
 # ring control (int64): [written, consumed, events_written]
 RING_WRITTEN, RING_CONSUMED, RING_EVENTS = 0, 1, 2
 
-# event codes: (code, value_a, value_b) rows in the event ring
+# event codes: (step, code, value_a, value_b) rows in the event ring
 EV_TAU_FLOOR, EV_TAU_FLOOR_OFF = 1, 2
 EV_K_FLOOR, EV_K_FLOOR_OFF = 3, 4
 EV_FROZEN, EV_FROZEN_OFF = 5, 6
 EV_SATURATED, EV_SATURATED_OFF = 7, 8
-EV_OVERRUN_ABORT = 9
-EV_RING_FULL = 10
-EV_SAFE_STATE = 11      # values: r_hold, rest position
-EV_SAFE_DONE = 12       # values: r (the rest position), y
-EV_TRIP = 20            # + engine.safety TRIP_* code; values as TRIP_TEXT
+EV_OVERRUN_ABORT = 9     # values: overruns in a row, overruns in all
+EV_RING_FULL = 10        # values: ring rows
+EV_SAFE_STATE = 11       # values: r_hold, rest position
+EV_SAFE_DONE = 12        # values: r (the rest position), y
+EV_LATE_FRACTION = 13    # values: overrun fraction of the window, its limit
+EV_EMERGENCY = 14        # values: r_hold, ramp steps
+EV_TRIP = 20             # + engine.safety TRIP_* code; values as TRIP_TEXT
 GUARD_SATURATED = 8  # beside the estimator's TAU_FLOOR=1, K_FLOOR=2, FROZEN=4
 
 
+def new_ring(capacity: int, event_capacity: int = 4096) -> Ring:
+    """Ring of telemetry rows, the event table, and the control counters."""
+    return Ring(np.zeros((capacity, N_FIELDS)), np.zeros((event_capacity, 4)), np.zeros(3, dtype=np.int64))
+
+
+def new_loop(dt: float, n_steps: int, realtime: bool, pace_safe: bool, max_consecutive: int,
+             window: int, max_fraction: float, safety_par: np.ndarray) -> Loop:
+    """The loop's state and parameters at step 0 (layouts above)."""
+    par = np.zeros(N_LOOP_PAR)
+    par[P_DT] = dt
+    par[P_STEPS] = n_steps
+    par[P_REALTIME] = 1.0 if realtime else 0.0
+    par[P_PACE_SAFE] = 1.0 if pace_safe else 0.0
+    par[P_WAIT_FOR_RING] = 0.0 if realtime else 1.0
+    par[P_MAX_CONSECUTIVE] = max_consecutive
+    par[P_WINDOW] = max(1, window)
+    par[P_MAX_FRACTION] = max_fraction
+    state = np.zeros(N_LOOP_STATE)
+    state[L_LAST_START] = -np.inf
+    return Loop(state, par, safety_par, np.zeros(1, dtype=np.int64))
+
+
+def start_clock(lp: Loop, t_origin: float) -> None:
+    """Release step 0 at ``t_origin`` (monotonic s), the origin of t_wall."""
+    lp.state[L_T0] = t_origin
+    lp.state[L_NEXT] = t_origin
+
+
 @njit(cache=True, nogil=True)
-def _event(events, ctrl, k, code, a, b):
+def _event(ring, k, code, a, b):
+    events, ctrl = ring.events, ring.ctrl
     n = ctrl[RING_EVENTS]
     if n < events.shape[0]:
         events[n, 0] = k
@@ -115,111 +213,139 @@ def _event(events, ctrl, k, code, a, b):
 
 
 @njit(cache=True, nogil=True)
-def _guard_events(events, ctrl, k, before, after, bit, on, off, a, b):
+def _guard_events(ring, k, before, after, bit, on, off, a, b):
     if (after & bit) and not (before & bit):
-        _event(events, ctrl, k, on, a, b)
+        _event(ring, k, on, a, b)
     elif (before & bit) and not (after & bit):
-        _event(events, ctrl, k, off, a, b)
+        _event(ring, k, off, a, b)
 
 
 @njit(cache=True, nogil=True)
-def control_step(k, y, F, dt, xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_state,
-                 comp_par, comp_state, loop_state, row, events, ctrl):
+def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring):
     """Estimate, integrate, compensate and publish for step k; returns r_k.
 
-    ``xg_dd`` is this step's ground acceleration; ``d_in`` the prescribed d
-    (length n+1) when there is no substructure (``ns_par`` empty)."""
+    ``xg_dd`` is this step's ground acceleration; ``drive.d`` the prescribed
+    d (length n+1) when there is no substructure (``ns.par`` empty)."""
+    ls = lp.state
     # estimate: eqs. (10)-(18) with (r_{k-1}, y_k)
-    flags, innovation = ekf_step(ekf_x, ekf_P, ekf_par, loop_state[L_R_PREV], y)
-    tau_hat = ekf_x[1]
-    k_hat = ekf_x[2]
+    flags, innovation = ekf_step(est.x, est.P, est.par, ls[L_R_PREV], y)
+    tau_hat = est.x[1]
+    k_hat = est.x[2]
     # integrate: d_{k+1}
-    if ns_par.shape[0] > 0:
-        d_next, a_abs, x_top = ns_step(ns_par, ns_state, xg_dd, F)
+    if ns.par.shape[0] > 0:
+        d_next, a_abs, x_top = ns_step(ns.par, ns.state, xg_dd, F)
     else:
-        d_next = d_in[k + 1]
+        d_next = drive.d[k + 1]
         a_abs = 0.0
         x_top = 0.0
     # compensate: eq. (19) (or a baseline), saturated to the stroke
-    r, saturated = compensate(comp_par, comp_state, d_next, tau_hat, k_hat)
+    r, saturated = compensate(comp.par, comp.state, d_next, tau_hat, k_hat)
     # guard changes become events (the estimator's guards and the saturation)
     guards = flags
     if saturated:
         guards |= GUARD_SATURATED
-    before = int(loop_state[L_GUARDS])
+    before = int(ls[L_GUARDS])
     if guards != before:
-        _guard_events(events, ctrl, k, before, guards, TAU_FLOOR, EV_TAU_FLOOR, EV_TAU_FLOOR_OFF, tau_hat, k_hat)
-        _guard_events(events, ctrl, k, before, guards, K_FLOOR, EV_K_FLOOR, EV_K_FLOOR_OFF, tau_hat, k_hat)
-        _guard_events(events, ctrl, k, before, guards, FROZEN, EV_FROZEN, EV_FROZEN_OFF, y, innovation)
-        _guard_events(events, ctrl, k, before, guards, GUARD_SATURATED, EV_SATURATED, EV_SATURATED_OFF, r, d_next)
-        loop_state[L_GUARDS] = guards
+        _guard_events(ring, k, before, guards, TAU_FLOOR, EV_TAU_FLOOR, EV_TAU_FLOOR_OFF, tau_hat, k_hat)
+        _guard_events(ring, k, before, guards, K_FLOOR, EV_K_FLOOR, EV_K_FLOOR_OFF, tau_hat, k_hat)
+        _guard_events(ring, k, before, guards, FROZEN, EV_FROZEN, EV_FROZEN_OFF, y, innovation)
+        _guard_events(ring, k, before, guards, GUARD_SATURATED, EV_SATURATED, EV_SATURATED_OFF, r, d_next)
+        ls[L_GUARDS] = guards
     # publish
-    row[_T] = k * dt
+    row[_T] = k * lp.par[P_DT]
     row[_XG_DD] = xg_dd
-    row[_D] = loop_state[L_D]
+    row[_D] = ls[L_D]
     row[_R] = r
     row[_Y] = y
     row[_FORCE] = F
     row[_TAU_HAT] = tau_hat
     row[_K_HAT] = k_hat
-    row[_P_Y] = ekf_P[0, 0]
-    row[_P_TAU] = ekf_P[1, 1]
-    row[_P_K] = ekf_P[2, 2]
+    row[_P_Y] = est.P[0, 0]
+    row[_P_TAU] = est.P[1, 1]
+    row[_P_K] = est.P[2, 2]
     row[_INNOVATION] = innovation
     row[_A_ABS] = a_abs
     row[_X_TOP] = x_top
-    loop_state[L_R_PREV] = r
-    loop_state[L_D] = d_next
+    ls[L_R_PREV] = r
+    ls[L_D] = d_next
     return r
 
 
 @njit(cache=True, nogil=True)
-def enter_safe_state(k, cause, safety_par, dt, loop_state, events, ctrl):
+def enter_safe_state(k, cause, lp, ring):
     """Put the run into its safe state from step k on, for the END_* ``cause``:
-    hold the last command sent, then ramp to rest.  Does nothing if the run
-    is in its safe state already."""
-    if loop_state[L_SAFE] != 0:
+    hold the last command sent, then ramp to rest (an emergency stop: one
+    step of hold, the fastest ramp allowed).  Does nothing if the run is in
+    its safe state already."""
+    ls, sp, dt = lp.state, lp.safety, lp.par[P_DT]
+    if ls[L_SAFE] != 0:
         return
-    r_hold = loop_state[L_R_PREV]
-    loop_state[L_SAFE] = 1.0
-    loop_state[L_SAFE_K0] = k
-    loop_state[L_HOLD] = r_hold
-    loop_state[L_RAMP] = ramp_steps(safety_par, r_hold, dt)
-    loop_state[L_END] = cause
-    _event(events, ctrl, k, EV_SAFE_STATE, r_hold, safety_par[REST])
+    r_hold = ls[L_R_PREV]
+    ls[L_SAFE] = 1.0
+    ls[L_SAFE_K0] = k
+    ls[L_PLAN_K0] = k
+    ls[L_HOLD] = r_hold
+    if cause == END_EMERGENCY:
+        ls[L_EMERGENCY] = 1.0
+        ls[L_HOLD_N] = 1.0
+        ls[L_RAMP] = emergency_ramp_steps(sp, r_hold, dt)
+        _event(ring, k, EV_EMERGENCY, r_hold, ls[L_RAMP])
+    else:
+        ls[L_HOLD_N] = sp[HOLD_STEPS]
+        ls[L_RAMP] = ramp_steps(sp, r_hold, dt)
+    ls[L_END] = cause
+    _event(ring, k, EV_SAFE_STATE, r_hold, sp[REST])
 
 
 @njit(cache=True, nogil=True)
-def safe_step(k, y, F, dt, ekf_x, ekf_P, safety_par, loop_state, row, events, ctrl):
+def _emergency_during_safe_state(k, lp, ring):
+    """An emergency stop while the safe state's hold or ramp is under way:
+    ramp from the command now in force at the emergency rate instead.  The
+    run keeps the cause it has (a trip stays the reason), but a plain stop
+    becomes an emergency stop."""
+    ls = lp.state
+    r_now = ls[L_R_PREV]
+    ls[L_EMERGENCY] = 1.0
+    ls[L_PLAN_K0] = k
+    ls[L_HOLD] = r_now
+    ls[L_HOLD_N] = 1.0
+    ls[L_RAMP] = emergency_ramp_steps(lp.safety, r_now, lp.par[P_DT])
+    if ls[L_END] == END_STOP:
+        ls[L_END] = END_EMERGENCY
+    _event(ring, k, EV_EMERGENCY, r_now, ls[L_RAMP])
+
+
+@njit(cache=True, nogil=True)
+def safe_step(k, y, F, est, lp, row, ring):
     """Step k of the safe state: the hold or the ramp command, and the row.
 
     The estimates stay frozen at their last values; d, xg_dd, the innovation
     and the substructure's outputs are NaN (the test is over).  Returns
     (r_k, done), done on the step that commands the rest position."""
-    r, done = safe_command(safety_par, k - loop_state[L_SAFE_K0], loop_state[L_HOLD], loop_state[L_RAMP])
-    row[_T] = k * dt
+    ls = lp.state
+    r, done = safe_command(lp.safety, k - ls[L_PLAN_K0], ls[L_HOLD], ls[L_RAMP], ls[L_HOLD_N])
+    row[_T] = k * lp.par[P_DT]
     row[_XG_DD] = np.nan
     row[_D] = np.nan
     row[_R] = r
     row[_Y] = y
     row[_FORCE] = F
-    row[_TAU_HAT] = ekf_x[1]
-    row[_K_HAT] = ekf_x[2]
-    row[_P_Y] = ekf_P[0, 0]
-    row[_P_TAU] = ekf_P[1, 1]
-    row[_P_K] = ekf_P[2, 2]
+    row[_TAU_HAT] = est.x[1]
+    row[_K_HAT] = est.x[2]
+    row[_P_Y] = est.P[0, 0]
+    row[_P_TAU] = est.P[1, 1]
+    row[_P_K] = est.P[2, 2]
     row[_INNOVATION] = np.nan
     row[_A_ABS] = np.nan
     row[_X_TOP] = np.nan
-    loop_state[L_R_PREV] = r
+    ls[L_R_PREV] = r
     if done:
-        _event(events, ctrl, k, EV_SAFE_DONE, r, y)
+        _event(ring, k, EV_SAFE_DONE, r, y)
     return r, done
 
 
 @njit(cache=True, nogil=True)
-def guarded_step(k, y, F, dt, xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_state, comp_par, comp_state,
-                 safety_par, loop_state, row, events, ctrl):
+def guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring):
     """Step k between read and write, interlocks included; returns (r_k, done).
 
     check the reading -> estimate, integrate, compensate (``control_step``)
@@ -227,114 +353,169 @@ def guarded_step(k, y, F, dt, xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_sta
     the tripped command from being sent and makes this step the first of the
     safe state; in the safe state the step is ``safe_step``.  ``done``: the
     safe state is complete, the run ends after this step."""
-    if loop_state[L_SAFE] == 0:
-        r_prev = loop_state[L_R_PREV]
-        code, a, b = check_reading(safety_par, y, F, r_prev)
+    ls = lp.state
+    if ls[L_SAFE] == 0:
+        r_prev = ls[L_R_PREV]
+        code, a, b = check_reading(lp.safety, y, F, r_prev)
         if code == TRIP_NONE:
-            xg = xg_dd[k] if xg_dd.shape[0] > 0 else 0.0
-            r = control_step(k, y, F, dt, xg, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_state,
-                             comp_par, comp_state, loop_state, row, events, ctrl)
-            code, a, b = check_command(safety_par, r, r_prev, dt)
+            xg = drive.xg_dd[k] if drive.xg_dd.shape[0] > 0 else 0.0
+            r = control_step(k, y, F, xg, drive, est, ns, comp, lp, row, ring)
+            code, a, b = check_command(lp.safety, r, r_prev, lp.par[P_DT])
             if code == TRIP_NONE:
                 return r, False
-            loop_state[L_R_PREV] = r_prev  # the tripped command is never sent
-        _event(events, ctrl, k, EV_TRIP + code, a, b)
-        loop_state[L_TRIP] = code
-        loop_state[L_TRIP_A] = a
-        loop_state[L_TRIP_B] = b
-        enter_safe_state(k, END_TRIP, safety_par, dt, loop_state, events, ctrl)
-    return safe_step(k, y, F, dt, ekf_x, ekf_P, safety_par, loop_state, row, events, ctrl)
+            ls[L_R_PREV] = r_prev  # the tripped command is never sent
+        _event(ring, k, EV_TRIP + code, a, b)
+        ls[L_TRIP] = code
+        ls[L_TRIP_A] = a
+        ls[L_TRIP_B] = b
+        enter_safe_state(k, END_TRIP, lp, ring)
+    return safe_step(k, y, F, est, lp, row, ring)
 
 
 @njit(cache=True, nogil=True)
-def ring_full(k, capacity, safety_par, dt, loop_state, events, ctrl):
-    """The ring has no room for step k in realtime: record it and enter the safe state."""
-    if loop_state[L_SAFE] == 0:
-        _event(events, ctrl, k, EV_RING_FULL, capacity, 0.0)
-        enter_safe_state(k, END_RING_FULL, safety_par, dt, loop_state, events, ctrl)
-
-
-@njit(cache=True, nogil=True)
-def count_overrun(k, release, end, dt, max_consecutive_overruns, safety_par, loop_state, events, ctrl):
-    """Realtime bookkeeping after step k released at ``release`` and finished
-    at ``end`` (monotonic s): count an overrun (the step took longer than
-    dt from its release), and enter the safe state from the next step after
-    ``max_consecutive_overruns`` in a row (0: never)."""
-    if end - release > dt:
-        loop_state[L_OVERRUNS] += 1
-        loop_state[L_CONSEC] += 1
+def begin_step(k, lp, ring):
+    """Before step k: act on a stop request, make sure the ring has room, and
+    wait for the step's release.  Returns BEGIN_GO (the step may run; its
+    release and start are in ``L_RELEASE`` / ``L_START``), BEGIN_WAIT (the
+    ring is full: call again once the owner has drained it) or BEGIN_END."""
+    ls, par, stop = lp.state, lp.par, lp.stop
+    if stop[0] >= STOP_ABANDON:
+        return BEGIN_END
+    if ls[L_SAFE] == 0:
+        if k >= par[P_STEPS]:
+            return BEGIN_END
+        if stop[0] == STOP_REQUEST:
+            enter_safe_state(k, END_STOP, lp, ring)
+        elif stop[0] == STOP_EMERGENCY:
+            enter_safe_state(k, END_EMERGENCY, lp, ring)
+        elif stop[0] == STOP_WRITE_ERROR:
+            enter_safe_state(k, END_WRITE_ERROR, lp, ring)
+    elif stop[0] == STOP_EMERGENCY and ls[L_EMERGENCY] == 0:
+        _emergency_during_safe_state(k, lp, ring)
+    if k - ring.ctrl[RING_CONSUMED] >= ring.rows.shape[0]:
+        if par[P_WAIT_FOR_RING] == 0.0 and ls[L_SAFE] == 0:
+            # realtime: the test never waits on the disk; the safe state does,
+            # since a recording must not lose a step
+            _event(ring, k, EV_RING_FULL, ring.rows.shape[0], 0.0)
+            enter_safe_state(k, END_RING_FULL, lp, ring)
+        return BEGIN_WAIT
+    dt = par[P_DT]
+    safe = ls[L_SAFE] != 0
+    if par[P_REALTIME] != 0.0:
+        release = ls[L_NEXT]
+        if safe:
+            release = max(release, ls[L_LAST_START] + dt)
+        start = wait_until(release)
+    elif safe and par[P_PACE_SAFE] != 0.0:
+        release = ls[L_LAST_START] + dt
+        start = wait_until(release)
     else:
-        loop_state[L_CONSEC] = 0
-    if max_consecutive_overruns > 0 and loop_state[L_SAFE] == 0 \
-            and loop_state[L_CONSEC] >= max_consecutive_overruns:
-        _event(events, ctrl, k, EV_OVERRUN_ABORT, loop_state[L_CONSEC], loop_state[L_OVERRUNS])
-        enter_safe_state(k + 1, END_OVERRUNS, safety_par, dt, loop_state, events, ctrl)
+        start = monotonic()
+        release = start
+    ls[L_RELEASE] = release
+    ls[L_START] = start
+    return BEGIN_GO
 
 
 @njit(cache=True, nogil=True)
-def run_steps(k0, k1, dt, realtime, t_origin, max_consecutive_overruns, wait_for_ring,
-              xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_state, comp_par, comp_state,
-              rig_kind, rig_state, rig_par, rig_rng, safety_par, loop_state, ring, events, ctrl, stop):
-    """Steps k0..k1-1 on a simulated rig, then the safe state if one began,
-    entirely in compiled code.
+def end_step(k, lp, row, ring, rtt, tau_true, k_true, done):
+    """After step k was written to the rig: complete and publish its row,
+    then (realtime) count an overrun, run the watchdog and set the next
+    release.  Returns True when the run ends after this step."""
+    ls, par = lp.state, lp.par
+    dt = par[P_DT]
+    release, start = ls[L_RELEASE], ls[L_START]
+    realtime = par[P_REALTIME] != 0.0
+    row[_TAU_TRUE] = tau_true
+    row[_K_TRUE] = k_true
+    row[_RTT] = rtt
+    row[_LATENESS] = start - release if realtime else 0.0
+    row[_T_WALL] = start - ls[L_T0]
+    ring.ctrl[RING_WRITTEN] = k + 1   # publish: the row is complete
+    ls[L_STEPS] = k + 1
+    ls[L_LAST_START] = start
+    if done:
+        return True
+    if realtime:
+        _count_overrun(k, release, monotonic(), lp, ring)
+        # the schedule: a step that started more than dt/2 late re-anchors
+        # it, so missed release points are skipped, never replayed
+        late = start - release
+        if late > 0.5 * dt:
+            ls[L_NEXT] = start + dt
+            ls[L_STRETCH] += late
+        else:
+            ls[L_NEXT] = release + dt
+    return False
 
-    Row k goes to ``ring[k % len(ring)]``; ``ctrl[RING_WRITTEN]`` is advanced
-    after each row.  When the ring is full the loop waits for the owner if
-    ``wait_for_ring`` (fast mode) or in the safe state, and enters the safe
-    state otherwise (realtime: the test never waits on the disk).
-    ``stop[0] = STOP_REQUEST`` enters the safe state at the next step.  The
-    safe state is paced in realtime mode with at least dt between steps.
+
+@njit(cache=True, nogil=True)
+def _count_overrun(k, release, end, lp, ring):
+    """Count an overrun (step k ended more than dt after its release) and
+    enter the safe state from the next step when the watchdog's limits are
+    passed: overruns in a row, or the overrun fraction of a window."""
+    ls, par = lp.state, lp.par
+    if end - release > par[P_DT]:
+        ls[L_OVERRUNS] += 1
+        ls[L_CONSEC] += 1
+        ls[L_WIN_OVER] += 1
+    else:
+        ls[L_CONSEC] = 0
+    if ls[L_SAFE] != 0:
+        return
+    limit = par[P_MAX_CONSECUTIVE]
+    if limit > 0 and ls[L_CONSEC] >= limit:
+        _event(ring, k, EV_OVERRUN_ABORT, ls[L_CONSEC], ls[L_OVERRUNS])
+        enter_safe_state(k + 1, END_OVERRUNS, lp, ring)
+        return
+    window = par[P_WINDOW]
+    if k + 1 - ls[L_WIN_K0] >= window:
+        fraction = ls[L_WIN_OVER] / window
+        ls[L_WIN_K0] = k + 1
+        ls[L_WIN_OVER] = 0
+        if fraction > par[P_MAX_FRACTION]:
+            _event(ring, k, EV_LATE_FRACTION, fraction, par[P_MAX_FRACTION])
+            enter_safe_state(k + 1, END_LATE_FRACTION, lp, ring)
+
+
+@njit(cache=True, nogil=True)
+def _link_lost(k, lp):
+    """The rig cannot be reached at step k: the run ends here (END_NETWORK)."""
+    ls = lp.state
+    ls[L_LINK_K] = k
+    ls[L_END_BEFORE] = ls[L_END]
+    ls[L_END] = END_NETWORK
+
+
+@njit(cache=True, nogil=True)
+def run_steps(k0, drive, est, ns, comp, rig, lp, ring):
+    """Steps from k0 on a rig the compiled code can drive (simulated or
+    network), then the safe state if one began, entirely in compiled code:
+    ``begin_step`` -> read -> ``guarded_step`` -> write -> ``end_step``.
+
+    Row k goes to ``ring.rows[k % len(ring.rows)]``.  A rig lost mid-step
+    ends the run at once (END_NETWORK); that step is not published.
     Returns the number of steps completed."""
-    cap = ring.shape[0]
-    loop_state[L_END] = END_DONE
+    lp.state[L_END] = END_DONE
+    cap = ring.rows.shape[0]
     k = k0
-    last_start = -1e300
     while True:
-        if stop[0] >= STOP_ABANDON:
+        code = begin_step(k, lp, ring)
+        if code == BEGIN_END:
             return k
-        if loop_state[L_SAFE] == 0:
-            if k >= k1:
-                return k
-            if stop[0] != 0:
-                enter_safe_state(k, END_STOP, safety_par, dt, loop_state, events, ctrl)
-        while k - ctrl[RING_CONSUMED] >= cap:
-            monotonic()  # an opaque call, so the counters are read afresh each time
-            if stop[0] >= STOP_ABANDON:
-                return k
-            if not wait_for_ring:
-                ring_full(k, cap, safety_par, dt, loop_state, events, ctrl)
-        row = ring[k % cap]
-        release = t_origin + k * dt
-        start = 0.0
-        if realtime:
-            if loop_state[L_SAFE] != 0:
-                release = max(release, last_start + dt)
-            start = wait_until(release)
-            last_start = start
-        # read
-        y, F = sim_read(rig_kind, rig_state, rig_par, rig_rng)
-        tau_true, k_true = sim_truth(rig_kind, rig_state, rig_par)
-        # check, estimate, integrate, compensate, check (or the safe state's command)
-        r, done = guarded_step(k, y, F, dt, xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_state,
-                               comp_par, comp_state, safety_par, loop_state, row, events, ctrl)
-        # write
-        sim_write(rig_kind, rig_state, rig_par, rig_rng, r)
-        row[_TAU_TRUE] = tau_true
-        row[_K_TRUE] = k_true
-        row[_RTT] = 0.0
-        row[_LATENESS] = start - release if realtime else 0.0
-        # publish: the row is complete
-        ctrl[RING_WRITTEN] = k + 1
-        loop_state[L_STEPS] = k + 1
-        if done:
+        if code == BEGIN_WAIT:
+            monotonic()  # an opaque call, so the ring's counters are read afresh
+            continue
+        row = ring.rows[k % cap]
+        ok, y, F = rig_read(rig)
+        if not ok:
+            _link_lost(k, lp)
+            return k
+        tau_true, k_true = rig_truth(rig)
+        r, done = guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring)
+        if not rig_write(rig, r):
+            _link_lost(k, lp)
+            return k
+        if end_step(k, lp, row, ring, rig_rtt(rig), tau_true, k_true, done):
             return k + 1
-        if realtime:
-            count_overrun(k, release, monotonic(), dt, max_consecutive_overruns, safety_par,
-                          loop_state, events, ctrl)
         k += 1
-
-
-def new_ring(capacity: int, event_capacity: int = 4096):
-    """Ring of telemetry rows, the event table, and the control counters."""
-    return (np.zeros((capacity, N_FIELDS)), np.zeros((event_capacity, 4)),
-            np.zeros(3, dtype=np.int64))

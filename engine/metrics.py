@@ -6,7 +6,6 @@ taken from ``start`` on, so the estimator's transient does not count.
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal as sp_signal
 
 from .jsonable import jsonable
 
@@ -25,7 +24,7 @@ def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> floa
     if m < 1 or not np.any(d) or not np.any(y):
         return float("nan")
     core = d[m:n - m] * np.hanning(n - 2 * m)
-    vals = sp_signal.correlate(y, core, mode="valid", method="fft")  # vals[j]: lag j - m
+    vals = _correlate_valid(y, core)  # vals[j]: lag j - m
     i = int(np.argmax(vals))
     frac = 0.0
     if 0 < i < len(vals) - 1:
@@ -34,6 +33,16 @@ def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> floa
         if den != 0:
             frac = 0.5 * (a - e) / den
     return float((i - m + frac) * dt)
+
+
+def _correlate_valid(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """c[j] = sum_i a[i + j] v[i] for j = 0 .. len(a) - len(v), by FFT
+    (``scipy.signal.correlate(a, v, "valid")``, which costs a run 0.6 s of
+    import; the tests check the two agree)."""
+    n = len(a) + len(v) - 1
+    size = 1 << (n - 1).bit_length()
+    c = np.fft.irfft(np.fft.rfft(a, size) * np.conj(np.fft.rfft(v, size)), size)
+    return c[:len(a) - len(v) + 1]
 
 
 def nrms_pct(d: np.ndarray, y: np.ndarray) -> float:

@@ -54,7 +54,7 @@ UNITS = {
     "t": "s", "xg_dd": "m/s^2", "d": "m", "r": "m", "y": "m", "F": "N",
     "tau_hat": "s", "k_hat": "1", "P_y": "m^2", "P_tau": "s^2", "P_k": "1",
     "innovation": "m", "tau_true": "s", "k_true": "1", "a_abs": "m/s^2",
-    "x_top": "m", "lateness": "s", "rtt": "s",
+    "x_top": "m", "lateness": "s", "rtt": "s", "t_wall": "s",
 }
 
 
@@ -225,7 +225,7 @@ SIGNALS = _StepChannel(1, "/eadc/signals", "Signals", ("t", "xg_dd", "d", "r", "
 ESTIMATES = _StepChannel(2, "/eadc/estimates", "Estimates", (
     "t", "tau_hat", "k_hat", "P_y", "P_tau", "P_k", "innovation", "tau_true", "k_true"))
 SUBSTRUCTURE = _StepChannel(3, "/eadc/substructure", "Substructure", ("t", "a_abs", "x_top"))
-TIMING = _StepChannel(4, "/eadc/timing", "Timing", ("t", "lateness", "rtt"))
+TIMING = _StepChannel(4, "/eadc/timing", "Timing", ("t", "lateness", "rtt", "t_wall"))
 EVENTS_ID, EVENTS_TOPIC = 5, "/eadc/events"
 TOPICS = (SIGNALS.topic, ESTIMATES.topic, SUBSTRUCTURE.topic, TIMING.topic, EVENTS_TOPIC)
 

@@ -23,7 +23,7 @@ import math
 import secrets
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -34,6 +34,7 @@ from . import __version__, compensator, estimator, loop, metrics, safety, substr
 from .config import RunConfig
 from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
+from .rigs.compiled import parts as compiled_parts
 from .rigs.simulated import SimulatedRig
 from .signals import make_excitation
 from .telemetry import COL
@@ -50,7 +51,10 @@ _EVENT_TEXT = {
     loop.EV_FROZEN_OFF: ("estimator-guard", "EKF finite again: estimates released"),
     loop.EV_SATURATED: ("saturation", "command r saturated at the rig's stroke"),
     loop.EV_SATURATED_OFF: ("saturation", "command r back within the stroke"),
-    loop.EV_OVERRUN_ABORT: ("overrun", "too many consecutive realtime overruns: run aborted"),
+    loop.EV_OVERRUN_ABORT: ("overrun", "{a:.0f} realtime overruns in a row: the watchdog ends the run"),
+    loop.EV_LATE_FRACTION: ("overrun", "{a:.1%} of the steps of the last overrun window were late (limit "
+                            "{b:.1%}): the watchdog ends the run"),
+    loop.EV_EMERGENCY: ("emergency-stop", "emergency stop: ramping from r = {a:.6g} m to rest over {b:.0f} steps"),
     loop.EV_RING_FULL: ("recorder", "the recorder fell behind the realtime loop: run aborted to lose no step"),
     loop.EV_SAFE_STATE: ("safe-state", "safe state: holding the command at r = {a:.6g} m, "
                          "then ramping to the rest position {b:.6g} m"),
@@ -64,10 +68,12 @@ _EVENT_VALUES = {
     loop.EV_FROZEN: ("y", "innovation"), loop.EV_FROZEN_OFF: ("y", "innovation"),
     loop.EV_SATURATED: ("r", "d"), loop.EV_SATURATED_OFF: ("r", "d"),
     loop.EV_OVERRUN_ABORT: ("consecutive", "overruns"), loop.EV_RING_FULL: ("ring_rows", "unused"),
+    loop.EV_LATE_FRACTION: ("fraction", "max_overrun_fraction"), loop.EV_EMERGENCY: ("r_hold", "ramp_steps"),
     loop.EV_SAFE_STATE: ("r_hold", "rest_position"), loop.EV_SAFE_DONE: ("r", "y"),
 }
 # columns kept in memory for the metrics and the live status
-_KEPT = ("t", "xg_dd", "d", "r", "y", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt")
+_KEPT = ("t", "xg_dd", "d", "r", "y", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt",
+         "t_wall")
 
 
 def new_run_id(preset: str | None) -> str:
@@ -77,22 +83,18 @@ def new_run_id(preset: str | None) -> str:
 
 @dataclass
 class _Parts:
-    """Everything a run needs, built and checked before it starts."""
+    """Everything a run needs, built and checked before it starts: the rig,
+    and the kernels' arrays grouped as the step reads (``engine.loop``)."""
 
     excitation: object
     structure: object
     rig: object
-    xg_dd: np.ndarray
-    d_in: np.ndarray
-    ekf_x: np.ndarray
-    ekf_P: np.ndarray
-    ekf_par: np.ndarray
-    ns_par: np.ndarray
-    ns_state: np.ndarray
-    comp_par: np.ndarray
-    comp_state: np.ndarray
-    safety_par: np.ndarray
-    loop_state: np.ndarray = field(default_factory=lambda: np.zeros(loop.N_LOOP_STATE))
+    compiled: object      # engine.rigs.compiled.RigParts, or None: a rig in Python
+    drive: loop.Drive
+    est: loop.Estimator
+    ns: loop.Substructure
+    comp: loop.Compensator
+    lp: loop.Loop
 
 
 class Run:
@@ -100,7 +102,8 @@ class Run:
     called from any thread at any step."""
 
     def __init__(self, config: RunConfig, out_dir: str | Path | None = "recordings",
-                 record: bool = True, run_id: str | None = None, rig=None):
+                 record: bool = True, run_id: str | None = None, rig=None, keep_signals: bool = False,
+                 ring_capacity: int | None = None):
         self.config = config
         self.id = run_id or new_run_id(config.preset)
         self.record = record and out_dir is not None
@@ -118,7 +121,14 @@ class Run:
         self._t_start = 0.0
         self._t_end: float | None = None
         self._lock = threading.Lock()
-        self._link_failure: tuple[int, RigLinkError, int] | None = None  # step, error, END_* before it
+        self._link_error: RigLinkError | None = None
+        self._write_error: OSError | None = None
+        self._keep_signals = keep_signals
+        self._ring_capacity = ring_capacity
+        self._parts: _Parts | None = None
+        self._latest: dict = {}
+        self._timing: dict = {}
+        self._late_max = 0.0
         self.kept = {name: np.zeros(0) for name in _KEPT}
 
     # --- control -----------------------------------------------------------
@@ -129,6 +139,15 @@ class Run:
         if self._stop[0] == 0:
             self._stop_reason = reason
             self._stop[0] = loop.STOP_REQUEST
+
+    def emergency_stop(self, reason: str = "emergency stop") -> None:
+        """The shortest way to rest that is never a jump: one step of hold,
+        then a ramp at ``rig.safety.max_rate`` (or over
+        ``rig.safety.emergency_ramp_time`` where no rate limit is set).
+        Overrides a stop under way that has not reached the loop yet."""
+        if self._stop[0] in (0, loop.STOP_REQUEST):
+            self._stop_reason = reason
+            self._stop[0] = loop.STOP_EMERGENCY
 
     def subscribe(self, listener: Callable[[np.ndarray], None]) -> None:
         """``listener(rows)`` is called from the draining thread with each new
@@ -141,22 +160,17 @@ class Run:
         return min(1.0, self.steps_done / max(1, self.config.n_steps))
 
     def status(self) -> dict:
-        n = self.steps_done
-        latest = {}
-        if n > 0:
-            for name in ("tau_hat", "k_hat", "d", "y"):
-                latest[name] = float(self.kept[name][n - 1])
-            latest["tracking_error"] = latest["y"] - latest["d"]
-            # JSON has no NaN: the safe state's d or a non-finite reading is None
-            latest = jsonable(latest)
+        """The run as it stands: state, progress, the latest values, the
+        realtime health (``timing``), metrics and events."""
         end = self._t_end if self._t_end is not None else time.monotonic()
         return {
             "id": self.id, "preset": self.config.preset, "state": self.state, "reason": self.reason,
-            "progress": self.progress, "steps": n, "n_steps": self.config.n_steps,
-            "simulated_s": n * self.config.dt,
+            "progress": self.progress, "steps": self.steps_done, "n_steps": self.config.n_steps,
+            "simulated_s": self.steps_done * self.config.dt,
             "elapsed_s": (end - self._t_start) if self._t_start else 0.0,
-            "started_at": self.started_at, "latest": latest, "metrics": self.metrics,
-            "events": list(self.events), "recording": str(self.path) if self.path else None,
+            "started_at": self.started_at, "latest": dict(self._latest), "timing": dict(self._timing),
+            "metrics": self.metrics, "events": list(self.events),
+            "recording": str(self.path) if self.path else None,
         }
 
     # --- building ----------------------------------------------------------
@@ -185,13 +199,16 @@ class Run:
             raise
         if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
             rig.set_reference_frequency(cfg.excitation.frequency)
+        realtime = cfg.mode == "realtime"
+        # a rig that may be real gets its safe state paced at dt in every mode
+        lp = loop.new_loop(cfg.dt, n, realtime, not isinstance(rig, SimulatedRig), cfg.watchdog_consecutive,
+                           cfg.watchdog_window, cfg.max_overrun_fraction, safety_par)._replace(stop=self._stop)
         return _Parts(
-            excitation=exc, structure=structure, rig=rig,
-            xg_dd=exc.xg_dd if exc.xg_dd is not None else np.zeros(0),
-            d_in=exc.d if exc.d is not None else np.zeros(0),
-            ekf_x=x0, ekf_P=P0, ekf_par=estimator.make_par(cfg.estimator, cfg.dt),
-            ns_par=ns_par, ns_state=ns_state, comp_par=comp_par, comp_state=comp_state,
-            safety_par=safety_par)
+            excitation=exc, structure=structure, rig=rig, compiled=compiled_parts(rig),
+            drive=loop.Drive(exc.xg_dd if exc.xg_dd is not None else np.zeros(0),
+                             exc.d if exc.d is not None else np.zeros(0)),
+            est=loop.Estimator(x0, P0, estimator.make_par(cfg.estimator, cfg.dt)),
+            ns=loop.Substructure(ns_par, ns_state), comp=loop.Compensator(comp_par, comp_state), lp=lp)
 
     @staticmethod
     def _check_start(rig, safety_par: np.ndarray) -> None:
@@ -220,7 +237,17 @@ class Run:
             "substructure": parts.structure.description if parts.structure else None,
             "dt": self.config.dt, "n_steps": self.config.n_steps,
             "safety": safety.limits(self.config.rig, self.config.dt),
+            "watchdog": self._watchdog(),
         }
+
+    def _watchdog(self) -> dict | None:
+        """The realtime watchdog's limits in force (None in fast mode)."""
+        cfg = self.config
+        if cfg.mode != "realtime":
+            return None
+        return {"max_consecutive_overruns": cfg.watchdog_consecutive,
+                "max_overrun_fraction": cfg.max_overrun_fraction,
+                "overrun_window_steps": cfg.watchdog_window}
 
     # --- running -----------------------------------------------------------
     def execute(self) -> dict:
@@ -252,9 +279,10 @@ class Run:
                 substructure=parts.structure is not None,
                 timing=cfg.mode == "realtime" or not isinstance(parts.rig, SimulatedRig))
         realtime = cfg.mode == "realtime"
-        capacity = max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17
-        ring, events, ctrl = loop.new_ring(capacity)
-        self._event_capacity = events.shape[0]
+        capacity = self._ring_capacity or (
+            max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17)
+        ring = loop.new_ring(capacity)
+        self._event_capacity = ring.events.shape[0]
         worker_error: list[BaseException] = []
         # the loop's end, as an event: Thread.join and is_alive are not reliable
         # once a KeyboardInterrupt has interrupted a join
@@ -262,7 +290,8 @@ class Run:
 
         def work():
             try:
-                self._loop(parts, ring, events, ctrl, realtime)
+                self._warm(parts)
+                self._loop(parts, ring)
             except BaseException as exc:  # reported by the draining thread
                 worker_error.append(exc)
             finally:
@@ -277,15 +306,15 @@ class Run:
             while not finished.is_set():
                 try:
                     finished.wait(0.005)  # the drain period: part of the delay to live viewers
-                    drained_events = self._drain(ring, events, ctrl, writer, drained_events)
+                    drained_events, writer = self._drain(parts, ring, writer, drained_events)
                 except KeyboardInterrupt:
                     if self._stop[0] != 0:  # a second interrupt: give up the run
                         raise
                     self.stop("interrupted by the operator")  # the first goes through the safe state
             worker.join()
-            drained_events = self._drain(ring, events, ctrl, writer, drained_events)
+            drained_events, writer = self._drain(parts, ring, writer, drained_events)
             self._t_end = time.monotonic()
-            self._finish(parts, ctrl, writer, worker_error)
+            self._finish(parts, ring, writer, worker_error)
         except BaseException as exc:
             # the owner is gone: a simulated rig stops at once, a rig in Python
             # is still taken through its safe state, unrecorded
@@ -294,122 +323,150 @@ class Run:
             self._t_end = time.monotonic()
             reason = f"{type(exc).__name__}: {exc}"
             if writer is not None:
-                writer.close("failed", reason, self.metrics)
+                try:
+                    writer.close("failed", reason, self.metrics)
+                except OSError:
+                    pass
             self.state, self.reason = "failed", reason
             raise
         return self.status()
 
-    def _loop(self, p: _Parts, ring, events, ctrl, realtime: bool) -> None:
-        cfg = self.config
-        t_origin = time.monotonic() + 0.001
-        if isinstance(p.rig, SimulatedRig):
-            loop.run_steps(0, cfg.n_steps, cfg.dt, realtime, t_origin, cfg.max_consecutive_overruns,
-                           not realtime, p.xg_dd, p.d_in, p.ekf_x, p.ekf_P, p.ekf_par, p.ns_par, p.ns_state,
-                           p.comp_par, p.comp_state, p.rig.kind_code, p.rig.state, p.rig.par, p.rig.rng,
-                           p.safety_par, p.loop_state, ring, events, ctrl, self._stop)
+    def _warm(self, p: _Parts) -> None:
+        """Load every kernel the loop calls before the clock starts, so step
+        0 is not late by the time it takes to load them: the same calls on
+        a loop of zero steps and on throwaway copies of the arrays."""
+        lp = loop.new_loop(self.config.dt, 0, False, False, 0, 1, 1.0, p.lp.safety)
+        ring = loop.new_ring(1, 1)
+        if p.compiled is not None:
+            loop.run_steps(0, p.drive, p.est, p.ns, p.comp, p.compiled, lp, ring)
+            return
+        est = loop.Estimator(p.est.x.copy(), p.est.P.copy(), p.est.par)
+        ns = loop.Substructure(p.ns.par, p.ns.state.copy())
+        comp = loop.Compensator(p.comp.par, p.comp.state.copy())
+        loop.begin_step(0, lp, ring)
+        loop.guarded_step(0, 0.0, 0.0, p.drive, est, ns, comp, lp, ring.rows[0], ring)
+        loop.end_step(0, lp, ring.rows[0], ring, 0.0, math.nan, math.nan, True)
+
+    def _loop(self, p: _Parts, ring: loop.Ring) -> None:
+        loop.start_clock(p.lp, time.monotonic() + 0.001)
+        if p.compiled is not None:
+            loop.run_steps(0, p.drive, p.est, p.ns, p.comp, p.compiled, p.lp, ring)
+            if p.lp.state[loop.L_END] == loop.END_NETWORK:
+                self._link_error = p.rig.link_error()
         else:
-            self._python_loop(p, ring, events, ctrl, realtime, t_origin)
+            self._python_loop(p, ring)
 
-    def _python_loop(self, p: _Parts, ring, events, ctrl, realtime: bool, t_origin: float) -> None:
-        """The same steps for a rig that lives in Python (a network rig):
-        read and write in Python around the compiled ``guarded_step``.
-
-        Such a rig may be a real one, so its safe state is paced at dt in
-        every mode (at least dt between two of its steps).  A rig that cannot
-        be reached any more (``RigLinkError`` from read or write) ends the
-        loop at once with END_NETWORK; that step is not published."""
-        cfg = self.config
-        cap = ring.shape[0]
-        rig, dt, n = p.rig, cfg.dt, cfg.n_steps
+    def _python_loop(self, p: _Parts, ring: loop.Ring) -> None:
+        """The skeleton of ``engine.loop.run_steps`` for a rig that lives in
+        Python: its read and write in Python around the same compiled
+        pieces (``begin_step``, ``guarded_step``, ``end_step``).  A rig
+        that cannot be reached any more (``RigLinkError`` from read or
+        write) ends the loop at once with END_NETWORK; that step is not
+        published."""
+        rig, lp = p.rig, p.lp
+        cap = ring.rows.shape[0]
         truth = getattr(rig, "truth", None)
         timed = hasattr(rig, "last_rtt")
-        ls, sp, stop = p.loop_state, p.safety_par, self._stop
-        c_rtt, c_tau, c_k, c_late = COL["rtt"], COL["tau_true"], COL["k_true"], COL["lateness"]
-        nan = math.nan
-        ls[loop.L_END] = loop.END_DONE
-        last_start = -math.inf
+        lp.state[loop.L_END] = loop.END_DONE
         k = 0
         while True:
-            if ls[loop.L_SAFE] == 0:
-                if k >= n:
-                    return
-                if stop[0]:
-                    loop.enter_safe_state(k, loop.END_STOP, sp, dt, ls, events, ctrl)
-            while k - ctrl[loop.RING_CONSUMED] >= cap and stop[0] < loop.STOP_ABANDON:
-                if realtime:
-                    loop.ring_full(k, cap, sp, dt, ls, events, ctrl)
+            code = loop.begin_step(k, lp, ring)  # paces without the GIL: the drain runs meanwhile
+            if code == loop.BEGIN_END:
+                return
+            if code == loop.BEGIN_WAIT:
                 time.sleep(0.0005)
-            row = ring[k % cap]
-            safe = ls[loop.L_SAFE] != 0
-            release = t_origin + k * dt
-            if realtime:
-                if safe:
-                    release = max(release, last_start + dt)
-                start = loop.wait_until(release)  # compiled without the GIL: the drain runs meanwhile
-            elif safe:
-                start = loop.wait_until(last_start + dt)
-            else:
-                start = time.monotonic()
-            last_start = start
+                continue
+            row = ring.rows[k % cap]
             t0 = time.perf_counter()
             try:
                 y, F = rig.read()
-            except RigLinkError as exc:
-                self._link_failure = (k, exc, int(ls[loop.L_END]))
-                ls[loop.L_END] = loop.END_NETWORK
-                return
-            tau_true, k_true = truth() if truth else (nan, nan)
-            r, done = loop.guarded_step(k, y, F, dt, p.xg_dd, p.d_in, p.ekf_x, p.ekf_P, p.ekf_par, p.ns_par,
-                                        p.ns_state, p.comp_par, p.comp_state, sp, ls, row, events, ctrl)
-            try:
+                tau_true, k_true = truth() if truth else (math.nan, math.nan)
+                r, done = loop.guarded_step(k, y, F, p.drive, p.est, p.ns, p.comp, lp, row, ring)
                 rig.write(r)
             except RigLinkError as exc:
-                self._link_failure = (k, exc, int(ls[loop.L_END]))
-                ls[loop.L_END] = loop.END_NETWORK
+                self._link_error = exc
+                loop._link_lost(k, lp)
                 return
-            row[c_rtt] = rig.last_rtt if timed else time.perf_counter() - t0
-            row[c_tau] = tau_true
-            row[c_k] = k_true
-            row[c_late] = start - release if realtime else 0.0
-            ctrl[loop.RING_WRITTEN] = k + 1
-            ls[loop.L_STEPS] = k + 1
-            if done:
+            rtt = rig.last_rtt if timed else time.perf_counter() - t0
+            if loop.end_step(k, lp, row, ring, rtt, tau_true, k_true, done):
                 return
-            if realtime:
-                loop.count_overrun(k, release, time.monotonic(), dt, cfg.max_consecutive_overruns, sp, ls,
-                                   events, ctrl)
             k += 1
 
-    def _drain(self, ring, events, ctrl, writer, drained_events: int) -> int:
+    def _drain(self, p: _Parts, ring: loop.Ring, writer, drained_events: int):
         """Move what the loop has written to the recording, the kept columns
-        and the listeners; then free the ring space."""
+        and the listeners; then free the ring space.  Returns the events
+        drained and the writer, None once it failed: a write error puts the
+        run into its safe state at the next step, and the run goes on to
+        its end unrecorded (``_write_error``)."""
+        ctrl = ring.ctrl
         written, consumed = int(ctrl[loop.RING_WRITTEN]), int(ctrl[loop.RING_CONSUMED])
         n_events = int(ctrl[loop.RING_EVENTS])
-        # events first: they may explain the rows
-        for i in range(drained_events, min(n_events, events.shape[0])):
-            self._add_event(events[i], writer)
-        if written > consumed:
-            cap = ring.shape[0]
-            idx = np.arange(consumed, written) % cap
-            block = ring[idx]
-            ctrl[loop.RING_CONSUMED] = written
-            if writer is not None:
-                writer.write_block(block)
-            if written > len(self.kept["t"]):  # the safe state runs past the test's steps
-                size = max(written, int(1.5 * len(self.kept["t"])))
-                self.kept = {name: np.concatenate((col, np.zeros(size - len(col))))
-                             for name, col in self.kept.items()}
-            for name in _KEPT:
-                self.kept[name][consumed:written] = block[:, COL[name]]
-            self.steps_done = written
-            for listener in self._listeners:
-                try:
-                    listener(block)
-                except Exception:  # a listener must never end a run
-                    pass
-        elif writer is not None:
-            writer.tick()
-        return n_events
+        try:
+            # events first: they may explain the rows
+            for i in range(drained_events, min(n_events, ring.events.shape[0])):
+                self._add_event(ring.events[i], writer)
+            if written > consumed:
+                block = ring.rows[np.arange(consumed, written) % ring.rows.shape[0]]
+                ctrl[loop.RING_CONSUMED] = written
+                self._keep(block, consumed, written, p)
+                if writer is not None:
+                    writer.write_block(block)
+                for listener in self._listeners:
+                    try:
+                        listener(block)
+                    except Exception:  # a listener must never end a run
+                        pass
+            elif writer is not None:
+                writer.tick()
+        except OSError as exc:
+            writer = self._recording_failed(exc, writer)
+        return n_events, writer
+
+    def _recording_failed(self, exc: OSError, writer):
+        """A write error (a full disk, a lost mount): the safe state at the
+        next step, the file kept as far as it was flushed, no more writing."""
+        self._write_error = exc
+        if self._stop[0] == 0:
+            self._stop[0] = loop.STOP_WRITE_ERROR
+        try:
+            writer.close("failed", f"the recording could not be written: {exc}", self.metrics)
+        except OSError:
+            pass  # the first error is the one reported
+        return None
+
+    def _keep(self, block: np.ndarray, consumed: int, written: int, p: _Parts) -> None:
+        """The kept columns, the latest values and the realtime health."""
+        if written > len(self.kept["t"]):  # the safe state runs past the test's steps
+            size = max(written, int(1.5 * len(self.kept["t"])))
+            self.kept = {name: np.concatenate((col, np.zeros(size - len(col))))
+                         for name, col in self.kept.items()}
+        for name in _KEPT:
+            self.kept[name][consumed:written] = block[:, COL[name]]
+        last = block[-1]
+        latest = {name: float(last[COL[name]]) for name in ("tau_hat", "k_hat", "d", "r", "y", "F")}
+        latest["tracking_error"] = latest["y"] - latest["d"]
+        self._latest = jsonable(latest)  # JSON has no NaN: the safe state's d is None
+        self.steps_done = written
+        if self.config.mode == "realtime" or not isinstance(p.rig, SimulatedRig):
+            self._timing = self._health(p, block, written)
+
+    def _health(self, p: _Parts, block: np.ndarray, n: int) -> dict:
+        """Realtime health so far: overruns, lateness (p99 over the last
+        second, worst of the run), the schedule's stretch, the round trip."""
+        cfg, ls = self.config, p.lp.state
+        recent = slice(max(0, n - max(1, int(round(1.0 / cfg.dt)))), n)
+        out = {}
+        if cfg.mode == "realtime":
+            self._late_max = max(self._late_max, float(np.max(block[:, COL["lateness"]])))
+            out = {"overruns": int(ls[loop.L_OVERRUNS]), "overrun_pct": 100.0 * ls[loop.L_OVERRUNS] / max(1, n),
+                   "lateness_p99_us": float(np.percentile(self.kept["lateness"][recent], 99) * 1e6),
+                   "lateness_max_us": self._late_max * 1e6, "stretched_s": float(ls[loop.L_STRETCH]),
+                   **self._watchdog()}
+        if not isinstance(p.rig, SimulatedRig):
+            rtt = self.kept["rtt"][recent]
+            out["rtt_p50_us"] = float(np.percentile(rtt, 50) * 1e6)
+            out["rtt_p99_us"] = float(np.percentile(rtt, 99) * 1e6)
+        return out
 
     def _add_event(self, row, writer, kind=None, message=None, values=None) -> None:
         cfg = self.config
@@ -432,30 +489,33 @@ class Run:
         if writer is not None:
             writer.write_event(event["t"], kind, message, values)
 
-    def _finish(self, parts: _Parts, ctrl, writer, worker_error) -> None:
+    def _finish(self, parts: _Parts, ring: loop.Ring, writer, worker_error) -> None:
         """The end state and reason, the closing events, the metrics, and the
-        finished file."""
+        finished file; then only the summary stays in memory."""
         cfg = self.config
-        ls = parts.loop_state
+        ls = parts.lp.state
         n = self.steps_done
         end = int(ls[loop.L_END])
         safe = ls[loop.L_SAFE] != 0
         n_test = int(ls[loop.L_SAFE_K0]) if safe else n  # the steps of the test itself
-        if int(ctrl[loop.RING_EVENTS]) > self._event_capacity:
+        if int(ring.ctrl[loop.RING_EVENTS]) > self._event_capacity:
             self._add_event(n * cfg.dt, writer, "recorder", "event table overflowed: later guard events were not kept",
-                            {"events": int(ctrl[loop.RING_EVENTS])})
-        cause = self._link_failure[2] if end == loop.END_NETWORK else end
+                            {"events": int(ring.ctrl[loop.RING_EVENTS])})
+        cause = int(ls[loop.L_END_BEFORE]) if end == loop.END_NETWORK else end
         why = self._end_reason(ls, cause)
         if worker_error:
             exc = worker_error[0]
             state, reason = "failed", f"{type(exc).__name__}: {exc}"
+        elif self._write_error is not None:
+            state, reason = "failed", f"the recording could not be written: {self._write_error}"
         elif end == loop.END_NETWORK:
-            k, exc, _ = self._link_failure
+            exc = self._link_error
             state, reason = "aborted", f"network rig: {exc}"
             if safe and why:
                 reason += f" (during the safe state, entered at step {n_test} for: {why})"
+            k = int(ls[loop.L_LINK_K])
             self._add_event(k * cfg.dt, writer, "network", str(exc), {"step": k, **exc.values})
-        elif end == loop.END_STOP:
+        elif end in (loop.END_STOP, loop.END_EMERGENCY):
             state, reason = "stopped", why
         elif end == loop.END_DONE:
             state, reason = "completed", None
@@ -473,34 +533,67 @@ class Run:
             self.metrics["test_steps"] = n_test
             self.metrics["safe_state_steps"] = n - n_test
         self.metrics["wall_s"] = (self._t_end or time.monotonic()) - self._t_start
-        if cfg.mode == "realtime" and n > 0:
-            late = self.kept["lateness"][:n]
-            self.metrics["overruns"] = int(ls[loop.L_OVERRUNS])
-            self.metrics["overrun_pct"] = 100.0 * ls[loop.L_OVERRUNS] / n
-            self.metrics["lateness_p50_us"] = float(np.percentile(late, 50) * 1e6)
-            self.metrics["lateness_p99_us"] = float(np.percentile(late, 99) * 1e6)
-            self.metrics["lateness_max_us"] = float(np.max(late) * 1e6)
-        if not isinstance(parts.rig, SimulatedRig) and n > 0:
-            rtt = self.kept["rtt"][:n]
-            self.metrics["rtt_p50_us"] = float(np.percentile(rtt, 50) * 1e6)
-            self.metrics["rtt_p99_us"] = float(np.percentile(rtt, 99) * 1e6)
-            self.metrics["rtt_max_us"] = float(np.max(rtt) * 1e6)
+        self.metrics.update(self._timing_metrics(parts, n))
+        if state == "completed" and self.metrics.get("overruns"):
+            reason = self._late_summary()
         if writer is not None:
-            writer.close(state, reason, self.metrics)
+            try:
+                writer.close(state, reason, self.metrics)
+            except OSError as exc:  # the disk filled up at the very end
+                self._write_error = exc
+                state, reason = "failed", f"the recording could not be written: {exc}"
+        if not self._keep_signals:
+            self.kept = {name: np.zeros(0) for name in _KEPT}  # the file holds the rest
         # the final state is shown only once the file is finished, so whoever
         # sees "completed" can take the recording at once
         self.state, self.reason = state, reason
 
+    def _timing_metrics(self, parts: _Parts, n: int) -> dict:
+        """Realtime and network figures of the whole run."""
+        cfg, ls = self.config, parts.lp.state
+        out: dict = {}
+        if cfg.mode == "realtime" and n > 0:
+            late = self.kept["lateness"][:n]
+            out["overruns"] = int(ls[loop.L_OVERRUNS])
+            out["overrun_pct"] = 100.0 * ls[loop.L_OVERRUNS] / n
+            out["lateness_p50_us"] = float(np.percentile(late, 50) * 1e6)
+            out["lateness_p99_us"] = float(np.percentile(late, 99) * 1e6)
+            out["lateness_max_us"] = float(np.max(late) * 1e6)
+            # the test stretched where late steps moved the schedule (engine.loop)
+            out["stretched_s"] = float(ls[loop.L_STRETCH])
+            out["stretched_pct"] = 100.0 * ls[loop.L_STRETCH] / (n * cfg.dt)
+            t_wall = self.kept["t_wall"][:n]
+            out["min_step_gap_us"] = float(np.min(np.diff(t_wall)) * 1e6) if n > 1 else None
+        if not isinstance(parts.rig, SimulatedRig) and n > 0:
+            rtt = self.kept["rtt"][:n]
+            out["rtt_p50_us"] = float(np.percentile(rtt, 50) * 1e6)
+            out["rtt_p99_us"] = float(np.percentile(rtt, 99) * 1e6)
+            out["rtt_max_us"] = float(np.max(rtt) * 1e6)
+        return out
+
+    def _late_summary(self) -> str:
+        """The reason of a realtime run that completed with late steps."""
+        m = self.metrics
+        return (f"{m['overrun_pct']:.2g} % of steps late ({m['overruns']} of {m['steps']}; worst "
+                f"{m['lateness_max_us'] / 1e3:.3g} ms); the test stretched by {m['stretched_s']:.3g} s")
+
     def _end_reason(self, ls, end: int) -> str | None:
         """Why the safe state began (the reason of a stopped or aborted run)."""
+        cfg = self.config
         if end == loop.END_STOP:
             return self._stop_reason or "stop requested"
+        if end == loop.END_EMERGENCY:
+            return self._stop_reason or "emergency stop"
         if end == loop.END_TRIP:
             text, _ = safety.describe_trip(int(ls[loop.L_TRIP]), float(ls[loop.L_TRIP_A]), float(ls[loop.L_TRIP_B]))
             return f"interlock: {text}"
         if end == loop.END_OVERRUNS:
-            return (f"{self.config.max_consecutive_overruns} consecutive realtime overruns "
-                    "(max_consecutive_overruns)")
+            return f"{cfg.watchdog_consecutive} consecutive realtime overruns (max_consecutive_overruns)"
+        if end == loop.END_LATE_FRACTION:
+            return (f"more than {cfg.max_overrun_fraction:.0%} of the steps of an overrun window of "
+                    f"{cfg.watchdog_window} steps were late (max_overrun_fraction)")
         if end == loop.END_RING_FULL:
             return "the recorder fell behind the realtime loop"
+        if end == loop.END_WRITE_ERROR:
+            return f"the recording could not be written: {self._write_error}"
         return None

@@ -19,7 +19,10 @@ that fell behind -- puts the command into the safe state instead:
     ramp     r linear from r_hold to the rest position over ``ramp_steps``
              steps, the last of which commands the rest position exactly
 
-The ramp is stretched when it would be faster than ``max_rate``.  The
+The ramp is stretched when it would be faster than ``max_rate``.  An
+emergency stop holds for one step only and ramps at ``max_rate``, or over
+``emergency_ramp_time`` where no rate limit is set (``emergency_ramp_steps``):
+the shortest way to rest that is still never a jump.  The
 kernels are pure functions of numbers and the ``par`` array; ``make_par``
 turns the ``rig.safety`` configuration into that array, filling in the
 derived defaults (``limits``).
@@ -35,6 +38,7 @@ derived defaults (``limits``).
  5    ``HOLD_STEPS``   steps of the hold, >= 1
  6    ``RAMP_STEPS``   steps of the ramp at least, >= 1
  7    ``REST``         rest position, m
+ 8    ``EMERGENCY_RAMP_STEPS``  emergency stop without a rate limit: ramp steps, >= 1
 ====  ===============  ====================================================
 """
 from __future__ import annotations
@@ -46,8 +50,8 @@ from numba import njit
 
 from .config import RigConfig
 
-MAX_R, MAX_Y, MAX_F, MAX_ERROR, MAX_RATE, HOLD_STEPS, RAMP_STEPS, REST = range(8)
-PAR_SIZE = 8
+MAX_R, MAX_Y, MAX_F, MAX_ERROR, MAX_RATE, HOLD_STEPS, RAMP_STEPS, REST, EMERGENCY_RAMP_STEPS = range(9)
+PAR_SIZE = 9
 
 # trip codes, returned with the offending value and the limit (or a second value)
 TRIP_NONE = 0
@@ -101,6 +105,7 @@ def limits(cfg: RigConfig, dt: float) -> dict:
         "max_error": s.max_error if s.max_error is not None else ERROR_STROKES * cfg.stroke,
         "max_rate": s.max_rate,  # none: no limit
         "hold_time": s.hold_time, "ramp_time": s.ramp_time, "rest_position": s.rest_position,
+        "emergency_ramp_time": s.emergency_ramp_time,
     }
 
 
@@ -116,6 +121,7 @@ def make_par(cfg: RigConfig, dt: float) -> np.ndarray:
     par[HOLD_STEPS] = max(1, round(lim["hold_time"] / dt))
     par[RAMP_STEPS] = max(1, round(lim["ramp_time"] / dt))
     par[REST] = lim["rest_position"]
+    par[EMERGENCY_RAMP_STEPS] = max(1, round(lim["emergency_ramp_time"] / dt))
     return par
 
 
@@ -196,7 +202,17 @@ def ramp_steps(par, r_hold, dt):
 
 
 @njit(cache=True, nogil=True)
-def safe_command(par, i, r_hold, n_ramp):
+def emergency_ramp_steps(par, r_hold, dt):
+    """Steps of an emergency stop's ramp from r_hold (m) to rest: at
+    ``MAX_RATE``, or ``EMERGENCY_RAMP_STEPS`` where there is no rate limit."""
+    if math.isinf(par[MAX_RATE]):
+        return par[EMERGENCY_RAMP_STEPS]
+    need = math.ceil(abs(par[REST] - r_hold) / (par[MAX_RATE] * dt) - 1e-9)
+    return max(float(need), 1.0)
+
+
+@njit(cache=True, nogil=True)
+def safe_command(par, i, r_hold, n_ramp, n_hold):
     """The command of step i of the safe state (i = 0 at its first step).
 
     Parameters
@@ -208,7 +224,9 @@ def safe_command(par, i, r_hold, n_ramp):
     r_hold : float
         The command held, m (the last one sent before the safe state).
     n_ramp : float
-        Steps of the ramp (``ramp_steps``).
+        Steps of the ramp (``ramp_steps`` or ``emergency_ramp_steps``).
+    n_hold : float
+        Steps of the hold, >= 1 (``HOLD_STEPS``; 1 for an emergency stop).
 
     Returns
     -------
@@ -217,7 +235,6 @@ def safe_command(par, i, r_hold, n_ramp):
     last : bool
         This step commands the rest position: the safe state is complete.
     """
-    n_hold = par[HOLD_STEPS]
     if i < n_hold:
         return r_hold, False
     j = i - n_hold + 1.0

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import signal
+from numba import njit
 
 from .jsonable import jsonable
 
@@ -233,8 +233,10 @@ def band_limited_noise(rms: float, cutoff: float, dt: float, n: int, seed: int) 
     search = burn_in  # room to find a zero crossing: ten periods of the cut-off
     rng = np.random.Generator(np.random.PCG64(seed))
     white = rng.standard_normal(burn_in + search + n)
+    from scipy import signal  # here, not at import: scipy.signal alone takes 0.6 s to import
+
     sos = signal.butter(NOISE_FILTER_ORDER, cutoff, btype="low", fs=1.0 / dt, output="sos")
-    x = signal.sosfilt(sos, white)
+    x = sos_filter(sos, white)
     # start at the first zero crossing after the burn-in, so the command
     # begins near zero instead of jumping the actuator to a random value
     tail = x[burn_in:burn_in + search + 1]
@@ -487,15 +489,7 @@ def synthetic_accelerogram(seed: int, duration: float = 10.0, dt: float = 0.005,
     rng = np.random.Generator(np.random.PCG64(seed))
     white = rng.standard_normal(n_burn + n)
 
-    wg, zg = 2 * np.pi * KT_FREQUENCY, KT_DAMPING
-    wf, zf = 2 * np.pi * CP_FREQUENCY, CP_DAMPING
-    zeros = np.array([-wg / (2 * zg), 0.0, 0.0])
-    poles = np.concatenate([np.roots([1.0, 2 * zg * wg, wg ** 2]), np.roots([1.0, 2 * zf * wf, wf ** 2])])
-    gain = 2 * zg * wg
-    zd, pd, kd = signal.bilinear_zpk(zeros, poles, gain, fs)
-    sos = np.vstack([signal.zpk2sos(zd, pd, kd),
-                     signal.butter(2, LOWPASS_FREQUENCY, btype="low", fs=fs, output="sos")])
-    x = signal.sosfilt(sos, white)[n_burn:]
+    x = sos_filter(synthetic_filter(fs), white)[n_burn:]
 
     t = np.arange(n) * dt
     env = _envelope(t, duration)
@@ -516,6 +510,53 @@ def synthetic_accelerogram(seed: int, duration: float = 10.0, dt: float = 0.005,
                      f"{END_TAPER_FRACTION * duration:g} s; baseline-corrected to end at rest"),
     }
     return GroundMotion(acc=acc, dt=float(dt), source="synthetic", units="g", header=header)
+
+
+def synthetic_filter(fs: float) -> np.ndarray:
+    """The synthetic accelerogram's filter as second-order sections (rows
+    ``[b0, b1, b2, 1, a1, a2]``, as ``scipy.signal.sosfilt`` takes them):
+    Kanai-Tajimi, Clough-Penzien and a 2nd-order Butterworth low-pass, each
+    a biquad in s taken to z by the bilinear transform.
+
+    Written out rather than taken from scipy.signal (which the tests check it
+    against) because importing scipy.signal costs a run 0.6 s of start-up,
+    and case1/case2 need this filter on every run."""
+    wg, zg = 2 * np.pi * KT_FREQUENCY, KT_DAMPING
+    wf, zf = 2 * np.pi * CP_FREQUENCY, CP_DAMPING
+    wc = 2 * fs * math.tan(math.pi * LOWPASS_FREQUENCY / fs)  # pre-warped, as scipy.signal.butter does
+    return np.array([
+        _bilinear_biquad((0.0, 2 * zg * wg, wg ** 2), (1.0, 2 * zg * wg, wg ** 2), fs),   # Kanai-Tajimi
+        _bilinear_biquad((1.0, 0.0, 0.0), (1.0, 2 * zf * wf, wf ** 2), fs),               # Clough-Penzien
+        _bilinear_biquad((0.0, 0.0, wc ** 2), (1.0, math.sqrt(2.0) * wc, wc ** 2), fs),   # Butterworth
+    ])
+
+
+def _bilinear_biquad(b, a, fs: float) -> np.ndarray:
+    """(b0 s^2 + b1 s + b2) / (a0 s^2 + a1 s + a2) with s = 2 fs (z - 1)/(z + 1):
+    one digital section, normalised to a0 = 1."""
+    c = 2.0 * fs
+    c2 = c * c
+    num = (b[0] * c2 + b[1] * c + b[2], 2.0 * (b[2] - b[0] * c2), b[0] * c2 - b[1] * c + b[2])
+    den = (a[0] * c2 + a[1] * c + a[2], 2.0 * (a[2] - a[0] * c2), a[0] * c2 - a[1] * c + a[2])
+    return np.array([*num, *den]) / den[0]
+
+
+@njit(cache=True)
+def sos_filter(sos, x):
+    """Filter x through second-order sections (direct form II transposed),
+    from rest: what ``scipy.signal.sosfilt(sos, x)`` computes."""
+    y = x.copy()
+    for i in range(sos.shape[0]):
+        b0, b1, b2, a1, a2 = sos[i, 0], sos[i, 1], sos[i, 2], sos[i, 4], sos[i, 5]
+        z1 = 0.0
+        z2 = 0.0
+        for k in range(y.shape[0]):
+            xk = y[k]
+            yk = b0 * xk + z1
+            z1 = b1 * xk - a1 * yk + z2
+            z2 = b2 * xk - a2 * yk
+            y[k] = yk
+    return y
 
 
 def _envelope(t: np.ndarray, duration: float) -> np.ndarray:

@@ -29,3 +29,13 @@ def test_settling_time_is_the_last_exit_from_the_band():
     x = np.where(t < 3.0, 0.5, 1.0)
     x[500] = 1.05  # one excursion at t = 5 s
     assert metrics.settling_time(t, x) == pytest.approx(5.01)
+
+
+def test_fft_correlation_matches_scipy():
+    from scipy import signal
+
+    rng = np.random.default_rng(5)
+    for n, m in ((1000, 600), (4097, 2000), (64, 64)):
+        a, v = rng.standard_normal(n), rng.standard_normal(m)
+        np.testing.assert_allclose(metrics._correlate_valid(a, v), signal.correlate(a, v, mode="valid", method="direct"),
+                                   rtol=1e-9, atol=1e-9 * np.sqrt(m))

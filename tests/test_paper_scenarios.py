@@ -7,7 +7,7 @@ from engine.run import Run
 
 
 def run(preset, *sets):
-    r = Run(build_config(preset, sets=list(sets)), out_dir=None)
+    r = Run(build_config(preset, sets=list(sets)), out_dir=None, keep_signals=True)
     status = r.execute()
     assert status["state"] == "completed", status
     return r

@@ -224,7 +224,7 @@ def test_load_returns_rows_exactly(run_file):
     path, rows = run_file
     rec = recording.load(path)
     assert rec.n_steps == len(rows) and rec.complete
-    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt"}
+    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt", "t_wall"}
     for name, values in rec.signals.items():
         assert values.dtype == np.float64
         assert values.tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes(), name
@@ -311,7 +311,7 @@ def test_writer_refuses_to_overwrite_and_bad_rows(tmp_path, run_file):
         RecordingWriter(path, run_id="r", config={}, info={}, substructure=False, timing=False)
     with RecordingWriter(tmp_path / "x.mcap", run_id="r", config={}, info={},
                          substructure=False, timing=False) as w:
-        with pytest.raises(ValueError, match=r"shape \(n, 18\)"):
+        with pytest.raises(ValueError, match=rf"shape \(n, {N_FIELDS}\)"):
             w.write_block(np.zeros((5, 3)))
         bad = rows_for(0, 3)
         bad[1, 0] = np.nan

@@ -191,7 +191,7 @@ def test_a_rig_away_from_zero_does_not_start(tmp_path):
 def test_defaults_derive_from_the_stroke_and_are_loose_enough_for_the_presets():
     lim = safety.limits(RigConfig(stroke=0.2), 1e-3)
     assert lim == {"max_r": 0.2, "max_y": 0.2, "max_F": 250e3, "max_error": pytest.approx(0.05), "max_rate": 10.0,
-                   "hold_time": 0.5, "ramp_time": 2.0, "rest_position": 0.0}
+                   "hold_time": 0.5, "ramp_time": 2.0, "rest_position": 0.0, "emergency_ramp_time": 0.5}
     with pytest.raises(Exception, match="rest_position"):
         build_config("sim3", sets=["rig.safety.rest_position=0.3"])
 
@@ -202,7 +202,7 @@ def test_safe_state_ramp_is_stretched_to_respect_max_rate():
     par = safety.make_par(cfg, dt)
     n_ramp = safety.ramp_steps(par, 0.2, dt)
     assert n_ramp == 2000  # 0.2 m at 0.1 m/s, not the 50 steps of ramp_time
-    r = [safety.safe_command(par, i, 0.2, n_ramp) for i in range(10 + 2000)]
+    r = [safety.safe_command(par, i, 0.2, n_ramp, par[safety.HOLD_STEPS]) for i in range(10 + 2000)]
     assert all(v == 0.2 for v, _ in r[:10]) and r[-1] == (0.0, True)
     assert not any(done for _, done in r[:-1])
     assert max(abs(np.diff([v for v, _ in r]))) / dt <= 0.1 + 1e-9

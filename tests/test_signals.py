@@ -457,3 +457,28 @@ def test_ramp_fades_the_command_in_from_zero():
     np.testing.assert_array_equal(d[100:], raw[100:])
     np.testing.assert_allclose(d[50], raw[50] * 0.5)
     np.testing.assert_array_equal(fade_in(raw, 1e-3, 0.0), raw)
+
+
+def test_synthetic_filter_is_scipys_bilinear_sections():
+    # written out to keep scipy.signal off the run's start-up: the same
+    # transfer function as bilinear_zpk + zpk2sos + butter, the same output as sosfilt
+    from scipy import signal
+
+    from engine.signals import CP_DAMPING, CP_FREQUENCY, KT_DAMPING, KT_FREQUENCY, LOWPASS_FREQUENCY
+    from engine.signals import sos_filter, synthetic_filter
+
+    fs = 200.0
+    wg, zg, wf, zf = 2 * np.pi * KT_FREQUENCY, KT_DAMPING, 2 * np.pi * CP_FREQUENCY, CP_DAMPING
+    zeros = np.array([-wg / (2 * zg), 0.0, 0.0])
+    poles = np.concatenate([np.roots([1.0, 2 * zg * wg, wg ** 2]), np.roots([1.0, 2 * zf * wf, wf ** 2])])
+    zd, pd, kd = signal.bilinear_zpk(zeros, poles, 2 * zg * wg, fs)
+    reference = np.vstack([signal.zpk2sos(zd, pd, kd),
+                           signal.butter(2, LOWPASS_FREQUENCY, btype="low", fs=fs, output="sos")])
+    ours = synthetic_filter(fs)
+    f = np.linspace(0.01, 99.0, 500)
+    _, h_ref = signal.sosfreqz(reference, worN=f, fs=fs)
+    _, h_ours = signal.sosfreqz(ours, worN=f, fs=fs)
+    np.testing.assert_allclose(h_ours, h_ref, rtol=1e-7, atol=1e-12)
+    x = np.random.default_rng(1).standard_normal(5000)
+    np.testing.assert_allclose(sos_filter(ours, x), signal.sosfilt(reference, x), rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(sos_filter(reference, x), signal.sosfilt(reference, x), rtol=1e-12, atol=1e-14)

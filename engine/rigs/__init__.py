@@ -101,7 +101,8 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
         from .openfresco import OpenFrescoRig
 
         return OpenFrescoRig.connect(cfg.host, cfg.port, data_size=cfg.data_size,
-                                     connect_timeout=cfg.connect_timeout, step_timeout=cfg.step_timeout)
+                                     connect_timeout=cfg.connect_timeout, step_timeout=cfg.step_timeout,
+                                     poll=cfg.poll)
     kind = KIND_CODES[cfg.kind]
     par = simulated.parameters(cfg, dt)
     block = par[simulated.PAR_HEADER:]

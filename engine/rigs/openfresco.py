@@ -31,6 +31,7 @@ host, the port and what was received.
 from __future__ import annotations
 
 import math
+import os
 import select
 import socket
 import struct
@@ -38,7 +39,7 @@ import time
 
 import numpy as np
 
-from . import RigLinkError
+from . import RigLinkError, network
 
 # message codes, [0] of every message
 OPEN, SETUP, SET_TRIAL_RESPONSE, EXECUTE, COMMIT_STATE, GET_DAQ_RESPONSE = 1, 2, 3, 4, 5, 6
@@ -110,26 +111,32 @@ class OpenFrescoRig:
         Readings completed since the connection (the connect's one excluded).
     """
 
+    kind_code = network.NETWORK   # the run loop drives it from compiled code (engine.rigs.compiled)
+
     def __init__(self, sock: socket.socket, host: str, port: int, data_size: int, step_timeout: float,
-                 initial_reading: tuple[float, float]):
+                 initial_reading: tuple[float, float], poll: bool = True):
         self._sock = sock
         self.host, self.port = host, port
         self.data_size = data_size
         self.step_timeout = step_timeout
+        self.poll = poll
         self.initial_reading = initial_reading
-        self.last_rtt = 0.0
-        self.steps = 0
+        how = "polled" if poll else "blocking"
         self.description = (f"OpenFresco generic TCP server at {host}:{port} "
-                            f"(data size {data_size}, TCP_NODELAY)")
-        self._out = np.zeros(data_size, dtype=DTYPE)   # like ECGenericTCP's sData: kept between messages
-        self._in = np.zeros(data_size, dtype=DTYPE)
+                            f"(data size {data_size}, TCP_NODELAY, {how} receive)")
+        # the compiled exchange's state, the two messages inside it; like
+        # ECGenericTCP's sData, the outgoing message is kept between messages
+        sock.setblocking(False)
+        self.state = network.new_state(sock.fileno(), data_size, step_timeout, poll)
+        self.par = np.zeros(0)
+        self.rng = np.zeros(2, dtype=np.uint64)
+        self._out = self.state[network.HEADER:network.HEADER + data_size]
         self._out_bytes = memoryview(self._out).cast("B")
-        self._in_bytes = memoryview(self._in).cast("B")
 
     # --- connecting ----------------------------------------------------------
     @classmethod
     def connect(cls, host: str, port: int, *, data_size: int = 256, connect_timeout: float = 5.0,
-                step_timeout: float = 0.5) -> "OpenFrescoRig":
+                step_timeout: float = 0.5, poll: bool = True) -> "OpenFrescoRig":
         """Connect, send the handshake, read once; raises ``OpenFrescoError``.
 
         Parameters
@@ -142,6 +149,10 @@ class OpenFrescoRig:
             Limit on connecting and on the first reply, s.
         step_timeout : float
             Limit on each step's exchange, s.
+        poll : bool
+            Wait for each reply by polling the socket in a loop (True: the
+            lowest round trip, a core busy meanwhile) or asleep in poll(2)
+            (False: pays the thread's wake-up); docs/real-rig.md.
         """
         where = f"{host}:{port}"
         try:
@@ -166,7 +177,7 @@ class OpenFrescoRig:
         except BaseException:
             sock.close()
             raise
-        return cls(sock, host, port, data_size, step_timeout, initial)
+        return cls(sock, host, port, data_size, step_timeout, initial, poll)
 
     @staticmethod
     def _greet(sock: socket.socket, where: str, data_size: int, timeout: float) -> tuple[float, float]:
@@ -250,52 +261,22 @@ class OpenFrescoRig:
         return y, F
 
     # --- the Rig protocol ----------------------------------------------------
+    # The exchange itself is compiled (engine.rigs.network), so the run loop
+    # drives this rig from compiled code without the GIL; these methods call
+    # the same kernels for a loop in Python.
     def read(self) -> tuple[float, float]:
         """getDaqResponse: the measured y (m) and F (N) at the current time."""
-        if self._sock is None:
-            raise RigLinkError(f"the connection to {self.host}:{self.port} is closed",
-                               host=self.host, port=self.port, what="closed")
-        t0 = time.perf_counter()
-        deadline = time.monotonic() + self.step_timeout
-        self._out[0] = GET_DAQ_RESPONSE
-        self._send(deadline, "getDaqResponse")
-        view, need, got = self._in_bytes, len(self._in_bytes), 0
-        sock = self._sock
-        while got < need:
-            remaining = deadline - time.monotonic()
-            try:
-                if remaining <= 0:
-                    raise TimeoutError
-                sock.settimeout(remaining)
-                n = sock.recv_into(view[got:], need - got)
-            except TimeoutError:
-                raise self._failure(
-                    "timeout", f"no reply from the OpenFresco server at {self.host}:{self.port} within "
-                    f"rig.step_timeout = {self.step_timeout:g} s after {self.steps} steps (getDaqResponse "
-                    f"sent, {got} of {need} bytes of the reply received)", got=got) from None
-            except OSError as exc:
-                raise self._failure(
-                    "lost", f"the connection to the OpenFresco server at {self.host}:{self.port} was lost "
-                    f"after {self.steps} steps, waiting for the reply to getDaqResponse: "
-                    f"{exc.strerror or exc}", got=got) from None
-            if n == 0:
-                raise self._failure(
-                    "closed", f"the OpenFresco server at {self.host}:{self.port} closed the connection after "
-                    f"{self.steps} steps ({got} of {need} bytes of the reply to getDaqResponse received)",
-                    got=got)
-            got += n
-        self.last_rtt = time.perf_counter() - t0
-        self.steps += 1
-        return float(self._in[0]), float(self._in[1])
+        self._check_open()
+        ok, y, F = network.net_read(self.state)
+        if not ok:
+            raise self.link_error()
+        return float(y), float(F)
 
     def write(self, r: float) -> None:
         """setTrialResponse: send the command r (m), held for one control period."""
-        if self._sock is None:
-            raise RigLinkError(f"the connection to {self.host}:{self.port} is closed",
-                               host=self.host, port=self.port, what="closed")
-        self._out[0] = SET_TRIAL_RESPONSE
-        self._out[1] = r
-        self._send(time.monotonic() + self.step_timeout, "setTrialResponse")
+        self._check_open()
+        if not network.net_write(self.state, float(r)):
+            raise self.link_error()
 
     def close(self) -> None:
         """Send the terminate code (99) where the connection still takes it, and close; idempotent."""
@@ -311,19 +292,48 @@ class OpenFrescoRig:
         finally:
             sock.close()
 
+    @property
+    def last_rtt(self) -> float:
+        """Round trip of the last ``read``: getDaqResponse sent to the whole reply received, s."""
+        return float(self.state[network.RTT])
+
+    @property
+    def steps(self) -> int:
+        """Readings completed since the connection (the connect's one excluded)."""
+        return int(self.state[network.STEPS])
+
+    def link_error(self) -> RigLinkError:
+        """The failure the compiled exchange recorded in ``state``, as the
+        error a run ends with: host, port, what happened, after how many steps."""
+        s = self.state
+        where, steps = f"{self.host}:{self.port}", self.steps
+        fail, op, got = int(s[network.FAIL]), int(s[network.FAIL_OP]), int(s[network.FAIL_GOT])
+        need = 8 * self.data_size
+        sending = {network.OP_REQUEST: "getDaqResponse", network.OP_COMMAND: "setTrialResponse"}.get(op)
+        if fail == network.FAIL_TIMEOUT and sending:
+            return self._failure("timeout", f"the OpenFresco server at {where} took no {sending} within "
+                                 f"rig.step_timeout = {self.step_timeout:g} s after {steps} steps")
+        if fail == network.FAIL_TIMEOUT:
+            return self._failure(
+                "timeout", f"no reply from the OpenFresco server at {where} within rig.step_timeout = "
+                f"{self.step_timeout:g} s after {steps} steps (getDaqResponse sent, {got} of {need} bytes of "
+                "the reply received)", got=got)
+        if fail == network.FAIL_LOST:
+            err = int(s[network.FAIL_ERRNO])
+            doing = f"sending {sending}" if sending else "waiting for the reply to getDaqResponse"
+            return self._failure("lost", f"the connection to the OpenFresco server at {where} was lost after "
+                                 f"{steps} steps, {doing}: {os.strerror(err)}", got=got)
+        if fail == network.FAIL_CLOSED:
+            return self._failure(
+                "closed", f"the OpenFresco server at {where} closed the connection after {steps} steps "
+                f"({got} of {need} bytes of the reply to getDaqResponse received)", got=got)
+        return RigLinkError(f"the connection to {where} is closed", host=self.host, port=self.port, what="closed")
+
     # --- helpers -------------------------------------------------------------
-    def _send(self, deadline: float, what: str) -> None:
-        try:
-            self._sock.settimeout(max(1e-3, deadline - time.monotonic()))
-            self._sock.sendall(self._out_bytes)
-        except TimeoutError:
-            raise self._failure(
-                "timeout", f"the OpenFresco server at {self.host}:{self.port} took no {what} within "
-                f"rig.step_timeout = {self.step_timeout:g} s after {self.steps} steps") from None
-        except OSError as exc:
-            raise self._failure(
-                "lost", f"the connection to the OpenFresco server at {self.host}:{self.port} was lost after "
-                f"{self.steps} steps, sending {what}: {exc.strerror or exc}") from None
+    def _check_open(self) -> None:
+        if self._sock is None:
+            raise RigLinkError(f"the connection to {self.host}:{self.port} is closed",
+                               host=self.host, port=self.port, what="closed")
 
     def _failure(self, what: str, message: str, **values) -> RigLinkError:
         return RigLinkError(message, host=self.host, port=self.port, what=what, steps=self.steps, **values)
