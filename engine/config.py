@@ -131,10 +131,34 @@ class SafetyConfig(_Section):
         description="safe state: where the ramp ends, m (within the stroke and max_r)")
 
 
+class BenchmarkPlantConfig(_Section):
+    """The RTHS benchmark plant (Silva, Gomez, Maghareh, Dyke, Spencer 2020),
+    command u to measured displacement x (``engine.rigs.benchmark``)::
+
+        G(s) = gain a1b0 / ((s^2 + b1 s + b2) ((s + a3)(m_e s^2 + c_e s + k_e) + a2 s) + a1b0)
+
+    with c_e = 2 zeta_e sqrt(k_e m_e).  The defaults are the benchmark's
+    nominal values; change them to study a perturbed plant (an unstable
+    combination is refused when the rig is built)."""
+
+    gain: float = Field(1.0261, gt=0, le=10.0, allow_inf_nan=False, description="command gain")
+    a1b0: float = Field(2.1283e13, gt=0, le=1e16, allow_inf_nan=False,
+                        description="servo-valve gain a1 b0, N/(m s^3)")
+    a2: float = Field(4.2297e6, ge=0, le=1e10, allow_inf_nan=False,
+                      description="oil-column (velocity) feedback a2, N/m")
+    a3: float = Field(3.3, ge=0, le=1e4, allow_inf_nan=False, description="actuator chamber pole a3, 1/s")
+    b1: float = Field(425.0, ge=0, le=1e5, allow_inf_nan=False, description="servo-valve damping term b1, 1/s")
+    b2: float = Field(9.9976e4, gt=0, le=1e10, allow_inf_nan=False,
+                      description="servo-valve stiffness term b2, 1/s^2")
+    m_e: float = Field(29.13, gt=0, le=1e5, allow_inf_nan=False, description="moving mass m_e, kg")
+    k_e: float = Field(1.19e6, ge=0, le=1e10, allow_inf_nan=False, description="specimen stiffness k_e, N/m")
+    zeta_e: float = Field(0.0097, ge=0, le=10.0, allow_inf_nan=False, description="specimen damping ratio zeta_e")
+
+
 class RigConfig(_Section):
     """The experimental testing system (ETS) behind the ``Rig`` protocol."""
 
-    kind: Literal["first-order", "servo-hydraulic", "openfresco-tcp"] = "first-order"
+    kind: Literal["first-order", "servo-hydraulic", "benchmark", "openfresco-tcp"] = "first-order"
     stroke: float = Field(0.25, gt=0, le=5.0, description="command saturation |r| <= stroke, m")
     # first-order: k/(tau s + 1), eq. (1)
     tau: float = Field(0.025, gt=0, le=10.0, description="first-order: plant time constant, s")
@@ -150,6 +174,9 @@ class RigConfig(_Section):
     kp: float = Field(800.0, gt=0, le=1e5, description="servo-hydraulic: proportional gain of the controller")
     specimen: Literal["spring", "bouc-wen"] = Field("bouc-wen", description="servo-hydraulic: specimen model")
     spring_stiffness: float = Field(800e3, gt=0, description="servo-hydraulic spring specimen, N/m")
+    # benchmark
+    benchmark: BenchmarkPlantConfig = Field(default_factory=BenchmarkPlantConfig,
+                                            description="benchmark: the RTHS benchmark plant's parameters")
     # openfresco-tcp
     host: str = Field("127.0.0.1", description="openfresco-tcp: controller host")
     port: int = Field(8090, ge=1, le=65535, description="openfresco-tcp: controller port")

@@ -8,6 +8,7 @@ from scipy.signal import cont2discrete
 
 from engine.config import ConfigError, RigConfig
 from engine.rigs import (
+    BENCHMARK,
     FIRST_ORDER,
     SERVO_HYDRAULIC,
     Rig,
@@ -168,13 +169,14 @@ def test_first_order_rig_has_no_reference_frequency_dependence():
 
 # ---- the Python wrapper and the factory -------------------------------------
 
-@pytest.mark.parametrize("kind", ["first-order", "servo-hydraulic"])
+@pytest.mark.parametrize("kind", ["first-order", "servo-hydraulic", "benchmark"])
 def test_simulated_rig_matches_the_compiled_functions(kind):
     cfg = RigConfig(kind=kind, noise_rms=1e-4, force_noise_rms=20.0, quantise=True,
                     tau_amplitude_slope=1.0, schedule=[{"t": 0.1, "tau": 0.03}])
     wrapped, bare = make_rig(cfg, 1e-3), make_rig(cfg, 1e-3)
     assert isinstance(wrapped, Rig)
-    assert wrapped.kind_code == {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC}[kind]
+    assert wrapped.kind_code == {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC,
+                                 "benchmark": BENCHMARK}[kind]
     r = 0.05 * np.sin(np.linspace(0, 6, 300)) + 0.01 * np.random.default_rng(0).standard_normal(300)
     py = []
     for rk in r:

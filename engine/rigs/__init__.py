@@ -5,9 +5,9 @@ at t_k; nothing moves) and, later in the step, ``rig.write(r_k)`` (r_k held
 for one dt under a zero-order hold, so the next ``read`` is at t_{k+1}).
 Saturating r to the stroke is the compensator's job; a rig accepts any finite r.
 
-Simulated rigs (``first-order``, ``servo-hydraulic``) are compiled kernels in
-``engine.rigs.simulated`` over plain arrays, so the run loop's compiled kernel
-can call them directly; ``SimulatedRig`` is the Python owner of those arrays.
+Simulated rigs (``first-order``, ``servo-hydraulic``, ``benchmark``) are
+compiled kernels in ``engine.rigs.simulated`` over plain arrays, so the run
+loop's compiled kernel can call them directly; ``SimulatedRig`` is the Python owner of those arrays.
 ``openfresco-tcp`` is a real rig reached over OpenFresco's generic TCP
 protocol (``engine.rigs.openfresco``); its ``read`` and ``write`` raise
 ``RigLinkError`` when the rig cannot be reached any more.  ``make_rig`` is
@@ -21,9 +21,10 @@ import numpy as np
 
 from ..config import RigConfig
 from ..noise import new_state
-from . import first_order, servo_hydraulic, simulated
+from . import benchmark, first_order, servo_hydraulic, simulated
 from .servo_hydraulic import equivalent_first_order
 from .simulated import (
+    BENCHMARK,
     FIRST_ORDER,
     KIND_CODES,
     SERVO_HYDRAULIC,
@@ -35,7 +36,7 @@ from .simulated import (
 )
 
 __all__ = [
-    "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "RigLinkError", "SimulatedRig", "equivalent_first_order",
+    "BENCHMARK", "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "RigLinkError", "SimulatedRig", "equivalent_first_order",
     "make_rig", "sim_read", "sim_response", "sim_truth", "sim_write",
 ]
 
@@ -92,7 +93,8 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
     Raises
     ------
     ConfigError
-        A servo-hydraulic ``kp`` that makes the simulated loop unstable.
+        A servo-hydraulic ``kp``, or benchmark parameters, that make the
+        simulated loop unstable.
     OSError
         ``openfresco-tcp``: the controller cannot be reached, or it does not
         speak the protocol (``engine.rigs.openfresco.OpenFrescoError``).
@@ -108,6 +110,9 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
     if kind == SERVO_HYDRAULIC:
         servo_hydraulic.check_stable(cfg, block)
         text = servo_hydraulic.describe(cfg, block)
+    elif kind == BENCHMARK:
+        benchmark.check_stable(block)
+        text = benchmark.describe(cfg, block)
     else:
         text = first_order.describe(cfg)
     extras = [f"dt = {dt:g} s"]

@@ -20,8 +20,8 @@ Layout
 ------
 ``state`` = header (``STATE_HEADER`` values) + the model's state block;
 ``par`` = header (``PAR_HEADER`` values) + the model's par block.  The blocks
-are documented in ``engine.rigs.first_order`` and
-``engine.rigs.servo_hydraulic``.
+are documented in ``engine.rigs.first_order``,
+``engine.rigs.servo_hydraulic`` and ``engine.rigs.benchmark``.
 
 state header:
 
@@ -38,7 +38,7 @@ par header:
  2    ``FORCE_NOISE_RMS``     white measurement noise on F, N
  3    ``QUANTISE``            1: 16-bit quantisation of y over +-stroke, 0: off
  4    ``STROKE``              stroke, m (quantisation range)
- 5    ``REFERENCE_FREQUENCY`` frequency of the servo-hydraulic truth, Hz
+ 5    ``REFERENCE_FREQUENCY`` frequency of the servo-hydraulic and benchmark truth, Hz
 ====  ======================  ===============================================
 """
 from __future__ import annotations
@@ -50,12 +50,13 @@ from numba import njit
 
 from ..config import RigConfig
 from ..noise import gauss
-from . import first_order, servo_hydraulic
+from . import benchmark, first_order, servo_hydraulic
 
 FIRST_ORDER = 0
 SERVO_HYDRAULIC = 1
-KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC}
-_MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic}
+BENCHMARK = 2
+KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC, "benchmark": BENCHMARK}
+_MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic, BENCHMARK: benchmark}
 
 # state header
 T = 0
@@ -81,7 +82,7 @@ def parameters(cfg: RigConfig, dt: float) -> np.ndarray:
     Parameters
     ----------
     cfg : RigConfig
-        A simulated rig (``kind`` first-order or servo-hydraulic).
+        A simulated rig (``kind`` first-order, servo-hydraulic or benchmark).
     dt : float
         Control period, s.
     """
@@ -116,7 +117,7 @@ def sim_read(kind, state, par, rng):
     Parameters
     ----------
     kind : int
-        ``FIRST_ORDER`` or ``SERVO_HYDRAULIC``.
+        ``FIRST_ORDER``, ``SERVO_HYDRAULIC`` or ``BENCHMARK``.
     state, par : numpy.ndarray
         The rig's float64 arrays (module docstring).
     rng : numpy.ndarray
@@ -128,6 +129,8 @@ def sim_read(kind, state, par, rng):
         y, F = first_order.output(s, p)
     elif kind == SERVO_HYDRAULIC:
         y, F = servo_hydraulic.output(s, p)
+    elif kind == BENCHMARK:
+        y, F = benchmark.output(s, p)
     else:
         raise ValueError("unknown simulated rig kind")
     y += par[NOISE_RMS] * gauss(rng)
@@ -151,6 +154,8 @@ def sim_write(kind, state, par, rng, r):
         first_order.advance(s, p, r, t, dt)
     elif kind == SERVO_HYDRAULIC:
         servo_hydraulic.advance(s, p, r, t, dt)
+    elif kind == BENCHMARK:
+        benchmark.advance(s, p, r, t, dt)
     else:
         raise ValueError("unknown simulated rig kind")
     state[STEP] += 1.0
@@ -163,7 +168,8 @@ def sim_truth(kind, state, par):
 
     first-order: the effective tau and k in force at t_k.  servo-hydraulic:
     the equivalent first-order lag of the linearised closed loop at
-    ``par[REFERENCE_FREQUENCY]`` (``servo_hydraulic.equivalent_first_order``).
+    ``par[REFERENCE_FREQUENCY]`` (``servo_hydraulic.equivalent_first_order``);
+    benchmark: the same of its transfer function (``benchmark.equivalent_at``).
     """
     s = state[STATE_HEADER:]
     p = par[PAR_HEADER:]
@@ -174,6 +180,8 @@ def sim_truth(kind, state, par):
         return first_order.truth(s, p, t, dt, f_ref)
     if kind == SERVO_HYDRAULIC:
         return servo_hydraulic.truth(s, p, t, dt, f_ref)
+    if kind == BENCHMARK:
+        return benchmark.truth(s, p, t, dt, f_ref)
     return math.nan, math.nan
 
 
@@ -199,7 +207,7 @@ class SimulatedRig:
     Parameters
     ----------
     kind_code : int
-        ``FIRST_ORDER`` or ``SERVO_HYDRAULIC``.
+        ``FIRST_ORDER``, ``SERVO_HYDRAULIC`` or ``BENCHMARK``.
     state : numpy.ndarray
         float64 state (layout in the module docstring), updated in place.
     par : numpy.ndarray
@@ -247,8 +255,8 @@ class SimulatedRig:
         return float(tau), float(k)
 
     def set_reference_frequency(self, f: float) -> None:
-        """Frequency (Hz) at which ``truth`` reports the servo-hydraulic rig's
-        equivalent first-order lag (default 1 Hz; the first-order rig ignores it)."""
+        """Frequency (Hz) at which ``truth`` reports the servo-hydraulic and
+        benchmark rigs' equivalent first-order lag (default 1 Hz; the first-order rig ignores it)."""
         if not (math.isfinite(f) and f > 0):
             raise ValueError(f"reference frequency = {f!r} Hz: allowed a finite number > 0")
         self.par[REFERENCE_FREQUENCY] = f
