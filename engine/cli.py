@@ -213,7 +213,8 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
                        "in a session. The rig's dt must be the run's.")
     p.add_argument("--port", type=int, required=True, help="TCP port to listen on (0: a free one, printed)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
-    p.add_argument("--rig", choices=["first-order", "servo-hydraulic"], help="the simulated rig (rig.kind)")
+    p.add_argument("--rig", choices=["first-order", "servo-hydraulic", "benchmark"],
+                   help="the simulated rig (rig.kind)")
     p.add_argument("--preset", choices=list(PRESETS), help="take the rig and dt of one of the paper's scenarios")
     p.add_argument("--config", metavar="FILE.toml", help="config file (its rig section and dt are used)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one key, e.g. rig.kp=400, dt=0.002")

@@ -149,8 +149,8 @@ class Emulator:
                  faults: Faults | None = None, command_log: str | Path | None = None,
                  out: TextIO | None = None, idle_timeout: float = 60.0):
         if config.rig.kind == "openfresco-tcp":
-            raise ConfigError("the emulator serves a simulated rig: set --rig first-order or servo-hydraulic "
-                              "(rig.kind = openfresco-tcp is the client's side)")
+            raise ConfigError("the emulator serves a simulated rig: set --rig first-order, servo-hydraulic "
+                              "or benchmark (rig.kind = openfresco-tcp is the client's side)")
         make_rig(config.rig, config.dt).close()  # refuse a bad rig before listening
         self.config = config
         self.faults = faults or Faults()

@@ -76,6 +76,16 @@ PRESETS: dict[str, dict[str, Any]] = {
         "compensator": {"kind": "eadc", "alpha": 10.0},
         "estimator": {"tau0": 0.01, "k0": 1.0, "R": 1e-10},
     },
+    # sim3's test on the RTHS benchmark plant (Silva et al. 2020): a plant
+    # the first-order model (1) only approximates (servo-valve, oil column,
+    # a 67 Hz lightly damped mode), with sim3's estimator settings as they are
+    "benchmark": {
+        "duration": 10.0, "dt": 1e-3,
+        "excitation": {"kind": "sine", "amplitude": 0.05, "frequency": 2.0, "ramp": 0.5},
+        "rig": {"kind": "benchmark", "noise_rms": 1e-5},
+        "compensator": {"kind": "eadc", "alpha": 10.0},
+        "estimator": {"tau0": 0.01, "k0": 1.0, "R": 1e-10},
+    },
     "test-a": _SHEAR_TEST,
     "test-b": _merge(_SHEAR_TEST, {"rig": {"kp": 800.0}}),
     "test-c": _merge(_SHEAR_TEST, {"excitation": {"amplitude": 0.05, "frequency": 1.0}, "rig": {"kp": 800.0}}),
@@ -87,6 +97,7 @@ DESCRIPTIONS = {
     "sim1": "EKF identification: 20 Hz band-limited noise, plant k=0.2, tau=0.02 s",
     "sim2": "EKF identification: 20 Hz band-limited noise, plant k=0.15, tau=0.04 s",
     "sim3": "EADC tracking: sine 0.05 m at 2 Hz, plant k=0.97, tau=0.025 s",
+    "benchmark": "EADC tracking on the RTHS benchmark plant: sine 0.05 m at 2 Hz, sim3's settings",
     "test-a": "isolator shear test: sine 0.10 m at 0.5 Hz, servo-hydraulic rig, Kp=400",
     "test-b": "isolator shear test: as test-a with Kp=800",
     "test-c": "isolator shear test: sine 0.05 m at 1 Hz, Kp=800",

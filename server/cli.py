@@ -49,7 +49,7 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    help=f"port of the dashboard and API (default {DEFAULT_PORT})")
     p.add_argument("--recordings", default="recordings", metavar="DIR",
                    help="folder of the run files (default recordings)")
-    p.add_argument("--rig", choices=["first-order", "servo-hydraulic"],
+    p.add_argument("--rig", choices=["first-order", "servo-hydraulic", "benchmark"],
                    help="the rig of this server: every run whose request does not set rig.kind uses it, "
                    "presets included (default: each preset's own rig, first-order for other configs)")
     p.add_argument("--grpc-port", type=_port, default=DEFAULT_GRPC_PORT,

@@ -40,7 +40,7 @@ from .stream import SampleBuffer
 log = logging.getLogger("eadc.server")
 
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-SIMULATED_RIGS = ("first-order", "servo-hydraulic")
+SIMULATED_RIGS = ("first-order", "servo-hydraulic", "benchmark")
 
 
 def optional_module(name: str):

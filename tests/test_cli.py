@@ -22,7 +22,7 @@ def eadc(*args, cwd=None):
 
 def test_presets_lists_the_paper_scenarios():
     out = eadc("presets").stdout
-    for name in ("sim1", "sim2", "sim3", "test-a", "test-b", "test-c", "case1", "case2"):
+    for name in ("sim1", "sim2", "sim3", "benchmark", "test-a", "test-b", "test-c", "case1", "case2"):
         assert name in out
 
 
