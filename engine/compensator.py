@@ -10,6 +10,9 @@
   t - 2 delay and t - 3 delay, evaluated at t + delay,
   r = 4 d(t) - 6 d(t - delay) + 4 d(t - 2 delay) - d(t - 3 delay), with the
   delay rounded to a whole number of steps;
+* ``ats`` -- the adaptive time series compensator (Chae et al. 2013),
+  r = a0 d + a1 d' + a2 d'' with a0, a1, a2 identified on line from the
+  commands sent and the measured y (``engine.ats``);
 * ``none`` -- r = d.
 
 Every kind ends with the command saturated to the rig's stroke.  The kernel
@@ -21,33 +24,43 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import ats
 from .config import CompensatorConfig
 
-NONE, EADC, MODEL_BASED, POLYNOMIAL = 0, 1, 2, 3
-KINDS = {"none": NONE, "eadc": EADC, "model-based": MODEL_BASED, "polynomial": POLYNOMIAL}
+NONE, EADC, MODEL_BASED, POLYNOMIAL, ATS = 0, 1, 2, 3, 4
+KINDS = {"none": NONE, "eadc": EADC, "model-based": MODEL_BASED, "polynomial": POLYNOMIAL, "ats": ATS}
 
-# par: kind, dt, alpha, tau_fixed, k_fixed, delay in steps, stroke
-C_KIND, C_DT, C_ALPHA, C_TAU, C_K, C_DELAY_STEPS, C_STROKE = range(7)
+# par: kind, dt, alpha, tau_fixed, k_fixed, delay in steps, stroke, length
+# of the history in the state; then the ATS block (``engine.ats``)
+C_KIND, C_DT, C_ALPHA, C_TAU, C_K, C_DELAY_STEPS, C_STROKE, C_HISTORY = range(8)
+N_PAR = 8
 # state: the last target d_{k-1} and unsaturated output r_{k-1} of the lead
 # filter, whether they hold real values yet, the head of the polynomial's
-# history of targets, then that history (3 delays + 1 targets)
+# history of targets, then that history (3 delays + 1 targets); then the
+# ATS block
 S_D, S_R, S_PRIMED, S_HEAD = range(4)
 N_HEADER = 4
 
 
 def make(cfg: CompensatorConfig, dt: float, stroke: float) -> tuple[np.ndarray, np.ndarray]:
     """Parameters and zeroed state for ``compensate``."""
-    par = np.zeros(7)
+    m = max(1, round(cfg.delay / dt))
+    history = 3 * m + 1 if cfg.kind == "polynomial" else 1
+    par = np.zeros(N_PAR)
     par[C_KIND] = KINDS[cfg.kind]
     par[C_DT] = dt
     par[C_ALPHA] = cfg.alpha
     par[C_TAU] = cfg.tau
     par[C_K] = cfg.k
-    m = max(1, round(cfg.delay / dt))
     par[C_DELAY_STEPS] = m
     par[C_STROKE] = stroke
-    history = 3 * m + 1 if cfg.kind == "polynomial" else 1
-    return par, np.zeros(N_HEADER + history)
+    par[C_HISTORY] = history
+    state = np.zeros(N_HEADER + history)
+    if cfg.kind == "ats":
+        block = ats.parameters(cfg, dt)
+        par = np.concatenate((par, block))
+        state = np.concatenate((state, ats.initial_state(block)))
+    return par, state
 
 
 def tustin_coefficients(tau: float, k: float, alpha: float, dt: float):
@@ -66,20 +79,22 @@ def _tustin(tau, k, alpha, dt):
 
 
 @njit(cache=True, nogil=True)
-def compensate(par, state, d, tau_hat, k_hat):
-    """Command r for the target d, with the estimates of this step.
+def compensate(par, state, d, y, tau_hat, k_hat):
+    """Command r for the target d (m), with the measurement y (m) and the
+    estimates of this step.
 
     Returns (r, saturated): r already limited to +-stroke, saturated True when
     the limit acted.  The lead filter keeps its unsaturated output as state,
-    so saturation does not wind it up."""
+    so saturation does not wind it up; ATS identifies from the command as
+    sent (saturated)."""
     kind = int(par[C_KIND])
     dt = par[C_DT]
     if kind == EADC:
         tau, k = tau_hat, k_hat
     else:
         tau, k = par[C_TAU], par[C_K]
-    hist = state[N_HEADER:]
-    size = hist.shape[0]
+    size = int(par[C_HISTORY])
+    hist = state[N_HEADER:N_HEADER + size]
     if state[S_PRIMED] == 0.0:
         # start as if at rest on the first target: a history of zeros would
         # be a step from 0 to d, which the extrapolation and the lead filter
@@ -97,14 +112,30 @@ def compensate(par, state, d, tau_hat, k_hat):
         hist[head] = d
         r = (4.0 * d - 6.0 * hist[(head - m) % size] + 4.0 * hist[(head - 2 * m) % size]
              - hist[(head - 3 * m) % size])
+    elif kind == ATS:
+        r = ats.command(par[N_PAR:], state[N_HEADER + size:], d, y)
     else:
         b0, b1, a0, a1 = _tustin(tau, k, par[C_ALPHA], dt)
         r = (b0 * d + b1 * state[S_D] - a1 * state[S_R]) / a0
     state[S_D] = d
     state[S_R] = r
     stroke = par[C_STROKE]
+    saturated = True
     if r > stroke:
-        return stroke, True
-    if r < -stroke:
-        return -stroke, True
-    return r, False
+        r = stroke
+    elif r < -stroke:
+        r = -stroke
+    else:
+        saturated = False
+    if kind == ATS:
+        state[N_HEADER + size + ats.U_PREV] = r
+    return r, saturated
+
+
+@njit(cache=True, nogil=True)
+def coefficients(par, state):
+    """The ATS coefficients (a0, a1 in s, a2 in s^2) in force; NaN for the other kinds."""
+    if int(par[C_KIND]) != ATS:
+        return np.nan, np.nan, np.nan
+    a = N_HEADER + int(par[C_HISTORY]) + ats.A
+    return state[a], state[a + 1], state[a + 2]

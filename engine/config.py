@@ -220,13 +220,45 @@ class EstimatorConfig(_Section):
 
 
 class CompensatorConfig(_Section):
-    """Eq. (19) and the baselines to compare it with on the same rig."""
+    """Eq. (19) and the baselines to compare it with on the same rig.
 
-    kind: Literal["eadc", "none", "model-based", "polynomial"] = "eadc"
+    ``ats`` is the adaptive time series compensator (Chae, Kazemibidokhti,
+    Ricles 2013; ``engine.ats``): r = a0 d + a1 d' + a2 d'', the coefficients
+    identified by bounded least squares over a moving window."""
+
+    kind: Literal["eadc", "none", "model-based", "polynomial", "ats"] = "eadc"
     alpha: float = Field(10.0, gt=1.0, le=1000.0, description="eq. (19) pole/zero ratio, > 1")
     tau: float = Field(0.025, gt=0, le=10.0, description="model-based: fixed tau, s")
     k: float = Field(1.0, gt=0, le=10.0, description="model-based: fixed k")
-    delay: float = Field(0.025, ge=0, le=1.0, description="polynomial: delay to extrapolate over, s")
+    delay: float = Field(0.025, ge=0, le=1.0, description="polynomial: delay to extrapolate over; "
+                         "ats: the expected delay, a1's start value (a0 starts at 1, a2 at delay^2/2), s")
+    window: float = Field(1.0, gt=0, le=60.0, allow_inf_nan=False,
+                          description="ats: length of the least-squares window, s")
+    update_every: int = Field(16, ge=1, le=100_000, description="ats: steps between updates of a0, a1, a2")
+    a0_range: tuple[float, float] = Field((0.9, 1.1), description="ats: bounds of a0")
+    a1_range: tuple[float, float] = Field((0.0, 0.060), description="ats: bounds of a1, s")
+    a2_range: tuple[float, float] = Field((0.0, 3.2e-3), description="ats: bounds of a2, s^2")
+    max_change: float = Field(0.01, gt=0, le=1.0, allow_inf_nan=False,
+                              description="ats: largest change of a coefficient per update, "
+                              "as a fraction of its range")
+    filter_cutoff: float = Field(20.0, gt=0, le=1e5, allow_inf_nan=False,
+                                 description="ats: cut-off of the 6th-order Butterworth low-pass on y "
+                                 "(and on the command), Hz; below the Nyquist frequency 1/(2 dt)")
+    min_amplitude: float = Field(1e-3, ge=0, le=10.0, allow_inf_nan=False,
+                                 description="ats: no adaptation while the command's amplitude "
+                                 "(sqrt(2) times its rms over the window) is below this, m")
+
+    @model_validator(mode="after")
+    def _ats_ranges(self):
+        for name, top in (("a0_range", 10.0), ("a1_range", 1.0), ("a2_range", 1.0)):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and -top <= lo <= hi <= top):
+                raise ValueError(f"compensator.{name} = [{lo:g}, {hi:g}] must be two finite numbers "
+                                 f"-{top:g} <= low <= high <= {top:g}")
+        if self.kind == "ats" and not self.a1_range[0] <= self.delay <= self.a1_range[1]:
+            raise ValueError(f"compensator.delay = {self.delay:g} s is outside compensator.a1_range = "
+                             f"[{self.a1_range[0]:g}, {self.a1_range[1]:g}] s: a1 starts at the delay")
+        return self
 
 
 class RunConfig(_Section):
@@ -255,6 +287,15 @@ class RunConfig(_Section):
         if has_ns and not ground:
             raise ValueError(f"substructure.kind = {self.substructure.kind} is driven by a ground motion: "
                              "set excitation.kind = ground-motion")
+        c = self.compensator
+        if c.kind == "ats":
+            if c.filter_cutoff >= 0.5 / self.dt:
+                raise ValueError(f"compensator.filter_cutoff = {c.filter_cutoff:g} Hz must be below the Nyquist "
+                                 f"frequency 1/(2 dt) = {0.5 / self.dt:g} Hz")
+            window_steps = round(c.window / self.dt)
+            if not c.update_every <= window_steps <= 1_000_000:
+                raise ValueError(f"compensator.window = {c.window:g} s is {window_steps} steps at dt = {self.dt:g} s: "
+                                 f"allowed from compensator.update_every ({c.update_every}) to 1,000,000 steps")
         if self.n_steps > 50_000_000:
             raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most 50,000,000")
         return self

@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from .clock import monotonic, wait_until
-from .compensator import compensate
+from .compensator import coefficients, compensate
 from .estimator import FROZEN, K_FLOOR, TAU_FLOOR, ekf_step
 from .safety import REST, TRIP_NONE, check_command, check_reading, ramp_steps, safe_command
 from .rigs.simulated import sim_read, sim_truth, sim_write
@@ -66,6 +66,9 @@ _TAU_TRUE = COL["tau_true"]
 _X_TOP = COL["x_top"]
 _XG_DD = COL["xg_dd"]
 _Y = COL["y"]
+_A0 = COL["a0"]
+_A1 = COL["a1"]
+_A2 = COL["a2"]
 
 # loop_state layout
 L_R_PREV = 0      # r_{k-1}: the command held over the interval that ends at t_k
@@ -141,7 +144,7 @@ def control_step(k, y, F, dt, xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_sta
         a_abs = 0.0
         x_top = 0.0
     # compensate: eq. (19) (or a baseline), saturated to the stroke
-    r, saturated = compensate(comp_par, comp_state, d_next, tau_hat, k_hat)
+    r, saturated = compensate(comp_par, comp_state, d_next, y, tau_hat, k_hat)
     # guard changes become events (the estimator's guards and the saturation)
     guards = flags
     if saturated:
@@ -168,6 +171,7 @@ def control_step(k, y, F, dt, xg_dd, d_in, ekf_x, ekf_P, ekf_par, ns_par, ns_sta
     row[_INNOVATION] = innovation
     row[_A_ABS] = a_abs
     row[_X_TOP] = x_top
+    row[_A0], row[_A1], row[_A2] = coefficients(comp_par, comp_state)
     loop_state[L_R_PREV] = r
     loop_state[L_D] = d_next
     return r

@@ -23,6 +23,9 @@ FIELDS = (
     "x_top",       # displacement of the last DOF relative to the ground, m (substructure runs)
     "lateness",    # realtime: start of step k after its release time, s (0 in fast mode)
     "rtt",         # network rig: round trip of the step's exchange, s (0 otherwise)
+    "a0",          # ATS compensator: coefficients in force at step k (NaN for the other kinds)
+    "a1",          # s
+    "a2",          # s^2
 )
 N_FIELDS = len(FIELDS)
 COL = {name: i for i, name in enumerate(FIELDS)}

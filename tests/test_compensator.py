@@ -23,7 +23,7 @@ def test_eadc_inverts_the_first_order_plant_up_to_the_added_pole():
     par, state = make(cfg, dt, stroke=1.0)
     t = np.arange(int(3.0 / dt)) * dt
     d = 0.05 * np.sin(2 * np.pi * 2.0 * t)
-    r = np.array([compensate(par, state, di, tau, k)[0] for di in d])
+    r = np.array([compensate(par, state, di, 0.0, tau, k)[0] for di in d])
     a = np.exp(-dt / tau)
     y = signal.lfilter([0, k * (1 - a)], [1, -a], r)  # the plant, exact ZOH, one step behind
     sel = t > 1.0
@@ -37,8 +37,8 @@ def test_model_based_uses_the_fixed_parameters():
     par, state = make(CompensatorConfig(kind="model-based", tau=0.03, k=0.5, alpha=20), dt, 1.0)
     par2, state2 = make(CompensatorConfig(kind="eadc", alpha=20), dt, 1.0)
     d = np.sin(np.arange(200) * 0.05) * 0.01
-    r1 = [compensate(par, state, x, 0.01, 0.9)[0] for x in d]  # estimates ignored
-    r2 = [compensate(par2, state2, x, 0.03, 0.5)[0] for x in d]
+    r1 = [compensate(par, state, x, 0.0, 0.01, 0.9)[0] for x in d]  # estimates ignored
+    r2 = [compensate(par2, state2, x, 0.0, 0.03, 0.5)[0] for x in d]
     np.testing.assert_allclose(r1, r2, rtol=1e-14)
 
 
@@ -47,7 +47,7 @@ def test_polynomial_extrapolates_a_cubic_exactly():
     par, state = make(CompensatorConfig(kind="polynomial", delay=delay), dt, 10.0)
     t = np.arange(80) * dt
     cubic = lambda x: 0.3 + 2 * x - 40 * x**2 + 500 * x**3
-    r = np.array([compensate(par, state, cubic(ti), 0, 1)[0] for ti in t])
+    r = np.array([compensate(par, state, cubic(ti), 0.0, 0, 1)[0] for ti in t])
     # once the history spans three delays, r is the cubic one delay ahead
     np.testing.assert_allclose(r[24:], cubic(t[24:] + delay), rtol=1e-9)
     assert r[0] == pytest.approx(cubic(0.0), rel=1e-12)  # primed: no jump at the start
@@ -55,6 +55,6 @@ def test_polynomial_extrapolates_a_cubic_exactly():
 
 def test_none_passes_d_and_saturation_limits_to_the_stroke():
     par, state = make(CompensatorConfig(kind="none"), 1e-3, stroke=0.1)
-    assert compensate(par, state, 0.05, 0.02, 1.0) == (0.05, False)
-    assert compensate(par, state, 0.5, 0.02, 1.0) == (0.1, True)
-    assert compensate(par, state, -0.5, 0.02, 1.0) == (-0.1, True)
+    assert compensate(par, state, 0.05, 0.0, 0.02, 1.0) == (0.05, False)
+    assert compensate(par, state, 0.5, 0.0, 0.02, 1.0) == (0.1, True)
+    assert compensate(par, state, -0.5, 0.0, 0.02, 1.0) == (-0.1, True)
