@@ -139,6 +139,7 @@ def test_noise_and_quantisation_apply_as_on_the_other_rigs():
 
 
 def test_benchmark_preset_runs_and_eadc_tracks():
+    # the default rig.seed (7); some seeds trip at the start-up (docs/benchmark-and-ats.md)
     run = Run(build_config("benchmark"), out_dir=None)
     status = run.execute()
     assert status["state"] == "completed", status

@@ -46,7 +46,8 @@ const GROUPS = [
     {key: "compensator.alpha", label: "α (eq. 19)", when: v => v["compensator.kind"] === "eadc"},
     {key: "compensator.tau", label: "Fixed τ", unit: "s", when: v => v["compensator.kind"] === "model-based"},
     {key: "compensator.k", label: "Fixed k", when: v => v["compensator.kind"] === "model-based"},
-    {key: "compensator.delay", label: "Delay", unit: "s", when: v => v["compensator.kind"] === "polynomial"},
+    {key: "compensator.delay", label: "Delay", unit: "s",
+     when: v => v["compensator.kind"] === "polynomial" || v["compensator.kind"] === "ats"},
   ]},
   {title: "Excitation", fields: [
     {key: "excitation.kind", label: "Excitation"},
