@@ -23,6 +23,9 @@ from engine import recording
 from engine.recording import RecordingError, RecordingWarning, RecordingWriter
 from engine.telemetry import COL, FIELDS, N_FIELDS
 
+# the ATS coefficients have no MCAP channel yet
+ATS_COLUMNS = {"a0", "a1", "a2"}
+
 REPO = Path(__file__).resolve().parents[1]
 START_NS = 1_700_000_000_123_456_789
 DT = 1e-4
@@ -224,7 +227,7 @@ def test_load_returns_rows_exactly(run_file):
     path, rows = run_file
     rec = recording.load(path)
     assert rec.n_steps == len(rows) and rec.complete
-    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt"}
+    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt"} - ATS_COLUMNS
     for name, values in rec.signals.items():
         assert values.dtype == np.float64
         assert values.tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes(), name
@@ -239,8 +242,8 @@ def test_load_returns_rows_exactly(run_file):
 def test_load_reads_substructure_and_timing_channels(full_file):
     path, rows = full_file
     rec = recording.load(path)
-    assert set(rec.signals) == set(FIELDS)
-    for name in FIELDS:
+    assert set(rec.signals) == set(FIELDS) - ATS_COLUMNS
+    for name in set(FIELDS) - ATS_COLUMNS:
         assert rec.signals[name].tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes()
     assert rec.substructure and rec.timing
 
@@ -311,7 +314,7 @@ def test_writer_refuses_to_overwrite_and_bad_rows(tmp_path, run_file):
         RecordingWriter(path, run_id="r", config={}, info={}, substructure=False, timing=False)
     with RecordingWriter(tmp_path / "x.mcap", run_id="r", config={}, info={},
                          substructure=False, timing=False) as w:
-        with pytest.raises(ValueError, match=r"shape \(n, 18\)"):
+        with pytest.raises(ValueError, match=rf"shape \(n, {N_FIELDS}\)"):
             w.write_block(np.zeros((5, 3)))
         bad = rows_for(0, 3)
         bad[1, 0] = np.nan
