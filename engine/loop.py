@@ -60,7 +60,7 @@ import numpy as np
 from numba import njit
 
 from .clock import monotonic, wait_until
-from .compensator import compensate
+from .compensator import coefficients, compensate
 from .estimator import FROZEN, K_FLOOR, TAU_FLOOR, ekf_step
 from .rigs.compiled import rig_read, rig_rtt, rig_truth, rig_write
 from .safety import (
@@ -105,6 +105,9 @@ _TAU_TRUE = COL["tau_true"]
 _X_TOP = COL["x_top"]
 _XG_DD = COL["xg_dd"]
 _Y = COL["y"]
+_A0 = COL["a0"]
+_A1 = COL["a1"]
+_A2 = COL["a2"]
 
 # loop.par layout: what the skeleton is told
 P_DT = 0               # control period dt, s
@@ -239,7 +242,7 @@ def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring):
         a_abs = 0.0
         x_top = 0.0
     # compensate: eq. (19) (or a baseline), saturated to the stroke
-    r, saturated = compensate(comp.par, comp.state, d_next, tau_hat, k_hat)
+    r, saturated = compensate(comp.par, comp.state, d_next, y, tau_hat, k_hat)
     # guard changes become events (the estimator's guards and the saturation)
     guards = flags
     if saturated:
@@ -266,6 +269,7 @@ def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring):
     row[_INNOVATION] = innovation
     row[_A_ABS] = a_abs
     row[_X_TOP] = x_top
+    row[_A0], row[_A1], row[_A2] = coefficients(comp.par, comp.state)
     ls[L_R_PREV] = r
     ls[L_D] = d_next
     return r
@@ -316,10 +320,11 @@ def _emergency_during_safe_state(k, lp, ring):
 
 
 @njit(cache=True, nogil=True)
-def safe_step(k, y, F, est, lp, row, ring):
+def safe_step(k, y, F, est, comp, lp, row, ring):
     """Step k of the safe state: the hold or the ramp command, and the row.
 
-    The estimates stay frozen at their last values; d, xg_dd, the innovation
+    The estimates (and an ATS compensator's coefficients) stay frozen at
+    their last values; d, xg_dd, the innovation
     and the substructure's outputs are NaN (the test is over).  Returns
     (r_k, done), done on the step that commands the rest position."""
     ls = lp.state
@@ -338,6 +343,7 @@ def safe_step(k, y, F, est, lp, row, ring):
     row[_INNOVATION] = np.nan
     row[_A_ABS] = np.nan
     row[_X_TOP] = np.nan
+    row[_A0], row[_A1], row[_A2] = coefficients(comp.par, comp.state)
     ls[L_R_PREV] = r
     if done:
         _event(ring, k, EV_SAFE_DONE, r, y)
@@ -369,7 +375,7 @@ def guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring):
         ls[L_TRIP_A] = a
         ls[L_TRIP_B] = b
         enter_safe_state(k, END_TRIP, lp, ring)
-    return safe_step(k, y, F, est, lp, row, ring)
+    return safe_step(k, y, F, est, comp, lp, row, ring)
 
 
 @njit(cache=True, nogil=True)
