@@ -7,7 +7,11 @@
    ExtendedKalmanFilter (the reference backend);
 2. case1 (10 s at dt = 0.1 ms, 100,000 steps): wall time and ratio to real
    time, with the full MCAP recording and with no recording;
-3. realtime mode at 1 kHz and 10 kHz: overrun fraction and p99 lateness of the
+3. ``eadc run --preset case1`` as a whole process (warm numba caches, full
+   recording): wall time and ratio to real time (goal: 8x, 1.25 s for the
+   10 s), next to the interpreter's own start and the import of the run path
+   measured in the same run;
+4. realtime mode at 1 kHz and 10 kHz: overrun fraction and p99 lateness of the
    loop (case1's rig, NS and EADC, recording on) next to a bare pacing loop
    (busy-waiting on the same clock, doing no work), the two alternated.
 
@@ -16,7 +20,9 @@ Medians of the repeats; this is a shared VM, so only same-run ratios mean much.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -24,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from engine import clock, estimator  # noqa: E402
 from engine.presets import build_config  # noqa: E402
@@ -87,6 +94,29 @@ def bench_case1(repeats: int) -> list[tuple[str, float]]:
     return rows
 
 
+def _wall(cmd: list[str], cwd: str) -> float:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def bench_process(repeats: int) -> list[tuple[str, float]]:
+    """Whole processes, alternated; medians.  The first case1 run warms the caches."""
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as tmp:
+        case1 = [py, "-m", "engine.cli", "run", "--preset", "case1", "--out", tmp, "--quiet"]
+        _wall(case1, tmp)
+        walls = {"python -c pass (the interpreter)": [], "python -c 'import engine.run' (the run path)": [],
+                 "eadc run --preset case1, full recording": []}
+        for _ in range(repeats):
+            walls["python -c pass (the interpreter)"].append(_wall([py, "-c", "pass"], tmp))
+            walls["python -c 'import engine.run' (the run path)"].append(
+                _wall([py, "-c", "import engine.run, engine.cli"], tmp))
+            walls["eadc run --preset case1, full recording"].append(_wall(case1, tmp))
+    return [(name, statistics.median(v)) for name, v in walls.items()]
+
+
 def bench_realtime(seconds: float, repeats: int) -> list[tuple]:
     """Bare pacing and the loop, alternated ``repeats`` times per rate (the
     VM's stolen time comes in bursts: alternating shares them out), medians."""
@@ -127,7 +157,13 @@ def main() -> None:
     for name, wall in bench_case1(args.repeats):
         print(f"  {name:<46} {wall:9.3f} {10.0 / wall:11.1f}x")
 
-    print(f"\n3. realtime mode, {args.realtime_seconds:g} s per run, bare pacing loop and the loop alternated "
+    print("\n3. whole processes, warm caches (median of %d)" % args.repeats)
+    print(f"  {'process':<46} {'wall s':>9} {'x real time':>12}")
+    for name, wall in bench_process(args.repeats):
+        ratio = f"{10.0 / wall:11.1f}x" if "case1" in name else ""
+        print(f"  {name:<46} {wall:9.3f} {ratio:>12}")
+
+    print(f"\n4. realtime mode, {args.realtime_seconds:g} s per run, bare pacing loop and the loop alternated "
           f"{args.repeats} times (medians)")
     print(f"  {'rate':>7} {'bare overrun %':>15} {'loop overrun %':>15} {'diff (pp)':>10} "
           f"{'bare p99 us':>12} {'loop p99 us':>12}   each run's overrun %: bare / loop")

@@ -285,6 +285,10 @@ class RunConfig(_Section):
         0.25, gt=0, le=1.0, allow_inf_nan=False,
         description="realtime watchdog: enter the safe state when more than this fraction of the steps of "
         "one overrun_window were late; 1: never")
+    loop_cpu: int | None = Field(
+        None, ge=0, le=4095,
+        description="pin the loop's thread to this CPU (Linux; the rest of the process is left where it is): "
+        "on a lab machine, a core isolated for the test; none: wherever the OS puts it")
     overrun_window: float = Field(
         1.0, gt=0, le=3600.0, allow_inf_nan=False,
         description="realtime watchdog: the window of max_overrun_fraction, s (at least 100 steps)")

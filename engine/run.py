@@ -20,6 +20,7 @@ at once.  In every case the recording is finished and readable.
 from __future__ import annotations
 
 import math
+import os
 import secrets
 import threading
 import time
@@ -197,6 +198,10 @@ class Run:
         except BaseException:
             rig.close()
             raise
+        if cfg.loop_cpu is not None and (not hasattr(os, "sched_setaffinity") or cfg.loop_cpu >= os.cpu_count()):
+            rig.close()
+            raise ValueError(f"loop_cpu = {cfg.loop_cpu} is not a CPU of this machine: allowed 0.."
+                             f"{os.cpu_count() - 1} (Linux only), or none")
         if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
             rig.set_reference_frequency(cfg.excitation.frequency)
         realtime = cfg.mode == "realtime"
@@ -290,6 +295,8 @@ class Run:
 
         def work():
             try:
+                if cfg.loop_cpu is not None:
+                    os.sched_setaffinity(0, {cfg.loop_cpu})  # 0: this thread only, on Linux
                 self._warm(parts)
                 self._loop(parts, ring)
             except BaseException as exc:  # reported by the draining thread

@@ -228,3 +228,59 @@ def test_ctrl_c_in_eadc_run_stops_through_the_safe_state(tmp_path):
     assert rec.state == "stopped" and rec.complete
     k0, k1 = _safe_state(rec)
     assert_hold_then_ramp(rec.signals["r"], k0, k1, build_config("sim3", sets=SHORT_SAFE_STATE))
+
+
+def _emergency(rec):
+    """(first step of the emergency ramp, its ramp steps) from the recording's events."""
+    e = next(e for e in rec.events if e["kind"] == "emergency-stop")
+    return round(e["t"] / rec.config["dt"]), int(e["values"]["ramp_steps"])
+
+
+@pytest.mark.parametrize("max_rate,ramp_s", [("2.0", None), ("null", 0.3)])
+def test_emergency_stop_ramps_to_rest_at_once_never_as_a_jump(tmp_path, max_rate, ramp_s):
+    sets = ["mode=realtime", "duration=30", f"rig.safety.max_rate={max_rate}", "rig.safety.rest_position=-0.01",
+            *SHORT_SAFE_STATE]
+    if ramp_s is not None:
+        sets.append(f"rig.safety.emergency_ramp_time={ramp_s}")
+    cfg = build_config("sim3", sets=sets)
+    run = Run(cfg, out_dir=tmp_path, run_id="estop")
+    run.subscribe(lambda rows: run.emergency_stop("operator hit the emergency stop")
+                  if rows[-1, COL["t"]] >= 1.0 else None)
+    status = run.execute()
+    assert status["state"] == "stopped" and status["reason"] == "operator hit the emergency stop"
+    rec = load(tmp_path / "estop.mcap")
+    r = rec.signals["r"]
+    k0, n_ramp = _emergency(rec)
+    r_hold = r[k0 - 1]
+    # one step of hold, then the ramp: at max_rate, or over emergency_ramp_time without a rate limit
+    assert r[k0] == r_hold
+    expected = (math.ceil(abs(-0.01 - r_hold) / (2.0 * cfg.dt) - 1e-9) if ramp_s is None
+                else round(ramp_s / cfg.dt))
+    assert n_ramp == expected and len(r) == k0 + 1 + n_ramp
+    np.testing.assert_allclose(r[k0 + 1:], r_hold + (-0.01 - r_hold) * np.arange(1, n_ramp + 1) / n_ramp,
+                               atol=1e-15)
+    if ramp_s is None:
+        assert np.max(np.abs(np.diff(r[k0 - 1:]))) / cfg.dt <= 2.0 + 1e-9
+
+
+def test_emergency_stop_during_a_stop_shortens_its_ramp(tmp_path):
+    cfg = build_config("sim3", sets=["mode=realtime", "duration=30", "rig.safety.hold_time=0.2",
+                                     "rig.safety.ramp_time=2"])
+    run = Run(cfg, out_dir=tmp_path, run_id="both")
+
+    def operator(rows):
+        t = rows[-1, COL["t"]]
+        if t >= 1.0:
+            run.stop("operator pressed stop")
+        if t >= 1.5:
+            run.emergency_stop("operator hit the emergency stop")
+
+    run.subscribe(operator)
+    status = run.execute()
+    assert status["state"] == "stopped" and status["reason"] == "operator hit the emergency stop"
+    rec = load(tmp_path / "both.mcap")
+    k_stop = round(next(e for e in rec.events if e["kind"] == "safe-state")["t"] / cfg.dt)
+    k_em, n_ramp = _emergency(rec)
+    assert k_stop < k_em and n_ramp <= 10  # at 10 m/s from a few cm: a few steps, not the rest of 2 s
+    assert len(rec.signals["r"]) == k_em + 1 + n_ramp and rec.signals["r"][-1] == 0.0
+    assert np.max(np.abs(np.diff(rec.signals["r"][k_em - 1:]))) / cfg.dt <= 10.0 + 1e-9
