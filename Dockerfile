@@ -9,11 +9,11 @@ COPY pyproject.toml README.md ./
 COPY engine ./engine
 COPY server ./server
 COPY web ./web
-RUN pip install . && mkdir -p /app/recordings
+RUN pip install . && mkdir -p /app/recordings /app/data
 
 # dashboard/API, Rerun gRPC, Rerun web viewer (the defaults of `eadc serve`)
 EXPOSE 8000 9876 9090
-VOLUME ["/app/recordings"]
+VOLUME ["/app/recordings", "/app/data"]
 
 # --host 0.0.0.0 inside the container (the ports are published by compose);
 # a token is then required on POST/DELETE: set EADC_TOKEN, or read the

@@ -1,5 +1,6 @@
 # One service: `eadc serve` with the dashboard/API, the Rerun gRPC server and
-# the Rerun web viewer, and the run files in ./recordings.
+# the Rerun web viewer, the run files in ./recordings, and the ground-motion
+# records runs may name (excitation.file) in ./data, mounted read-only.
 #
 #   docker compose up          then open http://127.0.0.1:8000/
 #
@@ -12,13 +13,14 @@ services:
   eadc:
     build: .
     image: eadc-lab
-    command: ["eadc", "serve", "--host", "0.0.0.0", "--recordings", "/app/recordings"]
+    command: ["eadc", "serve", "--host", "0.0.0.0", "--recordings", "/app/recordings", "--data-dir", "/app/data"]
     ports:
       - "127.0.0.1:8000:8000"   # dashboard + REST API (--port)
       - "127.0.0.1:9876:9876"   # Rerun gRPC server (--grpc-port)
       - "127.0.0.1:9090:9090"   # Rerun web viewer (--web-port)
     volumes:
       - ./recordings:/app/recordings
+      - ./data:/app/data:ro
     environment:
       EADC_TOKEN: ${EADC_TOKEN:-}
     restart: unless-stopped

@@ -100,8 +100,9 @@ class Run:
     called from any thread at any step."""
 
     def __init__(self, config: RunConfig, out_dir: str | Path | None = "recordings",
-                 record: bool = True, run_id: str | None = None, rig=None):
+                 record: bool = True, run_id: str | None = None, rig=None, data_dirs=None):
         self.config = config
+        self.data_dirs = data_dirs  # the only folders excitation.file may name (a server's); None: any file
         self.id = run_id or new_run_id(config.preset)
         self.record = record and out_dir is not None
         self.path = Path(out_dir) / f"{self.id}.mcap" if self.record else None
@@ -163,7 +164,7 @@ class Run:
     def _build(self) -> _Parts:
         cfg = self.config
         n = cfg.n_steps
-        exc = make_excitation(cfg.excitation, cfg.dt, n)
+        exc = make_excitation(cfg.excitation, cfg.dt, n, self.data_dirs)
         structure = substructure.make_structure(cfg.substructure)
         if structure is not None:
             limit = substructure.stable_dt(structure)

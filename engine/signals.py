@@ -24,12 +24,15 @@ from __future__ import annotations
 import math
 import os
 import re
+from array import array
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import signal
 
+from .files import MAX_FILE_BYTES, FileRefused, read_user_file
 from .jsonable import jsonable
 
 if TYPE_CHECKING:  # the config tree is only needed for the factory's signature
@@ -59,6 +62,10 @@ _AT2_STYLE_COLUMNS = re.compile(rf"^\s*(\d+)\s+({_NUMBER})\s+NPTS\s*,?\s*DT\b.*$
 _AT2_STYLE_KEYS = re.compile(
     rf"^\s*NPTS\s*=\s*(\d+)\s*,?\s*DT\s*=\s*({_NUMBER})\s*(?:SEC|S)?\s*,?\s*$", re.IGNORECASE)
 _TEXT_SPLIT = re.compile(r"[,;\s]+")
+MAX_LINES = 1_000_000
+"""Most lines a ground-motion file may have (a million samples: 83 min at
+200 Hz; recorded accelerograms have tens of thousands).  With the size cap
+``engine.files.MAX_FILE_BYTES`` it bounds the time a file takes to parse."""
 
 
 class SignalFileError(ValueError):
@@ -106,6 +113,9 @@ class GroundMotion:
     header : dict
         JSON-able facts from the source (title lines, declared NPTS, header
         style, first time stamp, generator parameters...).
+    path : str or None
+        The file read, absolute (symlinks resolved when read from a
+        server's data folders); None for a generated record.
     """
 
     acc: np.ndarray
@@ -113,6 +123,7 @@ class GroundMotion:
     source: str
     units: str = "g"
     header: dict = field(default_factory=dict)
+    path: str | None = None
 
     @property
     def npts(self) -> int:
@@ -249,7 +260,7 @@ def band_limited_noise(rms: float, cutoff: float, dt: float, n: int, seed: int) 
 # Ground-motion files
 
 
-def read_at2(path: str | os.PathLike) -> GroundMotion:
+def read_at2(path: str | os.PathLike, data_dirs: Sequence[str | os.PathLike] | None = None) -> GroundMotion:
     """Read a PEER strong-motion ``.AT2`` accelerogram (units g).
 
     Layout: three free-text header lines, then line 4 giving NPTS and DT in
@@ -261,6 +272,8 @@ def read_at2(path: str | os.PathLike) -> GroundMotion:
     ----------
     path : str or os.PathLike
         The file.
+    data_dirs : sequence of path-like, optional
+        Read only from inside these folders (``engine.files.read_user_file``).
 
     Returns
     -------
@@ -271,11 +284,12 @@ def read_at2(path: str | os.PathLike) -> GroundMotion:
     Raises
     ------
     SignalFileError
-        The file is missing or unreadable, line 4 is in neither style, a value
-        is not a number (naming its line), or the number of values is not NPTS.
+        The file is missing, unreadable, not a regular file or too large,
+        line 4 is in neither style, a value is not a number (naming its line),
+        or the number of values is not NPTS.
     """
     name = str(path)
-    lines = _read_lines(name)
+    lines, path = _read_lines(name, data_dirs)
     if len(lines) < 4:
         raise SignalFileError(name, f"the file has {len(lines)} lines; a PEER .AT2 file has 3 title "
                               f"lines, then NPTS and DT on line 4 ({_AT2_HEADER_FORMS}), then the values",
@@ -294,7 +308,7 @@ def read_at2(path: str | os.PathLike) -> GroundMotion:
     if npts <= 0 or not dt > 0:
         raise SignalFileError(name, f"NPTS = {npts} and DT = {dt:g} s must both be positive", line=4)
 
-    values: list[float] = []
+    values = array("d")
     for lineno, text in enumerate(lines[4:], start=5):
         for token in text.split():
             try:
@@ -309,11 +323,12 @@ def read_at2(path: str | os.PathLike) -> GroundMotion:
         raise SignalFileError(name, f"declares NPTS = {npts} but {len(values)} values were found after "
                               f"it (lines 5-{len(lines)}); the file is truncated or NPTS is wrong", line=4)
     header = {"title": title, "npts": npts, "dt": dt, "header_style": style}
-    return GroundMotion(acc=np.asarray(values) * G, dt=dt, source=os.path.basename(name),
-                        units="g", header=header)
+    return GroundMotion(acc=np.frombuffer(values, np.float64) * G, dt=dt, source=os.path.basename(name),
+                        units="g", header=header, path=path)
 
 
-def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g") -> GroundMotion:
+def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g",
+              data_dirs: Sequence[str | os.PathLike] | None = None) -> GroundMotion:
     """Read a ground acceleration from a one- or two-column text/CSV file.
 
     Two columns are ``t, a`` (dt from the time column, which must be
@@ -332,6 +347,8 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
         may be given and must then agree with the time column.
     units : {"g", "m/s2"}
         Units of the acceleration column.
+    data_dirs : sequence of path-like, optional
+        Read only from inside these folders (``engine.files.read_user_file``).
 
     Returns
     -------
@@ -342,39 +359,40 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
     Raises
     ------
     SignalFileError
-        Missing, unreadable or empty file, a bad line (naming it), more than
+        Missing, unreadable, empty, not a regular or too large a file, a bad
+        line (naming it), more than
         two columns, a non-uniform time column (naming the first offending
         line), or a one-column file without ``dt``.
     """
     name = str(path)
     if units not in ("g", "m/s2"):
         raise ValueError(f"units = {units!r}: allowed 'g' or 'm/s2'")
-    lines = _read_lines(name)
+    lines, path = _read_lines(name, data_dirs)
     comments: list[str] = []
     header_line: str | None = None
-    rows: list[list[float]] = []
-    row_lines: list[int] = []
+    values = array("d")       # the rows, flat: a Python list per row costs ten times the memory
+    row_lines = array("q")
     ncol = 0
     for lineno, raw in enumerate(lines, start=1):
         text, _, comment = raw.partition("#")
         text = text.strip()
-        if comment.strip() and not text:
+        if comment.strip() and not text and len(comments) < 20:
             comments.append(comment.strip())
         if not text:
             continue
         tokens = [tok for tok in _TEXT_SPLIT.split(text) if tok]
         row = _parse_floats(tokens)
         if row is None:
-            if not rows and header_line is None:
+            if not row_lines and header_line is None:
                 header_line = text
                 continue
             hint = ""
             if any("NPTS" in ln.upper() for ln in lines[:5]):
                 hint = "; this looks like a PEER .AT2 file: give it the .AT2 extension"
-            raise SignalFileError(name, f"expected {'numbers' if not rows else f'{ncol} number(s)'} "
+            raise SignalFileError(name, f"expected {'numbers' if not row_lines else f'{ncol} number(s)'} "
                                   f"separated by commas, semicolons or spaces; found {text[:60]!r}{hint}",
                                   line=lineno)
-        if not rows:
+        if not row_lines:
             ncol = len(row)
             if ncol not in (1, 2):
                 raise SignalFileError(name, f"found {ncol} columns; expected one (acceleration) or two "
@@ -382,17 +400,17 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
         elif len(row) != ncol:
             raise SignalFileError(name, f"found {len(row)} value(s); the data before has {ncol} column(s)",
                                   line=lineno)
-        rows.append(row)
+        values.extend(row)
         row_lines.append(lineno)
-    if not rows:
+    if not row_lines:
         raise SignalFileError(name, "the file holds no data: expected one column (acceleration) or two "
                               "(time in s, acceleration)")
-    data = np.asarray(rows)
+    data = np.frombuffer(values, np.float64).reshape(-1, ncol)
     header: dict = {"columns": ncol}
     if header_line is not None:
         header["header_line"] = header_line
     if comments:
-        header["comments"] = comments[:20]
+        header["comments"] = comments
     if ncol == 1:
         if dt is None:
             raise SignalFileError(name, "the file has one column (acceleration only) and no time column: "
@@ -421,7 +439,7 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
         header["t0"] = float(t[0])
     scale = G if units == "g" else 1.0
     return GroundMotion(acc=np.ascontiguousarray(acc) * scale, dt=file_dt, source=os.path.basename(name),
-                        units=units, header=header)
+                        units=units, header=header, path=path)
 
 
 # --------------------------------------------------------------------------
@@ -617,7 +635,8 @@ def fade_in(x: np.ndarray, dt: float, ramp: float) -> np.ndarray:
     return out
 
 
-def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitation:
+def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
+                    data_dirs: Sequence[str | os.PathLike] | None = None) -> Excitation:
     """Turn the run's excitation configuration into samples on ``t_k = k dt``.
 
     - ``sine``: ``d`` = ``sine(amplitude, frequency)`` over ``n_steps + 1`` samples;
@@ -637,6 +656,10 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitat
         Control period, s.
     n_steps : int
         Number of control steps of the run.
+    data_dirs : sequence of path-like, optional
+        The folders ``cfg.file`` must be in (a server's ``--data-dir``): a
+        relative name is looked up in them in order, an absolute one must
+        resolve inside one of them.  None: any regular file (the CLI).
 
     Returns
     -------
@@ -645,7 +668,9 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitat
     Raises
     ------
     SignalFileError
-        The ground-motion file cannot be used.
+        The ground-motion file cannot be used (under ``data_dirs``, one
+        sentence for every file outside the folders or not there, so the
+        answer does not tell which server paths exist).
     ValueError
         The configuration does not fit the run's dt (e.g. a frequency at or
         above the Nyquist frequency).
@@ -673,26 +698,26 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitat
                           description=(f"band-limited white noise, rms {cfg.rms:g} m, cut-off "
                                        f"{cfg.cutoff:g} Hz, seed {cfg.seed}"))
     if cfg.kind == "ground-motion":
-        return _ground_motion_excitation(cfg, dt, n_steps)
+        return _ground_motion_excitation(cfg, dt, n_steps, data_dirs)
     raise AssertionError(f"unknown excitation kind {cfg.kind!r}")  # config.py admits only the three
 
 
-def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) -> Excitation:
+def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
+                              data_dirs: Sequence[str | os.PathLike] | None) -> Excitation:
     notes: list[str] = []
     if cfg.file is None:
         gm = synthetic_accelerogram(cfg.seed)
-        fmt, path, label = "synthetic", None, f"synthetic accelerogram (seed {cfg.seed})"
+        fmt, label = "synthetic", f"synthetic accelerogram (seed {cfg.seed})"
     else:
-        path = os.path.abspath(os.path.expanduser(cfg.file))
         if cfg.file.lower().endswith(".at2"):
-            gm = read_at2(cfg.file)
+            gm = read_at2(cfg.file, data_dirs)
             fmt = "AT2"
             if cfg.units != "g":
                 notes.append("excitation.units ignored: .AT2 files are in g")
             if cfg.file_dt is not None and abs(cfg.file_dt - gm.dt) > 1e-6 * gm.dt:
                 notes.append(f"excitation.file_dt = {cfg.file_dt:g} s ignored: the file gives DT = {gm.dt:g} s")
         else:
-            gm = read_text(cfg.file, dt=cfg.file_dt, units=cfg.units)
+            gm = read_text(cfg.file, dt=cfg.file_dt, units=cfg.units, data_dirs=data_dirs)
             fmt = "text"
             if gm.header.get("t0"):
                 notes.append(f"time column starts at {gm.header['t0']:g} s; its first sample is used as t = 0")
@@ -717,7 +742,7 @@ def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int) 
     if truncated:
         description += f", first {run_span:.6g} s used"
     info = {
-        "kind": "ground-motion", "format": fmt, "source": gm.source, "path": path,
+        "kind": "ground-motion", "format": fmt, "source": gm.source, "path": gm.path,
         "units": gm.units, "original_dt": float(gm.dt), "npts": gm.npts,
         "record_duration_s": float(gm.duration), "pga_g_recorded": float(pga_recorded),
         "pga_g": float(gm.pga_g), "scale_factor": float(gm.header.get("scale_factor", 1.0)),
@@ -740,18 +765,23 @@ def _check_grid(dt: float, n: int) -> None:
         raise ValueError(f"number of samples {n!r} must be an integer >= 0")
 
 
-def _read_lines(name: str) -> list[str]:
+def _read_lines(name: str, data_dirs: Sequence[str | os.PathLike] | None) -> tuple[list[str], str]:
+    """The file's lines (universal newlines, as text mode reads them) and
+    its path, read through ``read_user_file``: a regular file of at most
+    ``MAX_FILE_BYTES`` and ``MAX_LINES`` lines."""
     try:
-        with open(name, encoding="utf-8", errors="replace") as f:
-            return f.read().splitlines()
-    except FileNotFoundError:
-        raise SignalFileError(name, f"file not found (looked at {os.path.abspath(name)}): "
-                              "check excitation.file") from None
-    except IsADirectoryError:
-        raise SignalFileError(name, "is a folder, not a file: check excitation.file") from None
-    except OSError as e:
-        raise SignalFileError(name, f"cannot be read ({e.strerror or e}): check the path and its "
-                              "permissions") from None
+        data, path = read_user_file(name, key="excitation.file", data_dirs=data_dirs)
+    except FileRefused as exc:
+        raise SignalFileError(name, exc.reason) from None
+    n = max(data.count(b"\n"), data.count(b"\r"))  # universal newlines: \r alone ends a line too
+    if n > MAX_LINES:
+        raise SignalFileError(name, f"has {n:,} lines; a ground-motion file may have at most {MAX_LINES:,} "
+                              f"(and {MAX_FILE_BYTES / 2**20:g} MiB): name the record itself")
+    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
+    lines = text.split("\n")
+    if lines[-1] == "":
+        lines.pop()  # the newline ending the last line starts no new one
+    return lines, path
 
 
 def _refuse_non_acceleration(name: str, title: list[str]) -> None:

@@ -49,6 +49,9 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    help=f"port of the dashboard and API (default {DEFAULT_PORT})")
     p.add_argument("--recordings", default="recordings", metavar="DIR",
                    help="folder of the run files (default recordings)")
+    p.add_argument("--data-dir", action="append", metavar="DIR", dest="data_dirs",
+                   help="a folder whose ground-motion files runs may name in excitation.file (relative to "
+                   "it, or absolute inside it); repeat for several, looked up in order (default data)")
     p.add_argument("--rig", choices=["first-order", "servo-hydraulic"],
                    help="the rig of this server: every run whose request does not set rig.kind uses it, "
                    "presets included (default: each preset's own rig, first-order for other configs)")
@@ -117,7 +120,8 @@ def settings_from_args(args) -> tuple[Settings, bool]:
     generated = False
     if token is None and not is_loopback(args.host):
         token, generated = secrets.token_urlsafe(18), True
-    return Settings(host=args.host, port=args.port, recordings=args.recordings, rig=args.rig,
+    return Settings(host=args.host, port=args.port, recordings=args.recordings,
+                    data_dirs=tuple(args.data_dirs or ["data"]), rig=args.rig,
                     grpc_port=args.grpc_port, web_port=args.web_port, viewer=not args.no_viewer,
                     token=token, rerun_rate=args.rerun_rate, web_dir=args.web_dir), generated
 
@@ -171,6 +175,7 @@ def cmd_serve(args) -> int:
             why = "--no-viewer" if not settings.viewer else "server.viewer is not installed"
             print(f"Rerun viewer:               off ({why})", flush=True)
         print(f"recordings:                 {service.recordings}", flush=True)
+        print(f"ground-motion files from:   {', '.join(map(str, settings.data_dirs))}", flush=True)
         if generated:
             print(f"API token (generated, as --host {settings.host} is not a loopback address): "
                   f"{settings.token}\n  POST and DELETE requests need 'Authorization: Bearer <token>'; "

@@ -180,7 +180,7 @@ class RunService:
                     f"POST /api/runs/{r.id}/stop, or wait until it ends")
             if self.closing:
                 raise Unavailable("the server is shutting down")
-            run = Run(cfg, out_dir=self.recordings)
+            run = Run(cfg, out_dir=self.recordings, data_dirs=self.settings.data_dirs)
             entry = RunEntry(run, SampleBuffer(cfg.dt, self.settings.stream_points, cfg.mode == "realtime"))
             run.subscribe(entry.buffer.listener)
             self._active = entry

@@ -21,6 +21,9 @@ class Settings(BaseModel):
     host: str = Field(DEFAULT_HOST, description="the one address the API and the viewer listen on")
     port: int = Field(DEFAULT_PORT, ge=1, le=65535, description="port of the API and dashboard")
     recordings: Path = Field(Path("recordings"), description="folder of the run files (<run-id>.mcap)")
+    data_dirs: tuple[Path, ...] = Field(
+        (Path("data"),), description="the only folders a run's excitation.file may name; a relative name is "
+        "looked up in them in order")
     rig: Literal["first-order", "servo-hydraulic"] | None = Field(
         None, description="rig kind for every run whose request does not name rig.kind, presets "
         "included; None: each preset keeps its own rig, other configs the engine default")

@@ -22,7 +22,9 @@ LONG_CASE1 = {"preset": "case1", "overrides": {"mode": "realtime", "duration": 6
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
+    data = tmp_path_factory.mktemp("data")
+    srv = Server(tmp_path_factory.mktemp("recordings"), "--data-dir", str(data))
+    srv.data = data
     yield srv
     srv.close()
 
@@ -177,16 +179,47 @@ def test_bad_config_names_each_field(server):
 
 
 def test_bad_ground_motion_file_is_refused_before_anything_moves(server, tmp_path):
-    bad = tmp_path / "record.txt"
-    bad.write_text("0.0 0.01\n0.01 oops\n")
+    (server.data / "record.txt").write_text("0.0 0.01\n0.01 oops\n")
     before = {x["id"] for x in server.http.get("/api/recordings").json()}
-    for file in (bad, tmp_path / "missing.AT2"):
-        r = server.http.post("/api/runs", json={"preset": "case1", "overrides": {"excitation": {"file": str(file)}}})
-        assert r.status_code == 422, r.text
-        (e,) = r.json()["detail"]
-        assert e["key"] == "excitation.file" and e["value"] == str(file) and str(file) in e["message"]
+    r = server.http.post("/api/runs", json={"preset": "case1", "overrides": {"excitation": {"file": "record.txt"}}})
+    assert r.status_code == 422, r.text
+    (e,) = r.json()["detail"]
+    assert e["key"] == "excitation.file" and e["value"] == "record.txt"
+    assert "record.txt: line 2" in e["message"] and "'0.01 oops'" in e["message"]
     assert {x["id"] for x in server.http.get("/api/recordings").json()} == before   # nothing recorded
     assert server.http.get("/api/health").json()["active_run"] is None               # the rig is free
+
+
+def test_a_request_learns_nothing_about_server_paths_outside_the_data_folder(server, tmp_path):
+    """Outside the folder, missing, a folder, a device, a ../ escape: one answer."""
+    (tmp_path / "outside.AT2").write_text("PEER\nx\nACCELERATION TIME HISTORY IN UNITS OF G\n"
+                                          "NPTS= 1, DT= .01000 SEC\n0.1\n")
+    before = {x["id"] for x in server.http.get("/api/recordings").json()}
+    answers = set()
+    for file in (str(tmp_path / "outside.AT2"), str(tmp_path / "missing.AT2"), "missing.AT2", "/dev/zero",
+                 str(tmp_path), "../" + server.data.name, f"../{server.data.name}/../outside.AT2", "/etc/passwd"):
+        r = server.http.post("/api/runs", json={"preset": "case1", "overrides": {"excitation": {"file": file}}})
+        assert r.status_code == 422, r.text
+        (e,) = r.json()["detail"]
+        assert e["key"] == "excitation.file" and e["value"] == file
+        assert e["message"].startswith(f"ground-motion file {file}: excitation.file must name a regular file")
+        answers.add(e["message"].removeprefix(f"ground-motion file {file}: "))
+    (answer,) = answers
+    assert f"server's data folders ({server.data})" in answer and "--data-dir" in answer
+    assert {x["id"] for x in server.http.get("/api/recordings").json()} == before
+    assert server.http.get("/api/health").json()["active_run"] is None
+
+
+def test_a_record_in_the_data_folder_runs(server):
+    (server.data / "pulse.txt").write_text("".join(f"{0.01 * i:.2f}, {0.1 if i == 5 else 0.0}\n"
+                                                   for i in range(100)))
+    r = server.http.post("/api/runs", json={"preset": "case1", "overrides": {
+        "duration": 0.5, "excitation": {"file": "pulse.txt"}}})
+    assert r.status_code == 201, r.text
+    done = server.wait_for(r.json()["id"])
+    assert done["state"] == "completed", done
+    rec = server.http.get(f"/api/recordings/{done['recording_id']}").json()
+    assert rec["info"]["excitation"].startswith("pulse.txt, 100 pts at 0.01 s")
 
 
 def test_not_found_says_what(server):

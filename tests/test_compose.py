@@ -74,6 +74,14 @@ def test_compose_keeps_the_recordings_in_a_volume(service, dockerfile):
     assert mounts.get(target) == "./recordings"
 
 
+def test_compose_mounts_the_ground_motion_folder_read_only(service, dockerfile):
+    args = serve_args(service["command"])
+    (data_dir,) = args.data_dirs
+    target = workdir(dockerfile) / data_dir
+    mounts = {PurePosixPath(str(v).split(":")[1]): str(v).split(":")[0::2] for v in service["volumes"]}
+    assert mounts.get(target) == ["./data", "ro"]
+
+
 def test_dockerfile_installs_the_package_and_runs_the_same_server(dockerfile, service):
     assert re.search(r"^FROM python:3\.11-slim\b", dockerfile, re.M)
     assert re.search(r"^RUN pip install \.(\s|$)", dockerfile, re.M)

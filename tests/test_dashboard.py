@@ -206,8 +206,9 @@ def test_alpha_below_one_is_refused_next_to_the_alpha_field(page: Page, server: 
 
 
 def test_missing_ground_motion_file_is_refused_next_to_the_file_field(page: Page, server: Server):
-    """case1 with a record file that does not exist: the engine refuses it
-    while building the run, and the page puts the message beside the file box."""
+    """case1 with a record file outside the server's data folder: the engine
+    refuses it while building the run, and the page puts the message beside
+    the file box."""
     server.wait_until_idle()
     open_dashboard(page, server, "case1")
     recs_before = server.recordings_ids()
@@ -215,7 +216,8 @@ def test_missing_ground_motion_file_is_refused_next_to_the_file_field(page: Page
     expect(field(page, "compensator.alpha")).to_be_visible()
     field(page, "excitation.file").fill("/nonexistent/friuli-1976.AT2")
     page.get_by_test_id("start").click()
-    expect(field_error(page, "excitation.file")).to_contain_text("not found", timeout=10_000)
+    expect(field_error(page, "excitation.file")).to_contain_text("inside the server's data folders",
+                                                                 timeout=10_000)
     expect(page.get_by_test_id("run-state")).to_have_text("idle")
     assert server.recordings_ids() == recs_before
 
