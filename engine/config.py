@@ -3,23 +3,36 @@ body and the JSON schema.
 
 Every field carries its unit and its allowed range, so a bad value is refused
 before anything moves, with a message naming the key, the value and what is
-allowed.  Presets (``engine.presets``) are plain dictionaries of overrides
+allowed: every number is finite (no NaN or infinity), every integer bounded
+so the loop can hold it (int64), every list bounded in length.  Presets (``engine.presets``) are plain dictionaries of overrides
 applied on top of these defaults.
 """
 from __future__ import annotations
 
-import math
 import re
 import typing
-from typing import Literal
+from typing import Annotated, Literal
 
-from annotated_types import Ge, Gt, Le, Lt
+from annotated_types import Ge, Gt, Le, Lt, MaxLen
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
+MAX_STEPS = 50_000_000   # steps of one run (duration / dt)
+MAX_DOF = 200            # degrees of freedom of an mdof substructure (a 200x200 M, C, K)
+MAX_SCHEDULE = 1000      # plant changes of one run
+SEED_MAX = 2**63 - 1     # seeds are int64 where the loop keeps them
+LONG_VALUE = 20          # a list longer than this is not echoed back in an error
+
+
 class _Section(BaseModel):
-    # extra="forbid": a misspelt key is an error, never silently ignored.
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # extra="forbid": a misspelt key is an error, never silently ignored;
+    # allow_inf_nan=False: every float of the tree, in lists and tuples too,
+    # is finite (NaN or an infinity would only fail later, inside the loop).
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+
+
+# M, C or K of an mdof substructure: at most MAX_DOF rows of at most MAX_DOF numbers
+_Matrix = list[Annotated[list[float], Field(max_length=MAX_DOF)]]
 
 
 class ExcitationConfig(_Section):
@@ -32,11 +45,11 @@ class ExcitationConfig(_Section):
     frequency: float = Field(2.0, gt=0, le=100.0, description="sine frequency, Hz")
     rms: float = Field(0.01, gt=0, le=1.0, description="band-limited noise rms, m")
     cutoff: float = Field(20.0, gt=0, le=1000.0, description="band-limited noise cut-off, Hz")
-    seed: int = Field(1, ge=0, description="seed of the noise or of the synthetic accelerogram")
+    seed: int = Field(1, ge=0, le=SEED_MAX, description="seed of the noise or of the synthetic accelerogram")
     ramp: float = Field(0.0, ge=0, le=60.0, description="sine or noise: half-cosine fade-in of d over this time, s "
                         "(a command that starts at full speed or off zero jumps the actuator)")
     file: str | None = Field(
-        None, description="ground-motion file (.AT2, or text/CSV with one or two columns); "
+        None, max_length=4096, description="ground-motion file (.AT2, or text/CSV with one or two columns); "
         "none: the embedded synthetic accelerogram")
     file_dt: float | None = Field(
         None, gt=0, le=1.0, description="sample interval of a one-column file, s")
@@ -53,12 +66,14 @@ class SubstructureConfig(_Section):
     isolated_period: float = Field(1.0, gt=0, le=10.0, description="rigid-body isolated period with isolator_stiffness, s")
     fixed_base_period: float = Field(0.4, gt=0, le=10.0, description="superstructure fixed-base period, s")
     damping_ratio: float = Field(0.02, ge=0, lt=1.0, description="superstructure damping ratio")
-    isolator_stiffness: float = Field(800e3, gt=0, description="K_h,eq of the isolator used to size the mass, N/m")
+    isolator_stiffness: float = Field(800e3, gt=0, le=1e10,
+                                      description="K_h,eq of the isolator used to size the mass, N/m")
     base_mass_fraction: float = Field(0.2, gt=0, lt=1.0, description="base-slab mass / total mass")
-    mass: list[list[float]] | None = Field(None, description="mdof: M, kg")
-    damping: list[list[float]] | None = Field(None, description="mdof: C, N s/m")
-    stiffness: list[list[float]] | None = Field(None, description="mdof: K of the numerical part, N/m")
-    interface_dof: int = Field(0, ge=0, description="mdof: DOF whose displacement is d and which receives F")
+    mass: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: M, kg")
+    damping: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: C, N s/m")
+    stiffness: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: K of the numerical part, N/m")
+    interface_dof: int = Field(0, ge=0, lt=MAX_DOF,
+                               description="mdof: DOF whose displacement is d and which receives F")
 
     @model_validator(mode="after")
     def _matrices(self):
@@ -81,7 +96,7 @@ class SubstructureConfig(_Section):
 class ScheduleStep(_Section):
     """A change of the first-order rig's plant at time t (to show adaptation)."""
 
-    t: float = Field(ge=0, description="time of the change, s")
+    t: float = Field(ge=0, le=3600.0, description="time of the change, s")
     tau: float | None = Field(None, gt=0, le=10.0, description="new time constant, s")
     k: float | None = Field(None, gt=0, le=10.0, description="new gain")
 
@@ -106,28 +121,28 @@ class SafetyConfig(_Section):
     """
 
     max_r: float | None = Field(
-        None, gt=0, le=10.0, allow_inf_nan=False, description="limit on |r|, m; none: rig.stroke")
+        None, gt=0, le=10.0, description="limit on |r|, m; none: rig.stroke")
     max_y: float | None = Field(
-        None, gt=0, le=10.0, allow_inf_nan=False, description="limit on |y|, m; none: rig.stroke")
+        None, gt=0, le=10.0, description="limit on |y|, m; none: rig.stroke")
     max_F: float = Field(
-        250e3, gt=0, le=1e9, allow_inf_nan=False,
+        250e3, gt=0, le=1e9,
         description="limit on |F|, N (the simulated actuator delivers at most 210 kN); "
         "set the load cell's or the specimen's rating")
     max_error: float | None = Field(
-        None, gt=0, le=20.0, allow_inf_nan=False,
+        None, gt=0, le=20.0,
         description="limit on the rig's tracking error |r_{k-1} - y_k|, m; none: 0.25 rig.stroke")
     max_rate: float | None = Field(
-        10.0, gt=0, le=1e6, allow_inf_nan=False,
+        10.0, gt=0, le=1e6,
         description="limit on the command rate |r_k - r_{k-1}| / dt, m/s; none: no limit "
         "(set the actuator's velocity for a real rig)")
     hold_time: float = Field(
-        0.5, ge=0, le=60.0, allow_inf_nan=False,
+        0.5, ge=0, le=60.0,
         description="safe state: hold the last command sent this long (at least one step), s")
     ramp_time: float = Field(
-        2.0, ge=0, le=600.0, allow_inf_nan=False,
+        2.0, ge=0, le=600.0,
         description="safe state: then ramp the command to rest_position over this time, s")
     rest_position: float = Field(
-        0.0, ge=-10.0, le=10.0, allow_inf_nan=False,
+        0.0, ge=-10.0, le=10.0,
         description="safe state: where the ramp ends, m (within the stroke and max_r)")
 
 
@@ -140,18 +155,19 @@ class RigConfig(_Section):
     tau: float = Field(0.025, gt=0, le=10.0, description="first-order: plant time constant, s")
     k: float = Field(0.97, gt=0, le=10.0, description="first-order: plant gain")
     noise_rms: float = Field(0.0, ge=0, le=0.1, description="white measurement noise on y, m")
-    force_noise_rms: float = Field(0.0, ge=0, description="white measurement noise on F, N")
+    force_noise_rms: float = Field(0.0, ge=0, le=1e6, description="white measurement noise on F, N")
     quantise: bool = Field(False, description="16-bit quantisation of y over +-stroke")
-    schedule: list[ScheduleStep] = Field(default_factory=list, description="first-order: plant changes mid-run")
+    schedule: list[ScheduleStep] = Field(default_factory=list, max_length=MAX_SCHEDULE,
+                                         description="first-order: plant changes mid-run")
     tau_amplitude_slope: float = Field(
         0.0, ge=0, le=100.0, description="first-order: tau grows by this fraction per metre of |y|")
-    seed: int = Field(7, ge=0, description="seed of the measurement noise")
+    seed: int = Field(7, ge=0, le=SEED_MAX, description="seed of the measurement noise")
     # servo-hydraulic
     kp: float = Field(800.0, gt=0, le=1e5, description="servo-hydraulic: proportional gain of the controller")
     specimen: Literal["spring", "bouc-wen"] = Field("bouc-wen", description="servo-hydraulic: specimen model")
-    spring_stiffness: float = Field(800e3, gt=0, description="servo-hydraulic spring specimen, N/m")
+    spring_stiffness: float = Field(800e3, gt=0, le=1e10, description="servo-hydraulic spring specimen, N/m")
     # openfresco-tcp
-    host: str = Field("127.0.0.1", description="openfresco-tcp: controller host")
+    host: str = Field("127.0.0.1", max_length=253, description="openfresco-tcp: controller host")
     port: int = Field(8090, ge=1, le=65535, description="openfresco-tcp: controller port")
     data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
     connect_timeout: float = Field(5.0, gt=0, le=120.0, description="openfresco-tcp: connect timeout, s")
@@ -173,20 +189,21 @@ class EstimatorConfig(_Section):
 
     discretisation: Literal["forward", "exact"] = Field(
         "forward", description="forward: eq. (3), the paper's; exact: zero-order hold a = exp(-dt/tau)")
-    y0: float = Field(0.0, description="initial y estimate, m")
+    y0: float = Field(0.0, ge=-10.0, le=10.0, description="initial y estimate, m")
     tau0: float = Field(0.01, gt=0, le=10.0, description="initial tau estimate, s")
     k0: float = Field(0.1, gt=0, le=10.0, description="initial k estimate")
     P0: tuple[float, float, float] = Field((1e-6, 1e-3, 1e-2), description="initial covariance diagonal (y, tau, k)")
     Q: tuple[float, float, float] = Field((1e-12, 1e-12, 1e-10), description="process noise diagonal (y, tau, k)")
-    R: float = Field(1e-10, gt=0, description="measurement noise variance, m^2 (1e-10: 10 um rms)")
-    tau_floor: float = Field(1e-3, gt=0, description="tau_hat is kept above this, s")
-    k_floor: float = Field(0.01, gt=0, description="k_hat is kept above this (the compensator divides by it)")
+    R: float = Field(1e-10, gt=0, le=1.0, description="measurement noise variance, m^2 (1e-10: 10 um rms)")
+    tau_floor: float = Field(1e-3, gt=0, le=10.0, description="tau_hat is kept above this, s")
+    k_floor: float = Field(0.01, gt=0, le=10.0,
+                           description="k_hat is kept above this (the compensator divides by it)")
 
     @model_validator(mode="after")
     def _positive(self):
         for name in ("P0", "Q"):
-            if any(not (v >= 0 and math.isfinite(v)) for v in getattr(self, name)):
-                raise ValueError(f"estimator.{name} must hold three finite numbers >= 0")
+            if any(v < 0 for v in getattr(self, name)):
+                raise ValueError(f"estimator.{name} must hold three numbers >= 0")
         if self.tau0 <= self.tau_floor:
             raise ValueError(f"estimator.tau0 = {self.tau0} must be above estimator.tau_floor = {self.tau_floor}")
         return self
@@ -206,12 +223,14 @@ class RunConfig(_Section):
     """One run: what drives it, through which substructure, on which rig,
     estimated and compensated how, for how long."""
 
-    preset: str | None = Field(None, description="name of the preset this config started from")
+    preset: str | None = Field(None, max_length=100, description="name of the preset this config started from")
     duration: float = Field(10.0, gt=0, le=3600.0, description="simulated duration, s")
     dt: float = Field(1e-3, ge=1e-5, le=0.1, description="control period, s")
     mode: Literal["fast", "realtime"] = Field("fast", description="fast: as fast as the machine goes; realtime: paced at dt")
-    metrics_start: float = Field(2.0, ge=0, description="metrics are computed from this time on (all of a shorter run), s")
-    max_consecutive_overruns: int = Field(0, ge=0, description="realtime: abort after this many overruns in a row; 0: never")
+    metrics_start: float = Field(2.0, ge=0, le=3600.0,
+                                 description="metrics are computed from this time on (all of a shorter run), s")
+    max_consecutive_overruns: int = Field(0, ge=0, le=MAX_STEPS,
+                                          description="realtime: abort after this many overruns in a row; 0: never")
     excitation: ExcitationConfig = Field(default_factory=ExcitationConfig)
     substructure: SubstructureConfig = Field(default_factory=SubstructureConfig)
     rig: RigConfig = Field(default_factory=RigConfig)
@@ -228,8 +247,8 @@ class RunConfig(_Section):
         if has_ns and not ground:
             raise ValueError(f"substructure.kind = {self.substructure.kind} is driven by a ground motion: "
                              "set excitation.kind = ground-motion")
-        if self.n_steps > 50_000_000:
-            raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most 50,000,000")
+        if self.n_steps > MAX_STEPS:
+            raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most {MAX_STEPS:,}")
         return self
 
     @property
@@ -265,11 +284,17 @@ def describe_validation_error(err: ValidationError, model: type[BaseModel] | Non
         if e["type"] == "value_error" and m and (not key or m.group(1).startswith(key)):
             key = m.group(1)  # a rule over several fields names its field first
         allowed = _allowed(model, loc, e["type"])
+        if e["type"] == "too_long":
+            n = ctx.get("actual_length")
+            message = f"{n} entries" if n is not None else "too many entries"
+            allowed = allowed or f"allowed: at most {ctx.get('max_length')} entries"
         if allowed and allowed not in message:
             message = f"{message}; {allowed}"
         value = e.get("input")
         if isinstance(value, dict) and e["type"] != "extra_forbidden":
             value = None  # a whole section: the key says which field
+        if isinstance(value, (list, tuple)) and len(value) > LONG_VALUE:
+            value = None  # a 1500x1500 matrix is not quoted back; the message gives its length
         out.append({"key": key or "(config)", "value": value, "message": message})
     return out
 
@@ -290,17 +315,25 @@ def _allowed(model: type[BaseModel], loc: list[str], kind: str) -> str | None:
     lo = hi = ""
     for m in info.metadata:
         if isinstance(m, Gt):
-            lo = f"{m.gt:g} < "
+            lo = f"{_number(m.gt)} < "
         elif isinstance(m, Ge):
-            lo = f"{m.ge:g} <= "
+            lo = f"{_number(m.ge)} <= "
         elif isinstance(m, Lt):
-            hi = f" < {m.lt:g}"
+            hi = f" < {_number(m.lt)}"
         elif isinstance(m, Le):
-            hi = f" <= {m.le:g}"
+            hi = f" <= {_number(m.le)}"
     text = f"allowed: {lo}{dotted}{hi}" if (lo or hi) else None
+    if kind == "too_long":
+        limit = next((m.max_length for m in info.metadata if isinstance(m, MaxLen)), None)
+        text = f"allowed: at most {limit} entries" if limit is not None else None
     if info.description:
         text = f"{text} ({info.description})" if text else f"{dotted}: {info.description}"
     return text
+
+
+def _number(x) -> str:
+    """A bound as an operator writes it: 50000000, not 5e+07; 0.001, 1e-05."""
+    return str(x) if isinstance(x, int) else f"{x:g}"
 
 
 def section_of(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | None:
