@@ -12,9 +12,9 @@ import sys
 import threading
 import time
 import tomllib
-from pathlib import Path
 
 from .config import ConfigError
+from .files import FileRefused, read_user_file
 from .presets import DESCRIPTIONS, PRESETS, build_config
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_STOPPED, EXIT_ABORTED = 0, 1, 2, 3, 4
@@ -26,15 +26,22 @@ def _err(message: str) -> None:
 
 
 def load_config_file(path: str) -> dict:
-    """A TOML file holding any part of the run config (and optionally ``preset``)."""
-    p = Path(path)
+    """A TOML file holding any part of the run config (and optionally
+    ``preset``): a regular file of at most ``MAX_FILE_BYTES``, UTF-8."""
     try:
-        with p.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} not found") from None
+        data, _ = read_user_file(path, key="--config")
+    except FileRefused as exc:
+        raise ConfigError(f"config file {path}: {exc.reason}") from None
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {path} is not UTF-8 text (byte {exc.start}): save it as UTF-8 "
+                          "TOML") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"config file {path}: its arrays or tables are nested too deeply to be a run "
+                          "config") from None
 
 
 def cmd_presets(args) -> int:

@@ -52,7 +52,7 @@ class ExcitationConfig(_Section):
         None, max_length=4096, description="ground-motion file (.AT2, or text/CSV with one or two columns); "
         "none: the embedded synthetic accelerogram")
     file_dt: float | None = Field(
-        None, gt=0, le=1.0, description="sample interval of a one-column file, s")
+        None, ge=1e-6, le=1.0, description="sample interval of a one-column file, s")
     units: Literal["g", "m/s2"] = Field("g", description="acceleration units of a text file")
     pga: float | None = Field(
         None, gt=0, le=3.0, description="scale the ground motion to this peak, g; none: as recorded")

@@ -101,7 +101,7 @@ def parse_value(text: str) -> Any:
     "none"; ``excitation.pga=null`` unsets a value)."""
     try:
         return json.loads(text)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):  # nested too deeply for JSON: a word, refused by its key
         return text
 
 
@@ -124,7 +124,7 @@ def build_config(preset: str | None = None, overrides: dict | None = None,
     """Preset, then a nested ``overrides`` dictionary (a file or a REST body),
     then ``key=value`` strings; validated once.  Raises ``ConfigError`` with a
     message naming each bad key, its value and what is allowed."""
-    if preset is not None and preset not in PRESETS:
+    if preset is not None and (not isinstance(preset, str) or preset not in PRESETS):
         raise ConfigError(f"unknown preset {preset!r}: allowed {', '.join(PRESETS)}")
     tree = copy.deepcopy(PRESETS[preset]) if preset else {}
     if overrides:

@@ -62,6 +62,8 @@ _AT2_STYLE_COLUMNS = re.compile(rf"^\s*(\d+)\s+({_NUMBER})\s+NPTS\s*,?\s*DT\b.*$
 _AT2_STYLE_KEYS = re.compile(
     rf"^\s*NPTS\s*=\s*(\d+)\s*,?\s*DT\s*=\s*({_NUMBER})\s*(?:SEC|S)?\s*,?\s*$", re.IGNORECASE)
 _TEXT_SPLIT = re.compile(r"[,;\s]+")
+RECORD_DT = (1e-6, 1.0)
+"""Sample intervals a record may have, s (recorded accelerograms: 0.005-0.02 s)."""
 MAX_LINES = 1_000_000
 """Most lines a ground-motion file may have (a million samples: 83 min at
 200 Hz; recorded accelerograms have tens of thousands).  With the size cap
@@ -307,6 +309,7 @@ def read_at2(path: str | os.PathLike, data_dirs: Sequence[str | os.PathLike] | N
     npts, dt = int(m.group(1)), float(m.group(2))
     if npts <= 0 or not dt > 0:
         raise SignalFileError(name, f"NPTS = {npts} and DT = {dt:g} s must both be positive", line=4)
+    _check_record_dt(name, dt, "DT", line=4)
 
     values = array("d")
     for lineno, text in enumerate(lines[4:], start=5):
@@ -318,6 +321,8 @@ def read_at2(path: str | os.PathLike, data_dirs: Sequence[str | os.PathLike] | N
             if not math.isfinite(v):
                 raise SignalFileError(name, f"{token!r} is not a number; expected acceleration values in g "
                                       f"(NPTS = {npts} of them after line 4)", line=lineno)
+            if not math.isfinite(v * G):
+                raise SignalFileError(name, _too_large(token, "g"), line=lineno)
             values.append(v)
     if len(values) != npts:
         raise SignalFileError(name, f"declares NPTS = {npts} but {len(values)} values were found after "
@@ -415,8 +420,7 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
         if dt is None:
             raise SignalFileError(name, "the file has one column (acceleration only) and no time column: "
                                   "set excitation.file_dt to its sample interval in s")
-        if not dt > 0:
-            raise ValueError(f"dt = {dt!r} must be positive")
+        _check_record_dt(name, dt, "excitation.file_dt")
         acc, file_dt = data[:, 0], float(dt)
         header["t0"] = 0.0
     else:
@@ -432,14 +436,21 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
                                   f"{t[i - 1]:.9g} s (step {steps[i - 1]:.9g} s, expected {typical:.9g} s "
                                   f"within 1e-6 relative); resample the record to a uniform step",
                                   line=row_lines[i])
-        file_dt = float((t[-1] - t[0]) / (t.size - 1))
+        with np.errstate(over="ignore"):  # a span beyond float64 is refused as an inf step just below
+            file_dt = float((t[-1] - t[0]) / (t.size - 1))
+        _check_record_dt(name, file_dt, "the time column's step", line=row_lines[1])
         if dt is not None and abs(dt - file_dt) > 1e-6 * file_dt:
             raise SignalFileError(name, f"excitation.file_dt = {dt:g} s disagrees with the time column "
                                   f"(dt = {file_dt:.9g} s): remove excitation.file_dt or fix it")
         header["t0"] = float(t[0])
     scale = G if units == "g" else 1.0
-    return GroundMotion(acc=np.ascontiguousarray(acc) * scale, dt=file_dt, source=os.path.basename(name),
-                        units=units, header=header, path=path)
+    with np.errstate(over="ignore"):
+        acc = np.ascontiguousarray(acc) * scale
+    over = np.flatnonzero(~np.isfinite(acc))
+    if over.size:
+        i = int(over[0])
+        raise SignalFileError(name, _too_large(f"{data[i, ncol - 1]:g}", units), line=row_lines[i])
+    return GroundMotion(acc=acc, dt=file_dt, source=os.path.basename(name), units=units, header=header, path=path)
 
 
 # --------------------------------------------------------------------------
@@ -581,6 +592,8 @@ def scale_to_pga(gm: GroundMotion, pga_g: float) -> GroundMotion:
     if gm.pga == 0.0:
         raise ValueError(f"ground motion {gm.source} is zero everywhere: it cannot be scaled to a PGA")
     factor = pga_g * G / gm.pga
+    if not math.isfinite(factor):
+        raise ValueError(f"ground motion {gm.source} peaks at {gm.pga_g:.3g} g: too small to be scaled to a PGA")
     return replace(gm, acc=gm.acc * factor, header={**gm.header, "scale_factor": float(factor)})
 
 
@@ -724,7 +737,10 @@ def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
         label = gm.source
     pga_recorded = gm.pga_g
     if cfg.pga is not None:
-        gm = scale_to_pga(gm, cfg.pga)
+        try:
+            gm = scale_to_pga(gm, cfg.pga)
+        except ValueError as exc:  # a zero record: the file's fault, not the config's
+            raise SignalFileError(cfg.file, f"{exc}; check the file or remove excitation.pga") from None
         pga_text = f"scaled to PGA {cfg.pga:g} g (recorded {pga_recorded:.3g} g)"
     else:
         pga_text = f"PGA {pga_recorded:.3g} g as recorded" if fmt != "synthetic" else f"PGA {pga_recorded:.3g} g"
@@ -782,6 +798,18 @@ def _read_lines(name: str, data_dirs: Sequence[str | os.PathLike] | None) -> tup
     if lines[-1] == "":
         lines.pop()  # the newline ending the last line starts no new one
     return lines, path
+
+
+def _check_record_dt(name: str, dt: float, what: str, line: int | None = None) -> None:
+    lo, hi = RECORD_DT
+    if not lo <= dt <= hi:
+        raise SignalFileError(name, f"{what} = {dt:.9g} s is outside {lo:g}-{hi:g} s: a ground-motion record is "
+                              "sampled every few ms (0.005-0.02 s); check the file's time unit", line=line)
+
+
+def _too_large(token: str, units: str) -> str:
+    return (f"{token} {units} is too large to be an acceleration (it overflows a float64 in m/s^2); check the "
+            "value and the units")
 
 
 def _refuse_non_acceleration(name: str, title: list[str]) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import re
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +120,32 @@ def test_at2_truncated_header_is_refused(tmp_path):
     path.write_text("PEER NGA\nX\n")
     with pytest.raises(SignalFileError, match=r"stub\.AT2: line 3"):
         read_at2(path)
+
+
+@pytest.mark.parametrize("dt", ["1e-300", "5.0"])
+def test_at2_with_a_dt_no_record_has_is_refused(tmp_path, dt):
+    path = _write_at2(tmp_path / "odd_dt.AT2", f"NPTS= 3, DT= {dt} SEC", ["0.01"] * 3)
+    with pytest.raises(SignalFileError, match=rf"line 4: DT = {float(dt):g} s is outside 1e-06-1 s"):
+        read_at2(path)
+
+
+def test_text_with_a_time_column_in_milliseconds_is_refused(tmp_path):
+    path = tmp_path / "ms.csv"
+    path.write_text("".join(f"{10 * i},{0.01 * i}\n" for i in range(5)))
+    with pytest.raises(SignalFileError, match=r"line 2: the time column's step = 10 s is outside .*time unit"):
+        read_text(path)
+
+
+@pytest.mark.parametrize("big", ["1e308", "-1.7e308"])
+def test_an_acceleration_that_overflows_in_m_per_s2_is_refused_naming_its_line(tmp_path, big):
+    at2 = _write_at2(tmp_path / "big.AT2", "NPTS= 2, DT= .01 SEC", ["0.1", big], per_line=1)
+    with pytest.raises(SignalFileError, match=rf"line 6: {big} g is too large to be an acceleration"):
+        read_at2(at2)
+    text = tmp_path / "big.txt"
+    text.write_text(f"0.1\n{big}\n")
+    with pytest.raises(SignalFileError, match=re.escape(f"line 2: {float(big):g} g is too large to be")):
+        read_text(text, dt=0.01)
+    assert read_text(text, dt=0.01, units="m/s2").pga == abs(float(big))  # in m/s^2 it is a (silly) number
 
 
 @pytest.mark.parametrize("reader", [read_at2, read_text])
