@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__, compensator, estimator, loop, metrics, safety, substructure
+from . import __version__, compensator, estimator, events, loop, metrics, safety, substructure
 from .config import RunConfig
 from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
@@ -43,35 +43,6 @@ from .telemetry import COL
 STATES = ("created", "running", "completed", "stopped", "aborted", "failed")
 FINAL_STATES = STATES[2:]
 
-_EVENT_TEXT = {
-    loop.EV_TAU_FLOOR: ("estimator-guard", "tau_hat reached the floor and is held there"),
-    loop.EV_TAU_FLOOR_OFF: ("estimator-guard", "tau_hat left the floor"),
-    loop.EV_K_FLOOR: ("estimator-guard", "k_hat reached the floor and is held there"),
-    loop.EV_K_FLOOR_OFF: ("estimator-guard", "k_hat left the floor"),
-    loop.EV_FROZEN: ("estimator-guard", "non-finite EKF result: estimates frozen at the last good ones"),
-    loop.EV_FROZEN_OFF: ("estimator-guard", "EKF finite again: estimates released"),
-    loop.EV_SATURATED: ("saturation", "command r saturated at the rig's stroke"),
-    loop.EV_SATURATED_OFF: ("saturation", "command r back within the stroke"),
-    loop.EV_OVERRUN_ABORT: ("overrun", "{a:.0f} realtime overruns in a row: the watchdog ends the run"),
-    loop.EV_LATE_FRACTION: ("overrun", "{a:.1%} of the steps of the last overrun window were late (limit "
-                            "{b:.1%}): the watchdog ends the run"),
-    loop.EV_EMERGENCY: ("emergency-stop", "emergency stop: ramping from r = {a:.6g} m to rest over {b:.0f} steps"),
-    loop.EV_RING_FULL: ("recorder", "the recorder fell behind the realtime loop: run aborted to lose no step"),
-    loop.EV_SAFE_STATE: ("safe-state", "safe state: holding the command at r = {a:.6g} m, "
-                         "then ramping to the rest position {b:.6g} m"),
-    loop.EV_SAFE_DONE: ("safe-state", "safe state complete: command at the rest position {a:.6g} m"),
-}
-for _code in safety.TRIP_TEXT:
-    _EVENT_TEXT[loop.EV_TRIP + _code] = ("interlock", None)  # text from safety.describe_trip
-_EVENT_VALUES = {
-    loop.EV_TAU_FLOOR: ("tau_hat", "k_hat"), loop.EV_TAU_FLOOR_OFF: ("tau_hat", "k_hat"),
-    loop.EV_K_FLOOR: ("tau_hat", "k_hat"), loop.EV_K_FLOOR_OFF: ("tau_hat", "k_hat"),
-    loop.EV_FROZEN: ("y", "innovation"), loop.EV_FROZEN_OFF: ("y", "innovation"),
-    loop.EV_SATURATED: ("r", "d"), loop.EV_SATURATED_OFF: ("r", "d"),
-    loop.EV_OVERRUN_ABORT: ("consecutive", "overruns"), loop.EV_RING_FULL: ("ring_rows", "unused"),
-    loop.EV_LATE_FRACTION: ("fraction", "max_overrun_fraction"), loop.EV_EMERGENCY: ("r_hold", "ramp_steps"),
-    loop.EV_SAFE_STATE: ("r_hold", "rest_position"), loop.EV_SAFE_DONE: ("r", "y"),
-}
 # columns kept in memory for the metrics and the live status
 _KEPT = ("t", "xg_dd", "d", "r", "y", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt",
          "t_wall")
@@ -476,26 +447,19 @@ class Run:
             out["rtt_p99_us"] = float(np.percentile(rtt, 99) * 1e6)
         return out
 
-    def _add_event(self, row, writer, kind=None, message=None, values=None) -> None:
-        cfg = self.config
+    def _add_event(self, row, writer, kind=None, message=None, values=None, severity=None) -> None:
+        """An event of the loop's table (``row``: step, code, a, b), or one of
+        the run's own (``row``: its time, s) with its kind and message."""
         if kind is None:
-            code = int(row[1])
-            a, b = float(row[2]), float(row[3])
-            kind, message = _EVENT_TEXT.get(code, ("event", f"event code {code}"))
-            if code > loop.EV_TRIP:
-                message, values = safety.describe_trip(code - loop.EV_TRIP, a, b)
-            else:
-                names = _EVENT_VALUES.get(code, ("a", "b"))
-                values = {names[0]: a, names[1]: b}
-                message = message.format(a=a, b=b)
-            t = float(row[0]) * cfg.dt
+            event = {"t": float(row[0]) * self.config.dt,
+                     **events.describe(int(row[1]), float(row[2]), float(row[3]))}
         else:
-            t = row
-        values = jsonable(values or {})  # JSON has no NaN: a non-finite reading becomes None
-        event = {"t": t, "kind": kind, "message": message, "values": values}
+            # JSON has no NaN: a non-finite reading becomes None
+            event = {"t": row, "kind": kind, "severity": severity or events.SEVERITY.get(kind, "warning"),
+                     "message": message, "values": jsonable(values or {})}
         self.events.append(event)
         if writer is not None:
-            writer.write_event(event["t"], kind, message, values)
+            writer.write_event(event["t"], event["kind"], event["message"], event["values"])
 
     def _finish(self, parts: _Parts, ring: loop.Ring, writer, worker_error) -> None:
         """The end state and reason, the closing events, the metrics, and the

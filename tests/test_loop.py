@@ -11,6 +11,8 @@ from engine.rigs import make_rig
 from engine.run import Run
 from engine.telemetry import COL
 
+from test_safety import NO_WATCHDOG
+
 
 class PythonRig:
     """A simulated rig seen only through the Rig protocol, as a network rig is."""
@@ -61,7 +63,7 @@ def test_step_order_read_estimate_compensate_write():
 
 def test_stop_from_another_thread_ends_stopped():
     # a stop goes through the safe state (hold, then ramp to rest): keep it short here
-    cfg = build_config("case1", sets=["mode=realtime", "duration=30", "rig.safety.hold_time=0.1",
+    cfg = build_config("case1", sets=["mode=realtime", "duration=30", *NO_WATCHDOG, "rig.safety.hold_time=0.1",
                                       "rig.safety.ramp_time=0.5"])
     run = Run(cfg, out_dir=None)
     threading.Timer(0.5, run.stop).start()
@@ -74,7 +76,7 @@ def test_stop_from_another_thread_ends_stopped():
 
 
 def test_realtime_mode_paces_and_reports_lateness():
-    cfg = build_config("sim3", sets=["mode=realtime", "duration=0.5"])
+    cfg = build_config("sim3", sets=["mode=realtime", "duration=0.5", *NO_WATCHDOG])
     run = Run(cfg, out_dir=None)
     t0 = time.monotonic()
     status = run.execute()

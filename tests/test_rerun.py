@@ -280,7 +280,8 @@ def test_web_viewer_shows_the_live_tau_hat_plot():
                 assert page.title() == "Rerun Viewer"
                 page.wait_for_selector("canvas", state="attached", timeout=30_000)
 
-                run = Run(build_config("sim3", sets=["duration=3", "mode=realtime"]), out_dir=None)
+                run = Run(build_config("sim3", sets=["duration=3", "mode=realtime", "max_consecutive_overruns=0",
+                                                              "max_overrun_fraction=1"]), out_dir=None)
                 now = datetime.now(timezone.utc).isoformat()
                 logger = LiveLogger(run.id, recording_name("sim3", now), viewer.grpc_url)
                 run.subscribe(logger.listener)

@@ -24,6 +24,8 @@ from engine.run import Run
 from engine.telemetry import COL
 
 SHORT_SAFE_STATE = ["rig.safety.hold_time=0.05", "rig.safety.ramp_time=0.2"]
+# for realtime tests about something else than the watchdog, on a machine that may be busy
+NO_WATCHDOG = ["max_consecutive_overruns=0", "max_overrun_fraction=1"]
 
 
 class PythonRig:
@@ -149,7 +151,7 @@ def test_compiled_and_per_step_paths_agree_through_a_trip():
 
 
 def test_stop_request_holds_at_the_next_step_and_ends_stopped(tmp_path):
-    cfg = build_config("sim3", sets=["mode=realtime", "duration=30"] + SHORT_SAFE_STATE)
+    cfg = build_config("sim3", sets=["mode=realtime", "duration=30", *NO_WATCHDOG] + SHORT_SAFE_STATE)
     run = Run(cfg, out_dir=tmp_path, run_id="stop")
     threading.Timer(0.4, run.stop, args=("operator pressed stop",)).start()
     t0 = time.monotonic()
@@ -239,7 +241,7 @@ def _emergency(rec):
 @pytest.mark.parametrize("max_rate,ramp_s", [("2.0", None), ("null", 0.3)])
 def test_emergency_stop_ramps_to_rest_at_once_never_as_a_jump(tmp_path, max_rate, ramp_s):
     sets = ["mode=realtime", "duration=30", f"rig.safety.max_rate={max_rate}", "rig.safety.rest_position=-0.01",
-            *SHORT_SAFE_STATE]
+            *SHORT_SAFE_STATE, *NO_WATCHDOG]
     if ramp_s is not None:
         sets.append(f"rig.safety.emergency_ramp_time={ramp_s}")
     cfg = build_config("sim3", sets=sets)
@@ -247,7 +249,7 @@ def test_emergency_stop_ramps_to_rest_at_once_never_as_a_jump(tmp_path, max_rate
     run.subscribe(lambda rows: run.emergency_stop("operator hit the emergency stop")
                   if rows[-1, COL["t"]] >= 1.0 else None)
     status = run.execute()
-    assert status["state"] == "stopped" and status["reason"] == "operator hit the emergency stop"
+    assert status["state"] == "stopped" and status["reason"] == "operator hit the emergency stop", status["reason"]
     rec = load(tmp_path / "estop.mcap")
     r = rec.signals["r"]
     k0, n_ramp = _emergency(rec)
@@ -265,7 +267,7 @@ def test_emergency_stop_ramps_to_rest_at_once_never_as_a_jump(tmp_path, max_rate
 
 def test_emergency_stop_during_a_stop_shortens_its_ramp(tmp_path):
     cfg = build_config("sim3", sets=["mode=realtime", "duration=30", "rig.safety.hold_time=0.2",
-                                     "rig.safety.ramp_time=2"])
+                                     "rig.safety.ramp_time=2", *NO_WATCHDOG])
     run = Run(cfg, out_dir=tmp_path, run_id="both")
 
     def operator(rows):
@@ -284,3 +286,16 @@ def test_emergency_stop_during_a_stop_shortens_its_ramp(tmp_path):
     assert k_stop < k_em and n_ramp <= 10  # at 10 m/s from a few cm: a few steps, not the rest of 2 s
     assert len(rec.signals["r"]) == k_em + 1 + n_ramp and rec.signals["r"][-1] == 0.0
     assert np.max(np.abs(np.diff(rec.signals["r"][k_em - 1:]))) / cfg.dt <= 10.0 + 1e-9
+
+
+def test_events_carry_the_severity_a_console_shows():
+    cfg = build_config("sim3", sets=["duration=3", "rig.safety.max_r=0.03", "estimator.tau_floor=0.03",
+                                     "estimator.tau0=0.031", *SHORT_SAFE_STATE])
+    status = Run(cfg, out_dir=None).execute()
+    by_kind = {}
+    for e in status["events"]:
+        by_kind.setdefault(e["kind"], set()).add(e["severity"])
+    assert by_kind["interlock"] == {"alarm"} and by_kind["abort"] == {"alarm"}
+    assert "warning" in by_kind["estimator-guard"] and "warning" in by_kind["safe-state"]
+    assert "info" in by_kind["safe-state"]  # the safe state complete
+    assert all(e["severity"] in ("info", "warning", "alarm") for e in status["events"])
