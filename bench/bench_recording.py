@@ -65,14 +65,14 @@ def write_ours(path: Path, rows: np.ndarray, block: int) -> None:
 def write_stock(path: Path, rows: np.ndarray, block: int) -> None:
     from mcap.writer import CompressionType, Writer
 
-    layout = recording._StepLayout(recording._step_channels(True, True))
+    layout = recording.layout.StepLayout(recording.layout.step_channels(True, True))
     start_ns = time.time_ns()
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start()
         ids = []
         for ch in layout.channels:
-            sid = w.register_schema(ch.schema_name, "protobuf", recording._file_descriptor_set(
+            sid = w.register_schema(ch.schema_name, "protobuf", recording.layout.file_descriptor_set(
                 "eadc", ch.message, ch.fields))
             ids.append(w.register_channel(ch.topic, "protobuf", sid))
         for i in range(0, len(rows), block):

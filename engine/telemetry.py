@@ -23,6 +23,7 @@ FIELDS = (
     "x_top",       # displacement of the last DOF relative to the ground, m (substructure runs)
     "lateness",    # realtime: start of step k after its release time, s (0 in fast mode)
     "rtt",         # network rig: round trip of the step's exchange, s (0 otherwise)
+    "t_wall",      # realtime: wall-clock start of step k, monotonic seconds since the run's start; 0 in fast mode
 )
 N_FIELDS = len(FIELDS)
 COL = {name: i for i, name in enumerate(FIELDS)}

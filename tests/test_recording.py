@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
 from engine import recording
+from engine.recording import layout
 from engine.recording import RecordingError, RecordingWarning, RecordingWriter
 from engine.telemetry import COL, FIELDS, N_FIELDS
 
@@ -101,7 +102,7 @@ def full_file(tmp_path_factory) -> tuple[Path, np.ndarray]:
 
 
 def topic_fields() -> dict[str, tuple[str, ...]]:
-    return {ch.topic: ch.fields for ch in recording._step_channels(True, True)}
+    return {ch.topic: ch.fields for ch in layout.step_channels(True, True)}
 
 
 def protobuf_classes(summary) -> dict[int, type]:
@@ -224,7 +225,7 @@ def test_load_returns_rows_exactly(run_file):
     path, rows = run_file
     rec = recording.load(path)
     assert rec.n_steps == len(rows) and rec.complete
-    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt"}
+    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt", "t_wall"}
     for name, values in rec.signals.items():
         assert values.dtype == np.float64
         assert values.tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes(), name
@@ -271,9 +272,9 @@ def test_chunks_split_a_large_block(tmp_path):
 def test_chunks_close_on_wall_time(tmp_path):
     path = tmp_path / "slow.mcap"
     with RecordingWriter(path, run_id="r", config={}, info={}, substructure=False,
-                         timing=False, chunk_seconds=0.01) as w:
+                         timing=False, chunk_seconds=0.5) as w:   # long enough for a loaded machine
         w.write_block(rows_for(0, 10))
-        time.sleep(0.02)
+        time.sleep(0.6)
         w.write_block(rows_for(10, 10))      # the chunk is now old: it goes to disk
         on_disk = path.read_bytes()
         w.write_block(rows_for(20, 10))
@@ -311,7 +312,7 @@ def test_writer_refuses_to_overwrite_and_bad_rows(tmp_path, run_file):
         RecordingWriter(path, run_id="r", config={}, info={}, substructure=False, timing=False)
     with RecordingWriter(tmp_path / "x.mcap", run_id="r", config={}, info={},
                          substructure=False, timing=False) as w:
-        with pytest.raises(ValueError, match=r"shape \(n, 18\)"):
+        with pytest.raises(ValueError, match=rf"shape \(n, {N_FIELDS}\)"):
             w.write_block(np.zeros((5, 3)))
         bad = rows_for(0, 3)
         bad[1, 0] = np.nan
@@ -428,7 +429,7 @@ def test_recover_to_another_file_leaves_the_cut_one(tmp_path, full_file):
 def test_file_cut_after_its_end_record_keeps_its_state(tmp_path, full_file):
     src, rows = full_file
     data = src.read_bytes()
-    data_end = data.rindex(struct.pack("<BQ", recording.OP_DATA_END, 4))
+    data_end = data.rindex(struct.pack("<BQ", layout.OP_DATA_END, 4))
     cut = tmp_path / "no-summary.mcap"
     cut.write_bytes(data[:data_end])
     with pytest.warns(RecordingWarning, match="after its end record"):
@@ -468,7 +469,7 @@ def test_truncated_file_never_crashes_load(tmp_path, full_file):
     (b"", "not an MCAP file"),
     (b"\x89MC", "truncated header"),
     (b"PK\x03\x04 this is a zip, not a recording" * 10, "not an MCAP file"),
-    (recording.MAGIC + bytes(range(256)) * 4, "no eadc run metadata"),
+    (layout.MAGIC + bytes(range(256)) * 4, "no eadc run metadata"),
 ])
 def test_garbage_file_is_refused_with_its_name(tmp_path, content, what):
     path = tmp_path / "garbage.mcap"
@@ -493,3 +494,38 @@ def test_foreign_mcap_file_is_not_an_eadc_run(tmp_path):
         recording.load(path)
     with pytest.raises(RecordingError, match="no eadc run metadata"):
         recording.summary(path)
+
+
+def test_load_reads_a_format_1_file_whose_timing_channel_has_no_t_wall(tmp_path):
+    """A file of the layout before t_wall (format_version 1), written with
+    the stock mcap writer and protobuf bytes encoded here, field by field."""
+    from mcap.writer import CompressionType, Writer
+    rows = known_rows(600)
+    old = {"/eadc/signals": ("t", "xg_dd", "d", "r", "y", "F"),
+           "/eadc/estimates": ("t", "tau_hat", "k_hat", "P_y", "P_tau", "P_k", "innovation", "tau_true", "k_true"),
+           "/eadc/timing": ("t", "lateness", "rtt")}
+    path = tmp_path / "v1.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)   # one chunk: our reader wants whole steps in each
+        w.start()
+        w.add_metadata("run", {"format": "eadc-lab", "format_version": "1", "run_id": "old", "start_ns": str(START_NS),
+                               "substructure": "false", "timing": "true", "config": "{}", "info": "{}"})
+        ids = {}
+        for topic in ("/eadc/signals", "/eadc/estimates", "/eadc/substructure", "/eadc/timing"):  # ids 1-4
+            sid = w.register_schema(f"eadc.{topic.split('/')[-1].title()}", "protobuf", b"")
+            ids[topic] = w.register_channel(topic, "protobuf", sid)
+        assert ids["/eadc/timing"] == 4   # the channel the layout puts timing on (substructure: 3, unused here)
+        for k, row in enumerate(rows):
+            log_time = START_NS + round(row[COL["t"]] * 1e9)
+            for topic, fields in old.items():
+                data = b"".join(struct.pack("<Bd", (i + 1) << 3 | 1, row[COL[name]]) for i, name in enumerate(fields))
+                w.add_message(ids[topic], log_time=log_time, data=data, publish_time=log_time, sequence=k)
+        w.add_metadata("run_end", {"state": "completed", "reason": "", "metrics": "{}"})
+        w.finish()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rec = recording.load(path)
+    assert rec.format_version == 1 and rec.timing and rec.n_steps == len(rows) and rec.state == "completed"
+    assert "t_wall" not in rec.signals and set(rec.signals) == {f for fields in old.values() for f in fields}
+    for name in ("y", "k_true", "rtt", "lateness"):
+        assert rec.signals[name].tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes()

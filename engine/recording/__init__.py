@@ -1,0 +1,23 @@
+"""MCAP recording of a run: the only package that knows the MCAP layout of
+a run; everyone else goes through :class:`RecordingWriter`, :func:`load`,
+:func:`summary` and :func:`recover`.
+
+- ``layout``: records, schemas, channels and the fixed byte layout of a step;
+- ``writer``: ``RecordingWriter`` (and ``RecordingWriteError``, what a full
+  disk raises);
+- ``reader``: ``load`` and ``summary``;
+- ``recover``: ``recover``, a cut file rewritten as a complete one.
+
+The layout (channels, fields, units, metadata records) is described in
+``docs/recording.md``; the loop's telemetry row it maps onto the channels is
+``engine.telemetry.FIELDS``.
+"""
+from .layout import FORMAT_VERSION, STATES, TOPICS, RecordingError, RecordingWarning
+from .reader import Recording, load, summary
+from .recover import recover
+from .writer import RecordingWriteError, RecordingWriter
+
+__all__ = [
+    "RecordingWriter", "RecordingWriteError", "Recording", "RecordingError", "RecordingWarning",
+    "load", "summary", "recover", "TOPICS", "STATES", "FORMAT_VERSION",
+]

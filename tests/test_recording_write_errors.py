@@ -1,0 +1,185 @@
+"""A full disk while a run records: the writer raises one clear OSError
+(RecordingWriteError), keeps every chunk written before it, and close()
+after it never raises; it finishes the file when the disk lets it, or
+leaves a cut file that load and recover read.  On a real, tiny tmpfs filled
+mid-run, read back with the stock mcap reader and with engine.recording."""
+from __future__ import annotations
+
+import errno
+import math
+import pickle
+import subprocess
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+
+from engine import recording
+from engine.recording import RecordingWarning, RecordingWriteError, RecordingWriter
+from engine.telemetry import COL, N_FIELDS
+
+DT = 1e-3
+BLOCK = 100
+
+
+@pytest.fixture
+def disk(tmp_path):
+    """A 256 KiB tmpfs: a disk that fills up after a few hundred kB."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mount)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({proc.stderr.strip() or proc.returncode}): the full-disk "
+                    "tests need root (or CAP_SYS_ADMIN)")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=True)
+
+
+def noise_rows(n: int) -> np.ndarray:
+    """Steps whose values zstd cannot shrink, so the disk fills in a few
+    hundred of them."""
+    rows = np.random.default_rng(5).standard_normal((n, N_FIELDS))
+    rows[:, COL["t"]] = np.arange(n) * DT
+    return rows
+
+
+def fill(path: Path) -> None:
+    """Take every byte the disk has left."""
+    with path.open("ab", buffering=0) as f:
+        try:
+            while True:
+                f.write(b"\xff" * 4096)
+        except OSError as exc:
+            assert exc.errno == errno.ENOSPC
+
+
+def record_until_full(path: Path, rows: np.ndarray) -> tuple[RecordingWriter, int, RecordingWriteError]:
+    """Blocks of steps, each flushed, until the disk is full: the writer,
+    the steps of every flush that returned, and the error."""
+    w = RecordingWriter(path, run_id="full", config={"dt": DT}, info={"preset": "sim3"},
+                        substructure=True, timing=True, start_ns=1_700_000_000_000_000_000,
+                        chunk_seconds=math.inf)
+    flushed = 0
+    for k in range(0, len(rows), BLOCK):
+        try:
+            w.write_block(rows[k:k + BLOCK])
+            w.write_event((k + BLOCK) * DT, "note", f"block {k // BLOCK}", {"k": k})
+            w.flush()
+        except RecordingWriteError as exc:
+            return w, flushed, exc
+        flushed = k + BLOCK
+    raise AssertionError("the disk never filled up")
+
+
+def stock_messages(path: Path) -> dict[str, list[Message]]:
+    """Every message of a cut file, by topic, as the stock mcap stream
+    reader yields them: it reads record after record and raises EndOfFile
+    where the file ends without a footer."""
+    out: dict[str, list[Message]] = {}
+    channels = {}
+    with path.open("rb") as f, pytest.raises(EndOfFile):
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                out.setdefault(channels[rec.channel_id], []).append(rec)
+    return out
+
+
+def test_a_full_disk_raises_one_clear_oserror_and_close_leaves_a_cut_file_with_every_flushed_chunk(disk, tmp_path):
+    rows = noise_rows(20_000)
+    path = disk / "run.mcap"
+    w, flushed, err = record_until_full(path, rows)
+    assert 0 < flushed < len(rows)
+    assert isinstance(err, OSError) and err.errno == errno.ENOSPC and err.steps_on_disk == flushed
+    assert str(err).startswith(f"{path}: writing a chunk of ") and "No space left on device" in str(err)
+    assert f"keeps the {flushed} steps" in str(err) and "eadc recover" in str(err)
+    assert w.error is err
+    # every later call says so again, and nothing more is taken
+    for call in (lambda: w.write_block(rows[:1]), lambda: w.write_event(0.0, "x", "y"), w.flush, w.tick):
+        with pytest.raises(RecordingWriteError, match="takes no more steps after a write error") as again:
+            call()
+        assert again.value.errno == errno.ENOSPC
+    fill(disk / "filler")                 # the disk stays full: close cannot finish the file
+    w.close("aborted", "the recording disk is full", {"steps": flushed})   # does not raise
+    w.close("aborted")                    # nor does a second call
+
+    assert path.stat().st_size > 0
+    stock = stock_messages(path)
+    assert len(stock["/eadc/signals"]) == len(stock["/eadc/timing"]) == flushed
+    assert [m.sequence for m in stock["/eadc/signals"]] == list(range(flushed))
+    with pytest.warns(RecordingWarning, match=f"recovered {flushed} steps"):
+        rec = recording.load(path)
+    assert (rec.state, rec.complete, rec.n_steps) == ("incomplete", False, flushed)
+    assert rec.signals["y"].tobytes() == rows[:flushed, COL["y"]].tobytes()
+    assert rec.signals["t_wall"].tobytes() == rows[:flushed, COL["t_wall"]].tobytes()
+    assert [e["values"]["k"] for e in rec.events] == list(range(0, flushed, BLOCK))
+    out = recording.recover(path, tmp_path / "recovered.mcap")
+    with out.open("rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/eadc/signals"])) == flushed
+
+
+def test_after_a_full_disk_close_finishes_the_file_once_there_is_room(disk):
+    rows = noise_rows(20_000)
+    ballast = disk / "ballast"
+    ballast.write_bytes(b"\0" * (64 << 10))
+    path = disk / "run.mcap"
+    w, flushed, err = record_until_full(path, rows)
+    ballast.unlink()                      # room again: the chunk the error kept out, the end record
+    w.close("aborted", "the recording disk is full", {"steps": flushed})
+    assert w.steps_on_disk == flushed + BLOCK   # the kept-out chunk made it at the second try
+
+    with path.open("rb") as f:            # a complete file for the stock reader, summary and all
+        reader = make_reader(f)
+        signals = [m for _, _, m in reader.iter_messages(topics=["/eadc/signals"])]
+        assert len(signals) == w.steps_on_disk
+        assert reader.get_summary().statistics.message_count == 4 * w.steps_on_disk + w.events_on_disk
+        end = {m.name: m.metadata for m in reader.iter_metadata()}["run_end"]
+    assert end["state"] == "aborted" and "No space left on device" in end["write_error"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")    # not a cut file: no warning
+        rec = recording.load(path)
+    assert rec.complete and rec.state == "aborted" and rec.n_steps == w.steps_on_disk
+    assert rec.write_error == err.message and recording.summary(path)["write_error"] == err.message
+    assert rec.signals["F"].tobytes() == rows[:rec.n_steps, COL["F"]].tobytes()
+
+
+def test_with_room_for_the_end_record_only_close_finishes_the_file_without_the_kept_out_chunk(disk):
+    rows = noise_rows(20_000)
+    ballast = disk / "ballast"
+    ballast.write_bytes(b"\0" * (64 << 10))
+    path = disk / "run.mcap"
+    w, flushed, err = record_until_full(path, rows)
+    fill(disk / "filler")                 # what the cut-off chunk freed, too
+    with ballast.open("r+b") as f:        # 16 KiB free: the end record and summary, not a 37 KiB chunk
+        f.truncate(48 << 10)
+    w.close("aborted", "the recording disk is full")
+    assert w.steps_on_disk == flushed
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rec = recording.load(path)
+    assert rec.complete and (rec.state, rec.n_steps, rec.write_error) == ("aborted", flushed, err.message)
+    with path.open("rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/eadc/timing"])) == flushed
+
+
+def test_a_recording_that_cannot_even_start_leaves_no_file(disk):
+    fill(disk / "filler")
+    path = disk / "run.mcap"
+    with pytest.raises(RecordingWriteError, match="cannot write the recording's header") as err:
+        RecordingWriter(path, run_id="r", config={}, info={}, substructure=False, timing=False)
+    assert err.value.errno == errno.ENOSPC and not path.exists()
+
+
+def test_the_write_error_is_an_oserror_that_survives_pickling(tmp_path):
+    err = RecordingWriteError(tmp_path / "r.mcap", OSError(errno.ENOSPC, "No space left on device"), 7,
+                              "r.mcap: writing a chunk failed")
+    back = pickle.loads(pickle.dumps(err))
+    assert isinstance(back, OSError) and back.errno == errno.ENOSPC and back.steps_on_disk == 7
+    assert str(back) == str(err) == "r.mcap: writing a chunk failed"
