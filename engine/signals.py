@@ -365,9 +365,8 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
     ------
     SignalFileError
         Missing, unreadable, empty, not a regular or too large a file, a bad
-        line (naming it), more than
-        two columns, a non-uniform time column (naming the first offending
-        line), or a one-column file without ``dt``.
+        line (naming it), more than two columns, a non-uniform time column
+        (naming the first offending line), or a one-column file without ``dt``.
     """
     name = str(path)
     if units not in ("g", "m/s2"):
