@@ -254,7 +254,8 @@ class Run:
             writer = RecordingWriter(
                 self.path, run_id=self.id, config=cfg.model_dump(mode="json"), info=self._info(parts),
                 substructure=parts.structure is not None,
-                timing=cfg.mode == "realtime" or not isinstance(parts.rig, SimulatedRig))
+                timing=cfg.mode == "realtime" or not isinstance(parts.rig, SimulatedRig),
+                compensator=cfg.compensator.kind == "ats")
         realtime = cfg.mode == "realtime"
         capacity = self._ring_capacity or (
             max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17)
@@ -380,25 +381,25 @@ class Run:
         ctrl = ring.ctrl
         written, consumed = int(ctrl[loop.RING_WRITTEN]), int(ctrl[loop.RING_CONSUMED])
         n_events = int(ctrl[loop.RING_EVENTS])
-        try:
-            # events first: they may explain the rows
-            for i in range(drained_events, min(n_events, ring.events.shape[0])):
-                self._add_event(ring.events[i], writer)
-            if written > consumed:
-                block = ring.rows[np.arange(consumed, written) % ring.rows.shape[0]]
-                ctrl[loop.RING_CONSUMED] = written
-                self._keep(block, consumed, written, p)
-                if writer is not None:
-                    writer.write_block(block)
-                for listener in self._listeners:
-                    try:
-                        listener(block)
-                    except Exception:  # a listener must never end a run
-                        pass
-            elif writer is not None:
-                writer.tick()
-        except OSError as exc:
-            writer = self._recording_failed(exc, writer)
+        # events first: they may explain the rows
+        for i in range(drained_events, min(n_events, ring.events.shape[0])):
+            writer = self._add_event(ring.events[i], writer)
+        block = None
+        if written > consumed:
+            block = ring.rows[np.arange(consumed, written) % ring.rows.shape[0]]
+            ctrl[loop.RING_CONSUMED] = written
+            self._keep(block, consumed, written, p)
+        if writer is not None:
+            try:
+                writer.write_block(block) if block is not None else writer.tick()
+            except OSError as exc:
+                writer = self._recording_failed(exc, writer)
+        if block is not None:
+            for listener in self._listeners:
+                try:
+                    listener(block)
+                except Exception:  # a listener must never end a run
+                    pass
         return n_events, writer
 
     def _recording_failed(self, exc: OSError, writer):
@@ -447,9 +448,10 @@ class Run:
             out["rtt_p99_us"] = float(np.percentile(rtt, 99) * 1e6)
         return out
 
-    def _add_event(self, row, writer, kind=None, message=None, values=None, severity=None) -> None:
+    def _add_event(self, row, writer, kind=None, message=None, values=None, severity=None):
         """An event of the loop's table (``row``: step, code, a, b), or one of
-        the run's own (``row``: its time, s) with its kind and message."""
+        the run's own (``row``: its time, s) with its kind and message.
+        Returns the writer, None once a write failed."""
         if kind is None:
             event = {"t": float(row[0]) * self.config.dt,
                      **events.describe(int(row[1]), float(row[2]), float(row[3]))}
@@ -459,7 +461,11 @@ class Run:
                      "message": message, "values": jsonable(values or {})}
         self.events.append(event)
         if writer is not None:
-            writer.write_event(event["t"], event["kind"], event["message"], event["values"])
+            try:
+                writer.write_event(event["t"], event["kind"], event["message"], event["values"], event["severity"])
+            except OSError as exc:
+                writer = self._recording_failed(exc, writer)
+        return writer
 
     def _finish(self, parts: _Parts, ring: loop.Ring, writer, worker_error) -> None:
         """The end state and reason, the closing events, the metrics, and the
@@ -471,7 +477,7 @@ class Run:
         safe = ls[loop.L_SAFE] != 0
         n_test = int(ls[loop.L_SAFE_K0]) if safe else n  # the steps of the test itself
         if int(ring.ctrl[loop.RING_EVENTS]) > self._event_capacity:
-            self._add_event(n * cfg.dt, writer, "recorder", "event table overflowed: later guard events were not kept",
+            writer = self._add_event(n * cfg.dt, writer, "recorder", "event table overflowed: later guard events were not kept",
                             {"events": int(ring.ctrl[loop.RING_EVENTS])})
         cause = int(ls[loop.L_END_BEFORE]) if end == loop.END_NETWORK else end
         why = self._end_reason(ls, cause)
@@ -486,7 +492,7 @@ class Run:
             if safe and why:
                 reason += f" (during the safe state, entered at step {n_test} for: {why})"
             k = int(ls[loop.L_LINK_K])
-            self._add_event(k * cfg.dt, writer, "network", str(exc), {"step": k, **exc.values})
+            writer = self._add_event(k * cfg.dt, writer, "network", str(exc), {"step": k, **exc.values})
         elif end in (loop.END_STOP, loop.END_EMERGENCY):
             state, reason = "stopped", why
         elif end == loop.END_DONE:
@@ -494,9 +500,9 @@ class Run:
         else:
             state, reason = "aborted", why
         if state == "stopped":
-            self._add_event(n * cfg.dt, writer, "stop", reason, {"step": n_test, "steps": n})
+            writer = self._add_event(n * cfg.dt, writer, "stop", reason, {"step": n_test, "steps": n})
         elif state == "aborted":
-            self._add_event(n * cfg.dt, writer, "abort", reason, {"step": n_test, "steps": n})
+            writer = self._add_event(n * cfg.dt, writer, "abort", reason, {"step": n_test, "steps": n})
         self.kept = {name: col[:n] for name, col in self.kept.items()}
         kept = {name: col[:n_test] for name, col in self.kept.items()}
         self.metrics = metrics.compute(kept, cfg.dt, cfg.metrics_start) if n_test > 1 else {"steps": n_test}
@@ -508,6 +514,8 @@ class Run:
         self.metrics.update(self._timing_metrics(parts, n))
         if state == "completed" and self.metrics.get("overruns"):
             reason = self._late_summary()
+        if self._write_error is not None and state != "failed":  # the closing events met a full disk
+            state, reason = "failed", f"the recording could not be written: {self._write_error}"
         if writer is not None:
             try:
                 writer.close(state, reason, self.metrics)
