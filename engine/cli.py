@@ -1,4 +1,5 @@
-"""The ``eadc`` command line: presets, run, report, recover, rig-emulator.
+"""The ``eadc`` command line: presets, run, report, recover, rig-emulator,
+rehearse, campaign, campaign-report.
 
 ``build_parser(*extensions)`` lets another layer (the server) add its own
 sub-commands to the same parser without the engine importing it: each
@@ -177,6 +178,98 @@ def cmd_rig_emulator(args) -> int:
     return EXIT_OK
 
 
+def cmd_rehearse(args) -> int:
+    from .identify import IdentificationError
+    from .recording import RecordingError
+    from .rehearse import rehearse
+
+    try:
+        planned = config_from_args(args)
+    except ConfigError as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    try:
+        out = rehearse(args.recording, planned, out_dir=args.out)
+    except (RecordingError, IdentificationError, FileNotFoundError) as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    except ValueError as exc:  # ConfigError included: the planned test cannot run on the identified rig
+        _err(str(exc))
+        return EXIT_CONFIG
+    idf = out["identified"]
+    fo = idf["first_order"]
+    print(f"identified from {idf['recording']}: {idf['fit']['chosen']}, fit {idf['fit']['fit_pct']:.2f} % "
+          f"(validation); tau = {fo['tau'] * 1e3:.2f} ms, k = {fo['k']:.4f}, noise {idf['noise_rms']:.3g} m, "
+          f"y behind r {idf['delay_ms']:.2f} ms")
+    print(f"  {idf['fit']['excitation']['why']}")
+    print(f"rehearsal {out['run_id']}: {out['state']}" + (f" ({out['reason']})" if out["reason"] else ""))
+    print(format_metrics(out["metrics"]))
+    if args.json:
+        print(json.dumps(out))
+    return _EXIT.get(out["state"], EXIT_FAILED)
+
+
+def cmd_campaign(args) -> int:
+    from .campaign import SpecError, load_spec, run_campaign
+    from .campaign.runner import SchedulerError
+    from .campaign.store import ResultsError
+    from .identify import IdentificationError
+    from .recording import RecordingError
+
+    try:
+        spec = load_spec(args.spec)
+    except (SpecError, ConfigError) as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    out_dir = Path(args.out) if args.out else Path("campaigns") / Path(args.spec).stem
+    bar = None
+
+    def progress(done: int, failed: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, desc="campaign", unit="sample", file=sys.stderr, dynamic_ncols=True)
+        bar.n = done
+        bar.set_postfix(done=done, failed=failed, refresh=False)
+        bar.refresh()
+
+    try:
+        summary = run_campaign(spec, out_dir, workers=args.workers, scheduler=args.scheduler, progress=progress)
+    except (SpecError, ConfigError) as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    except (ResultsError, RecordingError, IdentificationError, SchedulerError) as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        _err(f"campaign interrupted: the samples done so far are in {out_dir}; run it again to go on")
+        return EXIT_STOPPED
+    finally:
+        if bar is not None:
+            bar.close()
+    print(f"campaign {args.spec}: {summary['samples']} samples, {summary['ran']} ran, {summary['reused']} "
+          f"reused, {summary['failed']} did not complete, {summary['wall_s']:.1f} s")
+    print(f"results: {summary['results']}")
+    if args.json:
+        print(json.dumps(summary))
+    return EXIT_OK
+
+
+def cmd_campaign_report(args) -> int:
+    from .campaign.report import write_campaign_report
+    from .campaign.store import ResultsError
+
+    try:
+        paths = write_campaign_report(args.dir)
+    except ResultsError as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
 def build_parser(*extensions) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eadc", description="EKF-based adaptive compensation of actuator "
                                      "dynamics (EADC) for real-time hybrid simulation")
@@ -232,6 +325,34 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     g.add_argument("--bad-handshake", choices=["close", "echo"],
                    help="close the connection after the handshake, or send the handshake back")
     p.set_defaults(func=cmd_rig_emulator)
+    p = sub.add_parser("rehearse", help="run a planned test on the rig identified from an earlier recording",
+                       description="Identify the rig of RECORDING.mcap (first-order tau and k, noise, delay, a "
+                       "low-order model chosen by BIC within what the excitation supports, the specimen's "
+                       "stiffness and damping) and run the planned test on it, headless and fast.")
+    p.add_argument("recording", metavar="RECORDING.mcap", help="an earlier run on the rig the test is planned for")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--preset", choices=list(PRESETS), help="the planned test: one of the paper's scenarios")
+    g.add_argument("--config", metavar="FILE.toml", help="the planned test: a config file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override one key of the planned test")
+    p.add_argument("--out", metavar="DIR", help="record the rehearsal into DIR (default: no file)")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line of stdout")
+    p.set_defaults(func=cmd_rehearse)
+
+    p = sub.add_parser("campaign", help="run a grid / random campaign of simulated runs on Dask",
+                       description="Run every sample of a campaign spec (TOML: preset or config, repeats, "
+                       "[set], [grid], [random], rehearse) as a headless fast run on a Dask cluster; one "
+                       "Parquet row per sample in DIR/results.parquet. Resumable: samples already in DIR "
+                       "are not run again.")
+    p.add_argument("spec", metavar="SPEC.toml")
+    p.add_argument("--out", metavar="DIR", help="campaign folder (default campaigns/<spec name>)")
+    p.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: cores)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler instead of a local cluster")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line of stdout")
+    p.set_defaults(func=cmd_campaign)
+
+    p = sub.add_parser("campaign-report", help="figures and a Markdown summary of a campaign folder")
+    p.add_argument("dir", metavar="DIR", help="the campaign folder (holding results.parquet)")
+    p.set_defaults(func=cmd_campaign_report)
     for extend in extensions:
         extend(sub)
     return parser

@@ -131,10 +131,47 @@ class SafetyConfig(_Section):
         description="safe state: where the ramp ends, m (within the stroke and max_r)")
 
 
+MAX_MODEL_ORDER = 4  # of an identified rig's denominator
+MAX_MODEL_DELAY = 0.2  # s
+
+
+class IdentifiedModel(_Section):
+    """A linear model of a rig identified from a recording (``engine.identify``),
+    played by ``rig.kind = identified``: y = G(s) e^(-s delay) r with
+    G(s) = num(s) / den(s) in continuous time (so it runs at any dt), and a
+    spring-dashpot specimen F = specimen_stiffness y + specimen_damping y'."""
+
+    num: list[float] = Field(description="numerator of G(s), highest power of s first")
+    den: list[float] = Field(description=f"denominator of G(s), highest power of s first; order 1..{MAX_MODEL_ORDER}")
+    delay: float = Field(0.0, ge=0, le=MAX_MODEL_DELAY, allow_inf_nan=False,
+                         description="pure delay of y behind r, s")
+    specimen_stiffness: float = Field(0.0, ge=0, le=1e10, allow_inf_nan=False, description="k_s, N/m")
+    specimen_damping: float = Field(0.0, ge=0, le=1e9, allow_inf_nan=False, description="c_s, N s/m")
+    source: str | None = Field(None, description="the recording the model was identified from")
+
+    @model_validator(mode="after")
+    def _proper_and_stable(self):
+        import numpy as np
+
+        num, den = np.asarray(self.num, float), np.asarray(self.den, float)
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))) or den.size == 0 or den[0] == 0:
+            raise ValueError("rig.model.den must be finite numbers with a non-zero first (highest-power) one")
+        order = den.size - 1
+        if not 1 <= order <= MAX_MODEL_ORDER:
+            raise ValueError(f"rig.model.den has order {order}: allowed 1..{MAX_MODEL_ORDER}")
+        if not 1 <= num.size <= order:
+            raise ValueError(f"rig.model.num must have 1..{order} coefficients (a strictly proper G(s))")
+        poles = np.roots(den)
+        if np.any(poles.real >= 0):
+            raise ValueError(f"rig.model.den has unstable poles {np.round(poles, 3).tolist()}: "
+                             "allowed only poles with negative real parts")
+        return self
+
+
 class RigConfig(_Section):
     """The experimental testing system (ETS) behind the ``Rig`` protocol."""
 
-    kind: Literal["first-order", "servo-hydraulic", "openfresco-tcp"] = "first-order"
+    kind: Literal["first-order", "servo-hydraulic", "identified", "openfresco-tcp"] = "first-order"
     stroke: float = Field(0.25, gt=0, le=5.0, description="command saturation |r| <= stroke, m")
     # first-order: k/(tau s + 1), eq. (1)
     tau: float = Field(0.025, gt=0, le=10.0, description="first-order: plant time constant, s")
@@ -150,6 +187,8 @@ class RigConfig(_Section):
     kp: float = Field(800.0, gt=0, le=1e5, description="servo-hydraulic: proportional gain of the controller")
     specimen: Literal["spring", "bouc-wen"] = Field("bouc-wen", description="servo-hydraulic: specimen model")
     spring_stiffness: float = Field(800e3, gt=0, description="servo-hydraulic spring specimen, N/m")
+    # identified
+    model: IdentifiedModel | None = Field(None, description="identified: the rig model (eadc rehearse fills it)")
     # openfresco-tcp
     host: str = Field("127.0.0.1", description="openfresco-tcp: controller host")
     port: int = Field(8090, ge=1, le=65535, description="openfresco-tcp: controller port")
@@ -160,6 +199,9 @@ class RigConfig(_Section):
 
     @model_validator(mode="after")
     def _rest_within_limits(self):
+        if self.kind == "identified" and self.model is None:
+            raise ValueError("rig.kind = identified needs rig.model (num, den, delay): "
+                             "`eadc rehearse RECORDING.mcap` identifies one from a recorded run")
         rest = abs(self.safety.rest_position)
         limit = min(self.stroke, self.safety.max_r or self.stroke)
         if rest > limit:

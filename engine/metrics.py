@@ -10,6 +10,22 @@ from scipy import signal as sp_signal
 
 from .jsonable import jsonable
 
+# Every metric a run can report (``compute`` below, plus what
+# ``engine.run.Run`` adds: the safe-state split, wall time, realtime
+# lateness, the network rig's round trip).  Campaign results (Parquet) have
+# one column per name, so their schema stays fixed whatever a run produced;
+# a metric missing from a run is a null.  Add a new metric's name here.
+METRIC_NAMES = (
+    "steps", "simulated_s", "delay_ms", "nrms_pct", "peak_pct",
+    "tau_hat", "tau_hat_settle_s", "k_hat", "k_hat_settle_s", "tau_true", "k_true",
+    "pga", "peak_base_acceleration", "peak_isolator_displacement",
+    "test_steps", "safe_state_steps", "wall_s",
+    "overruns", "overrun_pct", "lateness_p50_us", "lateness_p99_us", "lateness_max_us",
+    "rtt_p50_us", "rtt_p99_us", "rtt_max_us",
+)
+# the metrics among them that are counts (integers); the others are floats
+COUNT_METRICS = frozenset({"steps", "test_steps", "safe_state_steps", "overruns"})
+
 
 def delay(d: np.ndarray, y: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
     """Delay of y behind d by cross-correlation, s (positive: y lags).

@@ -5,7 +5,7 @@ at t_k; nothing moves) and, later in the step, ``rig.write(r_k)`` (r_k held
 for one dt under a zero-order hold, so the next ``read`` is at t_{k+1}).
 Saturating r to the stroke is the compensator's job; a rig accepts any finite r.
 
-Simulated rigs (``first-order``, ``servo-hydraulic``) are compiled kernels in
+Simulated rigs (``first-order``, ``servo-hydraulic``, ``identified``) are compiled kernels in
 ``engine.rigs.simulated`` over plain arrays, so the run loop's compiled kernel
 can call them directly; ``SimulatedRig`` is the Python owner of those arrays.
 ``openfresco-tcp`` is a real rig reached over OpenFresco's generic TCP
@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import RigConfig
 from ..noise import new_state
-from . import first_order, servo_hydraulic, simulated
+from . import first_order, identified, servo_hydraulic, simulated
 from .servo_hydraulic import equivalent_first_order
 from .simulated import (
     FIRST_ORDER,
@@ -108,6 +108,8 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
     if kind == SERVO_HYDRAULIC:
         servo_hydraulic.check_stable(cfg, block)
         text = servo_hydraulic.describe(cfg, block)
+    elif cfg.kind == "identified":
+        text = identified.describe(cfg)
     else:
         text = first_order.describe(cfg)
     extras = [f"dt = {dt:g} s"]

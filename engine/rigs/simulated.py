@@ -50,12 +50,13 @@ from numba import njit
 
 from ..config import RigConfig
 from ..noise import gauss
-from . import first_order, servo_hydraulic
+from . import first_order, identified, servo_hydraulic
 
 FIRST_ORDER = 0
 SERVO_HYDRAULIC = 1
-KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC}
-_MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic}
+IDENTIFIED = 2
+KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC, "identified": IDENTIFIED}
+_MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic, IDENTIFIED: identified}
 
 # state header
 T = 0
@@ -128,6 +129,8 @@ def sim_read(kind, state, par, rng):
         y, F = first_order.output(s, p)
     elif kind == SERVO_HYDRAULIC:
         y, F = servo_hydraulic.output(s, p)
+    elif kind == IDENTIFIED:
+        y, F = identified.output(s, p)
     else:
         raise ValueError("unknown simulated rig kind")
     y += par[NOISE_RMS] * gauss(rng)
@@ -151,6 +154,8 @@ def sim_write(kind, state, par, rng, r):
         first_order.advance(s, p, r, t, dt)
     elif kind == SERVO_HYDRAULIC:
         servo_hydraulic.advance(s, p, r, t, dt)
+    elif kind == IDENTIFIED:
+        identified.advance(s, p, r, t, dt)
     else:
         raise ValueError("unknown simulated rig kind")
     state[STEP] += 1.0
@@ -174,6 +179,8 @@ def sim_truth(kind, state, par):
         return first_order.truth(s, p, t, dt, f_ref)
     if kind == SERVO_HYDRAULIC:
         return servo_hydraulic.truth(s, p, t, dt, f_ref)
+    if kind == IDENTIFIED:
+        return identified.truth(s, p, t, dt, f_ref)
     return math.nan, math.nan
 
 

@@ -1,0 +1,163 @@
+"""Run a campaign on Dask: an embedded LocalCluster, or a scheduler by address.
+
+``run_campaign`` plans every sample (``spec.plan``; a bad sample refuses
+the campaign before anything runs), skips those whose key already has a row
+in ``DIR/results.parquet`` (a killed campaign, or a grid grown since), sends
+the rest to the workers (``worker.run_sample``), and writes the results file
+as rows come in: every ``flush_seconds`` or ``flush_samples`` rows, and at
+the end, so a kill loses little.  A sample that fails is a row with its
+error; a lost worker too.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+from .. import __version__
+from ..metrics import METRIC_NAMES
+from .spec import CampaignSpec, Sample, plan
+from .store import ResultsStore, param_type
+from .worker import run_sample
+
+RESULTS_FILE = "results.parquet"
+IDENTIFIED_FILE = "identified.json"
+CONNECT_TIMEOUT = 10.0  # s
+
+
+class SchedulerError(OSError):
+    """The Dask scheduler given by address cannot be reached."""
+
+
+def _client(workers: int | None, scheduler: str | None):
+    """A Dask client and the cluster it owns (None for a remote scheduler)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout=CONNECT_TIMEOUT), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SchedulerError(
+                f"cannot reach the Dask scheduler at {scheduler} ({exc}): start one with `dask scheduler` "
+                "and at least one `dask worker ADDRESS` on machines with eadc-lab installed, or leave out "
+                "--scheduler for a local cluster") from None
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _row(sample: Sample, out: dict, param_keys: list[str]) -> dict:
+    row = {key: sample.point.get(key) for key in param_keys}
+    metrics = out.get("metrics") or {}
+    row.update(key=sample.key, seed=sample.seed, state=out["state"], reason=out.get("reason"))
+    row.update({name: metrics.get(name) for name in METRIC_NAMES})
+    row.update(sample_wall_s=out.get("sample_wall_s"), worker=out.get("worker"), version=out.get("version"),
+               recording=out.get("recording"), config=json.dumps(sample.config, sort_keys=True))
+    if out.get("version") not in (None, __version__):
+        row.update(state="failed", reason=f"worker {out.get('worker')} runs eadc-lab {out['version']}, this "
+                   f"client {__version__}: install the same version on every worker")
+    return row
+
+
+def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None = None,
+                 scheduler: str | None = None, progress: Callable[[int, int, int], None] | None = None,
+                 flush_seconds: float = 2.0, flush_samples: int = 100, identified=None) -> dict:
+    """Run the samples of ``spec`` not yet in ``out_dir``; return the summary.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        From ``load_spec`` or ``parse_spec``.
+    out_dir : str or Path
+        The campaign folder: ``results.parquet`` (and ``runs/`` with
+        ``keep_files``, ``identified.json`` with ``rehearse``).
+    workers : int, optional
+        Worker processes of the local cluster (default: one per core).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://HOST:PORT``) instead.
+    progress : callable, optional
+        ``progress(done, failed, total)`` after each sample of this call
+        (``total`` counts the samples to run, not those reused).
+    identified : engine.identify.Identified, optional
+        The rig of ``spec.rehearse``, if the caller identified it already.
+
+    Returns
+    -------
+    dict
+        ``results`` (path), ``samples`` (of the spec), ``ran``, ``reused``,
+        ``failed`` (samples of the spec that did not complete: aborted or
+        failed, reused ones included) and ``wall_s``.
+
+    Raises
+    ------
+    SpecError
+        A sample's config is invalid or names a network rig (nothing ran).
+    ResultsError
+        The folder holds a results file that cannot be read.
+    SchedulerError
+        ``scheduler`` cannot be reached.
+    """
+    t0 = time.monotonic()
+    out_dir = Path(out_dir)
+    if spec.rehearse is not None and identified is None:
+        from ..identify import identify
+
+        identified = identify(spec.rehearse)
+    samples = list({s.key: s for s in plan(spec, identified)}.values())
+    keys = spec.param_keys
+    types = {k: param_type([s.point.get(k) for s in samples]) for k in keys}
+    meta = {"param_keys": keys, "grid": list(spec.grid), "random": list(spec.random), "repeats": spec.repeats,
+            "version": __version__, "spec": spec.source}
+    store = ResultsStore(out_dir / RESULTS_FILE, types, meta)
+    done = store.done()
+    todo = [s for s in samples if s.key not in done]
+    if identified is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / IDENTIFIED_FILE).write_text(json.dumps(identified.as_dict(), indent=1))
+    keep_dir = str((out_dir / "runs").resolve()) if spec.keep_files else None
+    ran = failed_now = 0
+    if progress:
+        progress(0, 0, len(todo))
+    if todo:
+        from distributed import as_completed
+
+        client, cluster = _client(workers, scheduler)
+        try:
+            futures = {client.submit(run_sample, s.config, keep_dir, key=f"eadc-sample-{s.key}", pure=False): s
+                       for s in todo}
+            last = time.monotonic()
+            unflushed = 0
+            for future in as_completed(futures):
+                sample = futures.pop(future)
+                try:
+                    out = future.result()
+                except Exception as exc:  # the worker died under it, or could not import the engine
+                    out = {"state": "failed", "reason": f"worker lost or refused the sample: "
+                           f"{type(exc).__name__}: {exc}"}
+                row = _row(sample, out, keys)
+                store.add(row)
+                ran += 1
+                failed_now += row["state"] != "completed"
+                unflushed += 1
+                if progress:
+                    progress(ran, failed_now, len(todo))
+                if unflushed >= flush_samples or time.monotonic() - last >= flush_seconds:
+                    store.flush()
+                    last, unflushed = time.monotonic(), 0
+        finally:
+            store.flush()
+            for future in futures:
+                future.cancel()
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    elif not store.path.exists():
+        store.flush()
+    wanted = {s.key for s in samples}
+    failed = sum(1 for row in store.rows if row["key"] in wanted and row["state"] != "completed")
+    return {"results": str(store.path), "samples": len(samples), "ran": ran, "reused": len(samples) - len(todo),
+            "failed": failed, "wall_s": time.monotonic() - t0}

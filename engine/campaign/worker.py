@@ -1,0 +1,46 @@
+"""One campaign sample, as a Dask worker runs it: a headless fast run.
+
+This is the function the workers import (``engine.campaign.worker``), so a
+worker needs eadc-lab installed, the same version as the client; it needs
+no file of the client's (a rehearsal's identified model travels in the
+config).
+"""
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+
+def run_sample(config: dict, keep_dir: str | None = None) -> dict:
+    """Run one sample; never raises: a failure is a row with its error.
+
+    Parameters
+    ----------
+    config : dict
+        The resolved run config (``RunConfig.model_dump(mode="json")``).
+    keep_dir : str, optional
+        Record the run's MCAP file into this folder; none: no file.
+
+    Returns
+    -------
+    dict
+        ``state``, ``reason``, ``metrics``, ``recording``, ``sample_wall_s``,
+        ``worker`` (host:pid) and ``version`` (this worker's engine).
+    """
+    from .. import __version__
+
+    t0 = time.perf_counter()
+    row = {"worker": f"{socket.gethostname()}:{os.getpid()}", "version": __version__}
+    try:
+        from ..config import RunConfig
+        from ..run import Run
+
+        cfg = RunConfig.model_validate(config)
+        status = Run(cfg, out_dir=keep_dir, record=keep_dir is not None).execute()
+        row.update(state=status["state"], reason=status["reason"], metrics=status["metrics"],
+                   recording=status["recording"])
+    except Exception as exc:  # a sample that fails is a row, never a dead campaign
+        row.update(state="failed", reason=f"{type(exc).__name__}: {exc}", metrics={}, recording=None)
+    row["sample_wall_s"] = time.perf_counter() - t0
+    return row
