@@ -1,0 +1,285 @@
+"""The report of a campaign folder: J2 heat maps, the stable region, the
+recommended setting, as PNG figures (matplotlib, Agg) and ``report.md``.
+
+J2 is the NRMS tracking error ``nrms_pct`` (100 rms(y - d) / rms(d)).  A
+point is one combination of the grid / random values; its samples differ in
+their seed.  A sample has *diverged* when
+
+* it did not complete (aborted by an interlock, or failed), or
+* tau_hat or k_hat ended at its guard floor (``estimator.tau_floor`` /
+  ``k_floor`` of its config): the EKF ran off and was held there, or
+* its J2 is not finite or exceeds 3 times the median J2 of its point.
+
+The stable region is the set of points where no sample diverged.  The
+recommended setting is the point with the best (lowest) median J2 among
+those that never aborted, with the spread of J2 over its seeds.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .store import ResultsError, read_results
+
+REPORT_FILE = "report.md"
+MAX_PANELS = 12
+FLOOR_TOLERANCE = 1e-9  # relative: an estimate this close to its floor sits on it
+OUTLIER_FACTOR = 3.0
+
+
+def _label(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(f"{v:.3g}" for v in value) + "]"
+    return str(value)
+
+
+def _sort_key(value):
+    return (0, value, "") if isinstance(value, (int, float)) and not isinstance(value, bool) else (1, 0, json.dumps(value))
+
+
+def diverged(row: dict, point_median: float) -> str | None:
+    """Why a sample diverged (module docstring), or None."""
+    if row["state"] != "completed":
+        return row["state"]
+    est = json.loads(row["config"])["estimator"] if row.get("config") else {}
+    for name, floor in (("tau_hat", est.get("tau_floor")), ("k_hat", est.get("k_floor"))):
+        v = row.get(name)
+        if v is not None and floor is not None and v <= floor * (1 + FLOOR_TOLERANCE):
+            return f"{name} at its floor"
+    j2 = row.get("nrms_pct")
+    if j2 is None or not math.isfinite(j2):
+        return "J2 not finite"
+    if math.isfinite(point_median) and j2 > OUTLIER_FACTOR * point_median:
+        return f"J2 above {OUTLIER_FACTOR:g}x its point's median"
+    return None
+
+
+def summarise(rows: list[dict], keys: list[str]) -> list[dict]:
+    """One entry per point: its values, the J2 / J1 statistics over its
+    seeds, how many samples diverged or aborted."""
+    groups: dict[str, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(json.dumps([row.get(k) for k in keys]), []).append(row)
+    points = []
+    for ident, members in groups.items():
+        j2 = np.array([r["nrms_pct"] for r in members if r.get("nrms_pct") is not None], float)
+        j2 = j2[np.isfinite(j2)]
+        median = float(np.median(j2)) if j2.size else math.nan
+        why = [diverged(r, median) for r in members]
+        j1 = np.array([r["delay_ms"] for r in members if r.get("delay_ms") is not None], float)
+        points.append({
+            "values": dict(zip(keys, json.loads(ident))), "n": len(members),
+            "j2_median": median, "j2_min": float(j2.min()) if j2.size else math.nan,
+            "j2_max": float(j2.max()) if j2.size else math.nan,
+            "j2_q25": float(np.percentile(j2, 25)) if j2.size else math.nan,
+            "j2_q75": float(np.percentile(j2, 75)) if j2.size else math.nan,
+            "j1_median": float(np.median(j1)) if j1.size else math.nan,
+            "aborted": sum(r["state"] != "completed" for r in members),
+            "diverged": sum(w is not None for w in why),
+            "why": sorted({w for w in why if w}),
+        })
+    return points
+
+
+def recommended(points: list[dict]) -> dict | None:
+    """The best median J2 among the points that never aborted."""
+    ok = [p for p in points if p["aborted"] == 0 and math.isfinite(p["j2_median"])]
+    return min(ok, key=lambda p: p["j2_median"]) if ok else None
+
+
+def _heat_maps(points, grid, out_dir, plt) -> list[Path]:
+    from matplotlib import patheffects
+    from matplotlib.colors import LogNorm
+
+    outline = [patheffects.withStroke(linewidth=2, foreground="white")]
+
+    paths = []
+    multi = [k for k in grid if len({json.dumps(p["values"][k]) for p in points}) > 1]
+    for a, b in itertools.combinations(multi, 2):
+        others = [k for k in multi if k not in (a, b)]
+        panels = sorted({json.dumps([p["values"][k] for k in others]) for p in points})
+        facet = len(panels) <= MAX_PANELS
+        if not facet:
+            panels = [json.dumps(None)]
+        xs = sorted({json.dumps(p["values"][a]) for p in points}, key=lambda v: _sort_key(json.loads(v)))
+        ys = sorted({json.dumps(p["values"][b]) for p in points}, key=lambda v: _sort_key(json.loads(v)))
+        cols = min(3, len(panels))
+        nrow = math.ceil(len(panels) / cols)
+        fig, axes = plt.subplots(nrow, cols, figsize=(4.6 * cols + 1.2, 3.8 * nrow + 0.6), squeeze=False,
+                                 layout="constrained")
+        finite = [p["j2_median"] for p in points if math.isfinite(p["j2_median"]) and p["j2_median"] > 0]
+        norm = LogNorm(vmin=min(finite), vmax=max(finite)) if finite else None
+        image = None
+        for ax, panel in zip(axes.ravel(), panels):
+            grid_j2 = np.full((len(ys), len(xs)), np.nan)
+            bad = np.zeros((len(ys), len(xs)), bool)
+            cells: dict[tuple[int, int], list[dict]] = {}
+            for p in points:
+                if facet and json.dumps([p["values"][k] for k in others]) != panel:
+                    continue
+                cells.setdefault((ys.index(json.dumps(p["values"][b])), xs.index(json.dumps(p["values"][a]))),
+                                 []).append(p)
+            for (i, j), ps in cells.items():
+                grid_j2[i, j] = np.nanmedian([p["j2_median"] for p in ps]) if any(
+                    math.isfinite(p["j2_median"]) for p in ps) else np.nan
+                bad[i, j] = any(p["diverged"] for p in ps)
+            image = ax.imshow(grid_j2, origin="lower", aspect="auto", cmap="viridis_r", norm=norm)
+            for i, j in itertools.product(range(len(ys)), range(len(xs))):
+                if np.isfinite(grid_j2[i, j]):
+                    ax.text(j, i, f"{grid_j2[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                            color="red" if bad[i, j] else "black", fontweight="bold" if bad[i, j] else None,
+                            path_effects=outline)
+                if bad[i, j]:
+                    ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="xx",
+                                               edgecolor="red", linewidth=0))
+            ax.set_xticks(range(len(xs)), [_label(json.loads(v)) for v in xs], rotation=45, fontsize=7)
+            ax.set_yticks(range(len(ys)), [_label(json.loads(v)) for v in ys], fontsize=7)
+            ax.set_xlabel(a)
+            ax.set_ylabel(b)
+            if facet and others:
+                ax.set_title(", ".join(f"{k}={_label(v)}" for k, v in zip(others, json.loads(panel))), fontsize=8)
+            elif others:
+                ax.set_title(f"median over {', '.join(others)}", fontsize=8)
+        for ax in axes.ravel()[len(panels):]:
+            ax.set_axis_off()
+        if image is not None:
+            fig.colorbar(image, ax=axes.ravel().tolist(), label="J2 = NRMS(y - d), % (median over seeds)")
+        fig.suptitle(f"J2 over {a} and {b}\nhatched red: a sample diverged (outside the stable region)",
+                     fontsize=9)
+        path = out_dir / f"j2_{a}__{b}.png".replace("/", "_")
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def _scatter(rows, points, keys, random_keys, out_dir, plt) -> list[Path]:
+    """J2 against each random key, and over the first two random keys."""
+    paths = []
+    medians = {json.dumps([p["values"][k] for k in keys]): p["j2_median"] for p in points}
+    flags = []
+    for r in rows:
+        flags.append(diverged(r, medians.get(json.dumps([r.get(k) for k in keys]), math.nan)) is not None)
+    flags = np.array(flags)
+    j2 = np.array([r.get("nrms_pct") if r.get("nrms_pct") is not None else np.nan for r in rows], float)
+    for key in random_keys:
+        x = np.array([r.get(key) if r.get(key) is not None else np.nan for r in rows], float)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.scatter(x[~flags], j2[~flags], s=10, label="stable")
+        ax.scatter(x[flags], np.where(np.isfinite(j2[flags]), j2[flags], np.nanmax(j2) if np.any(np.isfinite(j2)) else 1),
+                   s=18, marker="x", color="red", label="diverged")
+        if np.all(x[np.isfinite(x)] > 0) and np.nanmax(x) / max(np.nanmin(x), 1e-300) > 50:
+            ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(key)
+        ax.set_ylabel("J2 = NRMS(y - d), %")
+        ax.legend(fontsize=8)
+        path = out_dir / f"j2_vs_{key}.png".replace("/", "_")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    if len(random_keys) >= 2:
+        a, b = random_keys[:2]
+        x = np.array([r.get(a) if r.get(a) is not None else np.nan for r in rows], float)
+        y = np.array([r.get(b) if r.get(b) is not None else np.nan for r in rows], float)
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        sc = ax.scatter(x[~flags], y[~flags], c=j2[~flags], s=12, cmap="viridis_r", norm="log")
+        ax.scatter(x[flags], y[flags], marker="x", color="red", s=20, label="diverged")
+        for axis, v in (("x", x), ("y", y)):
+            if np.all(v[np.isfinite(v)] > 0) and np.nanmax(v) / max(np.nanmin(v), 1e-300) > 50:
+                getattr(ax, f"set_{axis}scale")("log")
+        fig.colorbar(sc, label="J2, %")
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        ax.set_title("stable region: dots; diverged samples: red x", fontsize=9)
+        ax.legend(fontsize=8)
+        path = out_dir / f"stable_{a}__{b}.png".replace("/", "_")
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def _fmt(v) -> str:
+    return f"{v:.3g}" if isinstance(v, float) and math.isfinite(v) else ("-" if isinstance(v, float) else _label(v))
+
+
+def _markdown(rows, points, keys, best, figures, meta) -> str:
+    states = {s: sum(r["state"] == s for r in rows) for s in ("completed", "aborted", "failed", "stopped")}
+    stable = [p for p in points if p["diverged"] == 0]
+    lines = ["# Campaign report", "",
+             f"{len(rows)} samples at {len(points)} points ({', '.join(f'{n} {s}' for s, n in states.items() if n)}); "
+             f"{sum(p['diverged'] for p in points)} samples diverged. Spec: `{meta.get('spec')}`, "
+             f"engine {meta.get('version')}.", "",
+             "J2 = NRMS(y - d) in %, J1 = delay of y behind d in ms. A sample diverged when it aborted or "
+             "failed, when tau_hat or k_hat ended at its guard floor, or when its J2 exceeds 3x its point's "
+             "median.", "", "## Recommended setting", ""]
+    if best is None:
+        lines.append("None: every point aborted at least once.")
+    else:
+        lines += [", ".join(f"`{k} = {_label(v)}`" for k, v in best["values"].items()) or "(the base config)", "",
+                  f"median J2 {best['j2_median']:.3g} % over {best['n']} seeds (spread {best['j2_min']:.3g} - "
+                  f"{best['j2_max']:.3g} %, IQR {best['j2_q25']:.3g} - {best['j2_q75']:.3g} %), median J1 "
+                  f"{best['j1_median']:.3g} ms; {best['diverged']} of its samples diverged."]
+    lines += ["", "## Stable region", "",
+              f"{len(stable)} of {len(points)} points had no diverged sample."]
+    for key in keys:
+        values = sorted({json.dumps(p["values"][key]) for p in points}, key=lambda v: _sort_key(json.loads(v)))
+        if len(values) > 12:
+            continue
+        ok = [_label(json.loads(v)) for v in values
+              if all(p["diverged"] == 0 for p in points if json.dumps(p["values"][key]) == v)]
+        lines.append(f"- `{key}`: always stable at {', '.join(ok) if ok else 'no value'} "
+                     f"(of {', '.join(_label(json.loads(v)) for v in values)})")
+    lines += ["", "## Points, best median J2 first", "",
+              "| " + " | ".join([*keys, "n", "J2 median", "J2 min-max", "J1 median", "diverged", "why"]) + " |",
+              "|" + "---|" * (len(keys) + 6)]
+    for p in sorted(points, key=lambda p: (p["j2_median"] if math.isfinite(p["j2_median"]) else math.inf))[:40]:
+        lines.append("| " + " | ".join([*(_label(p["values"][k]) for k in keys), str(p["n"]), _fmt(p["j2_median"]),
+                                         f"{_fmt(p['j2_min'])}-{_fmt(p['j2_max'])}", _fmt(p["j1_median"]),
+                                         str(p["diverged"]), "; ".join(p["why"])]) + " |")
+    if len(points) > 40:
+        lines.append(f"\n({len(points) - 40} more points in the results file.)")
+    lines += ["", "## Figures", ""] + [f"![{f.stem}]({f.name})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def write_campaign_report(directory: str | Path) -> list[Path]:
+    """Write the figures and ``report.md`` into the campaign folder.
+
+    Returns
+    -------
+    list of Path
+        The files written, the Markdown summary last.
+
+    Raises
+    ------
+    ResultsError
+        No readable results file in the folder, or no sample in it.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(directory)
+    rows, meta = read_results(out_dir / "results.parquet")
+    if not rows:
+        raise ResultsError(f"{out_dir}/results.parquet holds no sample yet")
+    keys = [k for k in meta.get("param_keys", []) if k in rows[0]]
+    random_keys = [k for k in meta.get("random", []) if k in keys]
+    grid = [k for k in keys if k not in random_keys]
+    points = summarise(rows, keys)
+    best = recommended(points)
+    figures = _heat_maps(points, grid, out_dir, plt) + _scatter(rows, points, keys, random_keys, out_dir, plt)
+    report = out_dir / REPORT_FILE
+    report.write_text(_markdown(rows, points, keys, best, figures, meta))
+    return [*figures, report]
