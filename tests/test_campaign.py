@@ -193,6 +193,11 @@ duration = 1.0
 """)
         summary = last_json(eadc("campaign", str(spec), "--out", str(tmp_path / "out"), "--scheduler", address,
                                  "--json", timeout=300))
+        rows = pq.read_table(summary["results"]).to_pylist()
+        # every sample ran in the process the `dask worker` child started (its nanny's child)
+        pids = {int(r["worker"].rsplit(":", 1)[1]) for r in rows}
+        parents = {int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1]) for pid in pids}
+        assert parents == {procs[1].pid}
     finally:
         for p in procs:
             os.killpg(p.pid, signal.SIGTERM)
@@ -203,9 +208,6 @@ duration = 1.0
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
     assert summary["ran"] == 2 and summary["failed"] == 0
-    rows = pq.read_table(summary["results"]).to_pylist()
-    workers = {r["worker"] for r in rows}
-    assert len(workers) == 1 and not workers.pop().endswith(f":{os.getpid()}")
     for r in rows:
         cfg = json.loads(r["config"])
         assert cfg["rig"]["kind"] == "identified" and cfg["rig"]["model"]["source"] == recording.name
