@@ -92,6 +92,32 @@ def test_campaign_writes_one_row_per_sample_with_every_metric(grid_campaign):
         assert row[name] == pytest.approx(direct[name], rel=1e-12), name
 
 
+def test_report_recommends_the_best_median_j2_and_draws_the_heat_maps(grid_campaign):
+    d, _, proc = grid_campaign
+    out = d / "out"
+    rows = pq.read_table(last_json(proc)["results"]).to_pylist()
+    report = eadc("campaign-report", str(out))
+    assert report.returncode == 0, report.stderr
+    written = [Path(line) for line in report.stdout.split()]
+    assert out / "report.md" == written[-1]
+    heat = out / "j2_compensator.alpha__estimator.discretisation.png"
+    assert heat in written and (out / "tau_error_compensator.alpha__estimator.discretisation.png") in written
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in written[:-1])
+    # the best median J2 over seeds, computed here from the Parquet rows alone
+    by_point = {}
+    for r in rows:
+        by_point.setdefault((r["compensator.alpha"], r["estimator.discretisation"], r["estimator.R"]), []).append(
+            r["nrms_pct"])
+    best = min(by_point, key=lambda k: sorted(by_point[k])[0] + sorted(by_point[k])[-1])  # median of two
+    text = (out / "report.md").read_text()
+    recommended = text.split("## Recommended setting")[1].split("##")[0]
+    assert f"`compensator.alpha = {best[0]:.4g}`" in recommended
+    assert f"`estimator.discretisation = {best[1]}`" in recommended
+    assert f"`estimator.R = {best[2]:.4g}`" in recommended
+    j2 = sorted(by_point[best])
+    assert f"spread {j2[0]:.3g} - {j2[-1]:.3g} %" in recommended
+
+
 def test_rerun_reuses_and_a_larger_grid_runs_only_the_new_samples(grid_campaign):
     d, spec, _ = grid_campaign
     again = last_json(eadc("campaign", str(spec), "--out", str(d / "out"), "--json"))
