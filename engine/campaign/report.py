@@ -10,7 +10,10 @@ their seed.  A sample has *diverged* when
   ``k_floor`` of its config): the EKF ran off and was held there, or
 * its J2 is not finite or exceeds 3 times the median J2 of its point.
 
-The stable region is the set of points where no sample diverged.  The
+Where the rig knows its true first-order lag (simulated rigs), the report
+also maps the error of the final estimates, 100 |tau_hat - tau_true| /
+tau_true and the same for k: the EKF's convergence that the paper ties to
+Q and R.  The stable region is the set of points where no sample diverged.  The
 recommended setting is the point with the best (lowest) median J2 among
 those that never aborted, with the spread of J2 over its seeds.
 """
@@ -73,6 +76,9 @@ def summarise(rows: list[dict], keys: list[str]) -> list[dict]:
         median = float(np.median(j2)) if j2.size else math.nan
         why = [diverged(r, median) for r in members]
         j1 = np.array([r["delay_ms"] for r in members if r.get("delay_ms") is not None], float)
+        errors = {name: [100 * abs(r[name] - r[truth]) / abs(r[truth]) for r in members
+                         if r.get(name) is not None and r.get(truth)]
+                  for name, truth in (("tau_hat", "tau_true"), ("k_hat", "k_true"))}
         points.append({
             "values": dict(zip(keys, json.loads(ident))), "n": len(members),
             "j2_median": median, "j2_min": float(j2.min()) if j2.size else math.nan,
@@ -80,6 +86,8 @@ def summarise(rows: list[dict], keys: list[str]) -> list[dict]:
             "j2_q25": float(np.percentile(j2, 25)) if j2.size else math.nan,
             "j2_q75": float(np.percentile(j2, 75)) if j2.size else math.nan,
             "j1_median": float(np.median(j1)) if j1.size else math.nan,
+            "tau_err_median": float(np.median(errors["tau_hat"])) if errors["tau_hat"] else math.nan,
+            "k_err_median": float(np.median(errors["k_hat"])) if errors["k_hat"] else math.nan,
             "aborted": sum(r["state"] != "completed" for r in members),
             "diverged": sum(w is not None for w in why),
             "why": sorted({w for w in why if w}),
@@ -93,7 +101,13 @@ def recommended(points: list[dict]) -> dict | None:
     return min(ok, key=lambda p: p["j2_median"]) if ok else None
 
 
-def _heat_maps(points, grid, out_dir, plt) -> list[Path]:
+HEAT_MAPS = (("j2_median", "j2", "J2 = NRMS(y - d), % (median over seeds)"),
+             ("tau_err_median", "tau_error", "|tau_hat - tau_true| / tau_true, % (median over seeds)"),
+             ("k_err_median", "k_error", "|k_hat - k_true| / k_true, % (median over seeds)"))
+
+
+def _heat_maps(points, grid, out_dir, plt, stat="j2_median", prefix="j2",
+               label="J2 = NRMS(y - d), % (median over seeds)") -> list[Path]:
     from matplotlib import patheffects
     from matplotlib.colors import LogNorm
 
@@ -113,7 +127,7 @@ def _heat_maps(points, grid, out_dir, plt) -> list[Path]:
         nrow = math.ceil(len(panels) / cols)
         fig, axes = plt.subplots(nrow, cols, figsize=(4.6 * cols + 1.2, 3.8 * nrow + 0.6), squeeze=False,
                                  layout="constrained")
-        finite = [p["j2_median"] for p in points if math.isfinite(p["j2_median"]) and p["j2_median"] > 0]
+        finite = [p[stat] for p in points if math.isfinite(p[stat]) and p[stat] > 0]
         norm = LogNorm(vmin=min(finite), vmax=max(finite)) if finite else None
         image = None
         for ax, panel in zip(axes.ravel(), panels):
@@ -126,8 +140,8 @@ def _heat_maps(points, grid, out_dir, plt) -> list[Path]:
                 cells.setdefault((ys.index(json.dumps(p["values"][b])), xs.index(json.dumps(p["values"][a]))),
                                  []).append(p)
             for (i, j), ps in cells.items():
-                grid_j2[i, j] = np.nanmedian([p["j2_median"] for p in ps]) if any(
-                    math.isfinite(p["j2_median"]) for p in ps) else np.nan
+                grid_j2[i, j] = np.nanmedian([p[stat] for p in ps]) if any(
+                    math.isfinite(p[stat]) for p in ps) else np.nan
                 bad[i, j] = any(p["diverged"] for p in ps)
             image = ax.imshow(grid_j2, origin="lower", aspect="auto", cmap="viridis_r", norm=norm)
             for i, j in itertools.product(range(len(ys)), range(len(xs))):
@@ -149,10 +163,10 @@ def _heat_maps(points, grid, out_dir, plt) -> list[Path]:
         for ax in axes.ravel()[len(panels):]:
             ax.set_axis_off()
         if image is not None:
-            fig.colorbar(image, ax=axes.ravel().tolist(), label="J2 = NRMS(y - d), % (median over seeds)")
-        fig.suptitle(f"J2 over {a} and {b}\nhatched red: a sample diverged (outside the stable region)",
-                     fontsize=9)
-        path = out_dir / f"j2_{a}__{b}.png".replace("/", "_")
+            fig.colorbar(image, ax=axes.ravel().tolist(), label=label)
+        fig.suptitle(f"{label.split(',')[0]} over {a} and {b}\n"
+                     "hatched red: a sample diverged (outside the stable region)", fontsize=9)
+        path = out_dir / f"{prefix}_{a}__{b}.png".replace("/", "_")
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)
@@ -240,12 +254,13 @@ def _markdown(rows, points, keys, best, figures, meta) -> str:
         lines.append(f"- `{key}`: always stable at {', '.join(ok) if ok else 'no value'} "
                      f"(of {', '.join(_label(json.loads(v)) for v in values)})")
     lines += ["", "## Points, best median J2 first", "",
-              "| " + " | ".join([*keys, "n", "J2 median", "J2 min-max", "J1 median", "diverged", "why"]) + " |",
-              "|" + "---|" * (len(keys) + 6)]
+              "| " + " | ".join([*keys, "n", "J2 median", "J2 min-max", "J1 median", "tau_hat error %",
+                                  "diverged", "why"]) + " |",
+              "|" + "---|" * (len(keys) + 7)]
     for p in sorted(points, key=lambda p: (p["j2_median"] if math.isfinite(p["j2_median"]) else math.inf))[:40]:
         lines.append("| " + " | ".join([*(_label(p["values"][k]) for k in keys), str(p["n"]), _fmt(p["j2_median"]),
                                          f"{_fmt(p['j2_min'])}-{_fmt(p['j2_max'])}", _fmt(p["j1_median"]),
-                                         str(p["diverged"]), "; ".join(p["why"])]) + " |")
+                                         _fmt(p["tau_err_median"]), str(p["diverged"]), "; ".join(p["why"])]) + " |")
     if len(points) > 40:
         lines.append(f"\n({len(points) - 40} more points in the results file.)")
     lines += ["", "## Figures", ""] + [f"![{f.stem}]({f.name})" for f in figures]
@@ -279,7 +294,11 @@ def write_campaign_report(directory: str | Path) -> list[Path]:
     grid = [k for k in keys if k not in random_keys]
     points = summarise(rows, keys)
     best = recommended(points)
-    figures = _heat_maps(points, grid, out_dir, plt) + _scatter(rows, points, keys, random_keys, out_dir, plt)
+    figures = []
+    for stat, prefix, label in HEAT_MAPS:
+        if any(math.isfinite(p[stat]) for p in points):
+            figures += _heat_maps(points, grid, out_dir, plt, stat, prefix, label)
+    figures += _scatter(rows, points, keys, random_keys, out_dir, plt)
     report = out_dir / REPORT_FILE
     report.write_text(_markdown(rows, points, keys, best, figures, meta))
     return [*figures, report]
