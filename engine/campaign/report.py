@@ -173,49 +173,72 @@ def _heat_maps(points, grid, out_dir, plt, stat="j2_median", prefix="j2",
     return paths
 
 
-def _scatter(rows, points, keys, random_keys, out_dir, plt) -> list[Path]:
-    """J2 against each random key, and over the first two random keys."""
+def _scatter(rows, points, keys, random_keys, grid, out_dir, plt) -> list[Path]:
+    """J2 against each random key, one colour per grid combination (a few),
+    and the stable region over the first two random keys."""
     paths = []
     medians = {json.dumps([p["values"][k] for k in keys]): p["j2_median"] for p in points}
-    flags = []
-    for r in rows:
-        flags.append(diverged(r, medians.get(json.dumps([r.get(k) for k in keys]), math.nan)) is not None)
-    flags = np.array(flags)
+    flags = np.array([diverged(r, medians.get(json.dumps([r.get(k) for k in keys]), math.nan)) is not None
+                      for r in rows])
     j2 = np.array([r.get("nrms_pct") if r.get("nrms_pct") is not None else np.nan for r in rows], float)
+    combos = [json.dumps([r.get(k) for k in grid]) for r in rows]
+    groups = sorted(set(combos))
+    if len(groups) > 8:
+        groups, combos = ["all"], ["all"] * len(rows)
+    combos = np.array(combos)
+    top = np.nanmax(j2) if np.any(np.isfinite(j2)) else 1.0
+
+    def name(group):
+        return "all" if group == "all" else ", ".join(f"{k}={_label(v)}" for k, v in zip(grid, json.loads(group)))
+
+    def column(key):
+        return np.array([r.get(key) if r.get(key) is not None else np.nan for r in rows], float)
+
+    def log_if_wide(ax, axis, v):
+        if np.all(v[np.isfinite(v)] > 0) and np.nanmax(v) / max(np.nanmin(v), 1e-300) > 50:
+            getattr(ax, f"set_{axis}scale")("log")
+
     for key in random_keys:
-        x = np.array([r.get(key) if r.get(key) is not None else np.nan for r in rows], float)
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.scatter(x[~flags], j2[~flags], s=10, label="stable")
-        ax.scatter(x[flags], np.where(np.isfinite(j2[flags]), j2[flags], np.nanmax(j2) if np.any(np.isfinite(j2)) else 1),
-                   s=18, marker="x", color="red", label="diverged")
-        if np.all(x[np.isfinite(x)] > 0) and np.nanmax(x) / max(np.nanmin(x), 1e-300) > 50:
-            ax.set_xscale("log")
+        x = column(key)
+        fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+        for group in groups:
+            sel = (combos == group) & ~flags
+            ax.scatter(x[sel], j2[sel], s=8, alpha=0.6, label=name(group) if group != "all" else "stable")
+        ax.scatter(x[flags], np.where(np.isfinite(j2[flags]), j2[flags], top), s=14, marker="x", color="black",
+                   label="diverged (J2 not finite: at the top)")
+        log_if_wide(ax, "x", x)
         ax.set_yscale("log")
         ax.set_xlabel(key)
         ax.set_ylabel("J2 = NRMS(y - d), %")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
         path = out_dir / f"j2_vs_{key}.png".replace("/", "_")
-        fig.tight_layout()
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)
     if len(random_keys) >= 2:
         a, b = random_keys[:2]
-        x = np.array([r.get(a) if r.get(a) is not None else np.nan for r in rows], float)
-        y = np.array([r.get(b) if r.get(b) is not None else np.nan for r in rows], float)
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        sc = ax.scatter(x[~flags], y[~flags], c=j2[~flags], s=12, cmap="viridis_r", norm="log")
-        ax.scatter(x[flags], y[flags], marker="x", color="red", s=20, label="diverged")
-        for axis, v in (("x", x), ("y", y)):
-            if np.all(v[np.isfinite(v)] > 0) and np.nanmax(v) / max(np.nanmin(v), 1e-300) > 50:
-                getattr(ax, f"set_{axis}scale")("log")
-        fig.colorbar(sc, label="J2, %")
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
-        ax.set_title("stable region: dots; diverged samples: red x", fontsize=9)
-        ax.legend(fontsize=8)
+        x, y = column(a), column(b)
+        fig, axes = plt.subplots(1, len(groups), figsize=(4.5 * len(groups) + 1, 4.2), squeeze=False,
+                                 layout="constrained", sharey=True)
+        from matplotlib.colors import LogNorm
+
+        positive = j2[np.isfinite(j2) & (j2 > 0)]
+        norm = LogNorm(vmin=positive.min(), vmax=positive.max()) if positive.size else None
+        sc = None
+        for ax, group in zip(axes[0], groups):
+            ok = (combos == group) & ~flags
+            bad = (combos == group) & flags
+            sc = ax.scatter(x[ok], y[ok], c=j2[ok], s=12, cmap="viridis_r", norm=norm)
+            ax.scatter(x[bad], y[bad], marker="x", color="red", s=20, label="diverged")
+            log_if_wide(ax, "x", x)
+            log_if_wide(ax, "y", y)
+            ax.set_xlabel(a)
+            ax.set_title(f"{name(group)}: {int(bad.sum())} of {int(ok.sum() + bad.sum())} diverged", fontsize=8)
+        axes[0][0].set_ylabel(b)
+        if sc is not None:
+            fig.colorbar(sc, ax=axes[0].tolist(), label="J2, %")
+        fig.suptitle("stable region: dots (coloured by J2); diverged samples: red x", fontsize=9)
         path = out_dir / f"stable_{a}__{b}.png".replace("/", "_")
-        fig.tight_layout()
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)
@@ -298,7 +321,7 @@ def write_campaign_report(directory: str | Path) -> list[Path]:
     for stat, prefix, label in HEAT_MAPS:
         if any(math.isfinite(p[stat]) for p in points):
             figures += _heat_maps(points, grid, out_dir, plt, stat, prefix, label)
-    figures += _scatter(rows, points, keys, random_keys, out_dir, plt)
+    figures += _scatter(rows, points, keys, random_keys, grid, out_dir, plt)
     report = out_dir / REPORT_FILE
     report.write_text(_markdown(rows, points, keys, best, figures, meta))
     return [*figures, report]
