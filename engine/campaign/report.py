@@ -249,7 +249,17 @@ def _fmt(v) -> str:
     return f"{v:.3g}" if isinstance(v, float) and math.isfinite(v) else ("-" if isinstance(v, float) else _label(v))
 
 
-def _markdown(rows, points, keys, best, figures, meta) -> str:
+def _best_lines(best) -> list[str]:
+    if best is None:
+        return ["None: every point aborted at least once."]
+    setting = ", ".join(f"`{k} = {_label(v)}`" for k, v in best["values"].items() if k != "preset")
+    return [setting or "(the base config)", "",
+            f"median J2 {best['j2_median']:.3g} % over {best['n']} seeds (spread {best['j2_min']:.3g} - "
+            f"{best['j2_max']:.3g} %, IQR {best['j2_q25']:.3g} - {best['j2_q75']:.3g} %), median J1 "
+            f"{best['j1_median']:.3g} ms; {best['diverged']} of its samples diverged."]
+
+
+def _markdown(rows, points, keys, grid, best, figures, meta) -> str:
     states = {s: sum(r["state"] == s for r in rows) for s in ("completed", "aborted", "failed", "stopped")}
     stable = [p for p in points if p["diverged"] == 0]
     lines = ["# Campaign report", "",
@@ -258,14 +268,30 @@ def _markdown(rows, points, keys, best, figures, meta) -> str:
              f"engine {meta.get('version')}.", "",
              "J2 = NRMS(y - d) in %, J1 = delay of y behind d in ms. A sample diverged when it aborted or "
              "failed, when tau_hat or k_hat ended at its guard floor, or when its J2 exceeds 3x its point's "
-             "median.", "", "## Recommended setting", ""]
-    if best is None:
-        lines.append("None: every point aborted at least once.")
+             "median.", "", "## Recommended setting", "",
+             "The point with the best median J2 over its seeds among the points that never aborted"
+             + (" (for each preset: presets are different tests)." if "preset" in keys else "."), ""]
+    if "preset" in keys:
+        for preset in sorted({p["values"]["preset"] for p in points}):
+            lines += [f"**{preset}**: "
+                      + "\n".join(_best_lines(recommended([p for p in points if p["values"]["preset"] == preset]))), ""]
     else:
-        lines += [", ".join(f"`{k} = {_label(v)}`" for k, v in best["values"].items()) or "(the base config)", "",
-                  f"median J2 {best['j2_median']:.3g} % over {best['n']} seeds (spread {best['j2_min']:.3g} - "
-                  f"{best['j2_max']:.3g} %, IQR {best['j2_q25']:.3g} - {best['j2_q75']:.3g} %), median J1 "
-                  f"{best['j1_median']:.3g} ms; {best['diverged']} of its samples diverged."]
+        lines += _best_lines(best)
+    settings = [k for k in grid if k != "preset"]
+    if settings and len(grid) < len(keys):  # random keys too: each grid setting over every draw
+        lines += ["", "### Each grid setting over all its random draws and seeds", "",
+                  "| " + " | ".join([*grid, "samples", "did not complete", "J2 median", "J2 90th pct"]) + " |",
+                  "|" + "---|" * (len(grid) + 4)]
+        groups: dict[str, list[dict]] = {}
+        for r in rows:
+            groups.setdefault(json.dumps([r.get(k) for k in grid]), []).append(r)
+        for ident, members in sorted(groups.items()):
+            j2 = np.array([r["nrms_pct"] for r in members if r["state"] == "completed"
+                           and r.get("nrms_pct") is not None], float)
+            lines.append("| " + " | ".join([*(_label(v) for v in json.loads(ident)), str(len(members)),
+                                             str(sum(r["state"] != "completed" for r in members)),
+                                             _fmt(float(np.median(j2))) if j2.size else "-",
+                                             _fmt(float(np.percentile(j2, 90))) if j2.size else "-"]) + " |")
     lines += ["", "## Stable region", "",
               f"{len(stable)} of {len(points)} points had no diverged sample."]
     for key in keys:
@@ -323,5 +349,5 @@ def write_campaign_report(directory: str | Path) -> list[Path]:
             figures += _heat_maps(points, grid, out_dir, plt, stat, prefix, label)
     figures += _scatter(rows, points, keys, random_keys, grid, out_dir, plt)
     report = out_dir / REPORT_FILE
-    report.write_text(_markdown(rows, points, keys, best, figures, meta))
+    report.write_text(_markdown(rows, points, keys, grid, best, figures, meta))
     return [*figures, report]
