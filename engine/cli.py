@@ -216,6 +216,9 @@ def cmd_campaign(args) -> int:
     from .identify import IdentificationError
     from .recording import RecordingError
 
+    if args.workers is not None and args.workers < 1:
+        _err(f"--workers {args.workers}: allowed a whole number >= 1 (worker processes of the local cluster)")
+        return EXIT_CONFIG
     try:
         spec = load_spec(args.spec)
     except (SpecError, ConfigError) as exc:
