@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 import typing
-from typing import Literal
+from typing import Annotated, Literal
 
 from annotated_types import Ge, Gt, Le, Lt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -132,6 +132,7 @@ class SafetyConfig(_Section):
 
 
 MAX_MODEL_ORDER = 4  # of an identified rig's denominator
+_Finite = Annotated[float, Field(allow_inf_nan=False)]
 MAX_MODEL_DELAY = 0.2  # s
 
 
@@ -141,8 +142,11 @@ class IdentifiedModel(_Section):
     G(s) = num(s) / den(s) in continuous time (so it runs at any dt), and a
     spring-dashpot specimen F = specimen_stiffness y + specimen_damping y'."""
 
-    num: list[float] = Field(description="numerator of G(s), highest power of s first")
-    den: list[float] = Field(description=f"denominator of G(s), highest power of s first; order 1..{MAX_MODEL_ORDER}")
+    num: tuple[_Finite, ...] = Field(min_length=1, max_length=MAX_MODEL_ORDER,
+                                     description="numerator of G(s), highest power of s first")
+    den: tuple[_Finite, ...] = Field(min_length=2, max_length=MAX_MODEL_ORDER + 1,
+                                     description=f"denominator of G(s), highest power of s first; "
+                                   f"order 1..{MAX_MODEL_ORDER}")
     delay: float = Field(0.0, ge=0, le=MAX_MODEL_DELAY, allow_inf_nan=False,
                          description="pure delay of y behind r, s")
     specimen_stiffness: float = Field(0.0, ge=0, le=1e10, allow_inf_nan=False, description="k_s, N/m")

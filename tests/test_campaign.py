@@ -318,8 +318,11 @@ def test_metric_names_cover_every_metric_a_run_reports():
     for preset, sets in (("sim3", ["duration=1"]), ("case1", ["duration=1"])):
         metrics = Run(build_config(preset, sets=sets), out_dir=None, record=False).execute()["metrics"]
         assert set(metrics) <= set(METRIC_NAMES), set(metrics) - set(METRIC_NAMES)
-    source = (ROOT / "engine" / "run.py").read_text()
-    assert set(re.findall(r'metrics\["(\w+)"\]', source)) <= set(METRIC_NAMES)
+    # every metric name written in the code that makes them (run.py, metrics.compute)
+    source = (ROOT / "engine" / "run.py").read_text() + (ROOT / "engine" / "metrics.py").read_text()
+    written = set(re.findall(r'(?:metrics|out)\["(\w+)"\] =', source)) - {"t"}
+    written |= {f"{name}_settle_s" for name in ("tau_hat", "k_hat")}
+    assert written and written <= set(METRIC_NAMES), written - set(METRIC_NAMES)
 
 
 def test_eadc_run_does_not_import_the_campaign_libraries():

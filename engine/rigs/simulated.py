@@ -54,7 +54,7 @@ from . import first_order, identified, servo_hydraulic
 
 FIRST_ORDER = 0
 SERVO_HYDRAULIC = 1
-IDENTIFIED = 2
+IDENTIFIED = 3  # 2 is taken by the benchmark rig on main
 KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC, "identified": IDENTIFIED}
 _MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic, IDENTIFIED: identified}
 
