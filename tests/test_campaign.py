@@ -13,6 +13,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from engine import recording
 from engine.campaign import SpecError, parse_spec, plan
 from engine.campaign.report import diverged, summarise
 from engine.config import RunConfig
@@ -133,6 +134,7 @@ def test_rerun_reuses_and_a_larger_grid_runs_only_the_new_samples(grid_campaign)
 def test_failed_and_aborted_samples_are_rows_not_a_dead_campaign(tmp_path):
     spec = write(tmp_path / "s.toml", """
 preset = "test-c"
+keep_files = true
 [set]
 duration = 1.0
 [grid]
@@ -149,6 +151,12 @@ duration = 1.0
     for max_error in (0.05, 1e-5):
         bad = rows[(50000.0, max_error)]
         assert bad["state"] == "failed" and "unstable" in bad["reason"] and bad["nrms_pct"] is None
+        assert bad["recording"] is None  # refused before anything moved: no file
+    # keep_files: the runs that started left their recordings, finished, under DIR/runs
+    for key, state in (((800.0, 0.05), "completed"), ((800.0, 1e-5), "aborted")):
+        path = Path(rows[key]["recording"])
+        assert path.parent == (tmp_path / "out" / "runs").resolve()
+        assert recording.load(path).state == state
     report = eadc("campaign-report", str(tmp_path / "out"))
     assert report.returncode == 0, report.stderr
     text = (tmp_path / "out" / "report.md").read_text()
