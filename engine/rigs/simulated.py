@@ -50,13 +50,16 @@ from numba import njit
 
 from ..config import RigConfig
 from ..noise import gauss
-from . import benchmark, first_order, servo_hydraulic
+from . import benchmark, first_order, identified, servo_hydraulic
 
 FIRST_ORDER = 0
 SERVO_HYDRAULIC = 1
 BENCHMARK = 2
-KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC, "benchmark": BENCHMARK}
-_MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic, BENCHMARK: benchmark}
+IDENTIFIED = 3
+KIND_CODES = {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC, "benchmark": BENCHMARK,
+              "identified": IDENTIFIED}
+_MODELS = {FIRST_ORDER: first_order, SERVO_HYDRAULIC: servo_hydraulic, BENCHMARK: benchmark,
+           IDENTIFIED: identified}
 
 # state header
 T = 0
@@ -131,6 +134,8 @@ def sim_read(kind, state, par, rng):
         y, F = servo_hydraulic.output(s, p)
     elif kind == BENCHMARK:
         y, F = benchmark.output(s, p)
+    elif kind == IDENTIFIED:
+        y, F = identified.output(s, p)
     else:
         raise ValueError("unknown simulated rig kind")
     y += par[NOISE_RMS] * gauss(rng)
@@ -156,6 +161,8 @@ def sim_write(kind, state, par, rng, r):
         servo_hydraulic.advance(s, p, r, t, dt)
     elif kind == BENCHMARK:
         benchmark.advance(s, p, r, t, dt)
+    elif kind == IDENTIFIED:
+        identified.advance(s, p, r, t, dt)
     else:
         raise ValueError("unknown simulated rig kind")
     state[STEP] += 1.0
@@ -182,6 +189,8 @@ def sim_truth(kind, state, par):
         return servo_hydraulic.truth(s, p, t, dt, f_ref)
     if kind == BENCHMARK:
         return benchmark.truth(s, p, t, dt, f_ref)
+    if kind == IDENTIFIED:
+        return identified.truth(s, p, t, dt, f_ref)
     return math.nan, math.nan
 
 
