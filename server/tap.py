@@ -1,0 +1,216 @@
+"""The live tap of a run: its telemetry decimated once, for every viewer.
+
+A ``LiveTap`` subscribes once to a run (``run.subscribe(tap.listener)``:
+called on the run's draining thread with each new block of telemetry rows,
+columns as ``engine.telemetry.FIELDS``).  It cuts the steps into windows of
+``every`` steps (``every = round(1 / (dt * points_per_s))``, at least 1)
+and keeps, per window,
+
+* the window's first row (the decimated sample, at step ``k``),
+* the minimum and the maximum of every signal over the window, so a peak
+  between two samples is never lost to the decimation,
+* the wall clock at which the loop ran step ``k``.
+
+Signals are ``SIGNALS``: d / r / y / F, xg_dd, tau_hat / k_hat, the true
+values of a simulated rig and the timing columns (lateness, rtt).
+
+Memory is fixed: at most ``capacity`` windows, allocated at the start.  The
+tap keeps the whole run: when a long run would need more windows, pairs of
+neighbouring windows merge (``every`` doubles), so the run stays whole at a
+coarser resolution.
+
+Consumers (the WebSocket stream, the Rerun logger) each keep their own
+cursor, the step of the last window they took, and read with ``since`` at
+their own rate.  The listener only appends under a short lock: it never
+waits on a consumer, and the loop never waits on either.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.telemetry import COL
+
+SIGNALS = ("t", "d", "r", "y", "F", "xg_dd", "tau_hat", "k_hat", "tau_true", "k_true", "lateness", "rtt")
+INDEX = {name: i for i, name in enumerate(SIGNALS)}
+_COLS = np.array([COL[name] for name in SIGNALS])
+_LATE = COL["lateness"]
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Consecutive windows of a tap, oldest first (copies: the reader owns them).
+
+    ``k``: first step of each window; ``wall``: wall clock (s since the
+    epoch) at which the loop ran that step; ``value``, ``lo``, ``hi``: the
+    first row, the minimum and the maximum of each signal over the window
+    (``(n, len(SIGNALS))``, NaN where a signal has no value); ``every``: the
+    window length in steps at the time of reading."""
+
+    k: np.ndarray
+    wall: np.ndarray
+    value: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    every: int
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.value[:, INDEX[name]]
+
+
+class LiveTap:
+    """The decimated, bounded telemetry of one run (see the module docstring).
+
+    Parameters
+    ----------
+    dt : float
+        The run's control period, s.
+    points_per_s : float
+        Display resolution: windows per simulated second at the start.
+    realtime : bool
+        A realtime run: the wall clock of a step is its paced release time
+        plus its lateness; in fast mode, the time its block was drained.
+    capacity : int
+        Windows kept at most (an even number): the tap's memory is fixed at
+        about ``capacity * (3 * len(SIGNALS) + 2) * 8`` bytes.
+    """
+
+    def __init__(self, dt: float, points_per_s: float, realtime: bool, capacity: int = 1 << 14):
+        if capacity < 2 or capacity % 2:
+            raise ValueError(f"capacity = {capacity}: the tap needs an even number of windows, at least 2")
+        self.dt = float(dt)
+        self.realtime = realtime
+        self.capacity = capacity
+        self.every = max(1, int(round(1.0 / (dt * points_per_s))))
+        width = len(SIGNALS)
+        self._k = np.zeros(capacity, dtype=np.int64)
+        self._wall = np.zeros(capacity)
+        self._value = np.zeros((capacity, width))
+        self._lo = np.zeros((capacity, width))
+        self._hi = np.zeros((capacity, width))
+        self._n = 0                      # windows complete
+        self._open: list | None = None   # the window being filled: [k, wall, value, lo, hi]
+        self._seen = 0                   # steps received
+        self._origin = math.inf          # realtime: wall clock of step 0's release, estimated
+        self._lock = threading.Lock()
+        self.finished = False
+
+    # --- the run's side (its draining thread) ---------------------------------
+    def listener(self, rows: np.ndarray) -> None:
+        """Take a block of telemetry rows (the run's next steps, in order)."""
+        n = len(rows)
+        if n == 0 or self.finished:
+            return
+        now = time.time()
+        first = self._seen
+        self._seen += n
+        vals = np.asarray(rows)[:, _COLS]
+        if self.realtime:
+            # the last row was written just before the drain read it: an upper
+            # bound on the origin, which the minimum over blocks tightens
+            self._origin = min(self._origin, now - (first + n - 1) * self.dt - rows[-1, _LATE])
+            wall = self._origin + (first + np.arange(n)) * self.dt + vals[:, INDEX["lateness"]]
+        else:
+            wall = np.full(n, now)
+        with self._lock:
+            while self._n + (n + self.every - 1) // self.every + 1 > self.capacity:
+                self._coarsen()
+            self._take(vals, wall, first)
+
+    def finish(self) -> None:
+        """The run has ended: its last, partial window becomes complete."""
+        with self._lock:
+            if self._open is not None:
+                if self._n == self.capacity:
+                    self._coarsen()   # an even count: the open window stays open, and now fits
+                self._commit_open()
+            self.finished = True
+
+    def _take(self, vals: np.ndarray, wall: np.ndarray, first: int) -> None:
+        e = self.every
+        head = min(len(vals), (-first) % e)   # rows that complete the open window
+        if head:
+            self._extend_open(vals[:head])
+            if (first + head) % e == 0:
+                self._commit_open()
+        rest, rest_wall, k0 = vals[head:], wall[head:], first + head
+        full = len(rest) // e
+        if full:
+            whole = rest[:full * e].reshape(full, e, -1)
+            i = slice(self._n, self._n + full)
+            self._k[i] = k0 + e * np.arange(full)
+            self._wall[i] = rest_wall[:full * e:e]
+            self._value[i] = whole[:, 0]
+            self._lo[i] = _nanmin(whole, axis=1)
+            self._hi[i] = _nanmax(whole, axis=1)
+            self._n += full
+        tail = rest[full * e:]
+        if len(tail):
+            self._open = [k0 + full * e, rest_wall[full * e], tail[0].copy(), _nanmin(tail, 0), _nanmax(tail, 0)]
+
+    def _extend_open(self, rows: np.ndarray) -> None:
+        o = self._open
+        o[3] = np.fmin(o[3], _nanmin(rows, 0))
+        o[4] = np.fmax(o[4], _nanmax(rows, 0))
+
+    def _commit_open(self) -> None:
+        k, wall, value, lo, hi = self._open
+        i = self._n
+        self._k[i], self._wall[i], self._value[i], self._lo[i], self._hi[i] = k, wall, value, lo, hi
+        self._n += 1
+        self._open = None
+
+    def _coarsen(self) -> None:
+        """Merge pairs of windows: half as many, twice as long."""
+        n, pairs = self._n, self._n // 2
+        odd = n % 2 == 1
+        if odd:   # the unpaired last window is the first half of a longer one, still open
+            last = [self._k[n - 1], self._wall[n - 1], self._value[n - 1].copy(), self._lo[n - 1].copy(),
+                    self._hi[n - 1].copy()]
+            if self._open is not None:
+                last[3] = np.fmin(last[3], self._open[3])
+                last[4] = np.fmax(last[4], self._open[4])
+            self._open = last
+        both = slice(0, 2 * pairs, 2), slice(1, 2 * pairs, 2)
+        self._lo[:pairs] = np.fmin(self._lo[both[0]], self._lo[both[1]])
+        self._hi[:pairs] = np.fmax(self._hi[both[0]], self._hi[both[1]])
+        self._value[:pairs] = self._value[both[0]]
+        self._k[:pairs] = self._k[both[0]]
+        self._wall[:pairs] = self._wall[both[0]]
+        self._n = pairs
+        self.every *= 2
+
+    # --- the consumers' side ----------------------------------------------------
+    def since(self, k: int, limit: int = 2000) -> Windows:
+        """Complete windows whose first step is after ``k`` (-1: from the
+        start), oldest first, at most ``limit`` of them."""
+        with self._lock:
+            n = self._n
+            start = int(np.searchsorted(self._k[:n], k, side="right"))
+            i = slice(start, min(n, start + limit))
+            return Windows(self._k[i].copy(), self._wall[i].copy(), self._value[i].copy(),
+                           self._lo[i].copy(), self._hi[i].copy(), self.every)
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def nbytes(self) -> int:
+        """Memory the tap holds (fixed at its creation)."""
+        return sum(a.nbytes for a in (self._k, self._wall, self._value, self._lo, self._hi))
+
+
+def _nanmin(a: np.ndarray, axis: int) -> np.ndarray:
+    """Minimum ignoring NaN (a real rig's true values); NaN where all are."""
+    return np.fmin.reduce(a, axis=axis)
+
+
+def _nanmax(a: np.ndarray, axis: int) -> np.ndarray:
+    return np.fmax.reduce(a, axis=axis)

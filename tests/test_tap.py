@@ -1,0 +1,142 @@
+"""The live tap (server.tap): one decimation of a run's telemetry, its peaks
+kept, the whole run within a fixed memory, each consumer at its own cursor.
+
+The reference is the plain definition, computed from all the rows at once:
+window j of length e holds steps [j e, (j + 1) e); its sample is its first
+row, its min and max those of its rows."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from engine.presets import build_config
+from engine.run import Run
+from engine.telemetry import COL, N_FIELDS
+from server.tap import INDEX, SIGNALS, LiveTap
+
+
+def rows(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    out = rng.normal(size=(n, N_FIELDS))
+    out[:, COL["t"]] = np.arange(n) * 1e-3
+    return out
+
+
+def reference(data: np.ndarray, every: int, windows: int):
+    """(k, first rows, min, max) of the first ``windows`` windows of ``every`` steps."""
+    cols = [COL[name] for name in SIGNALS]
+    w = data[:windows * every, cols].reshape(windows, every, len(cols))
+    return np.arange(windows) * every, w[:, 0], w.min(axis=1), w.max(axis=1)
+
+
+def feed(tap: LiveTap, data: np.ndarray, cuts) -> None:
+    edges = [0, *sorted(set(cuts)), len(data)]
+    for a, b in zip(edges, edges[1:]):
+        tap.listener(data[a:b])
+
+
+def check(tap: LiveTap, data: np.ndarray) -> None:
+    got = tap.since(-1, limit=10**9)
+    k, value, lo, hi = reference(data, got.every, len(got))
+    np.testing.assert_array_equal(got.k, k)
+    np.testing.assert_array_equal(got.value, value)
+    np.testing.assert_array_equal(got.lo, lo)
+    np.testing.assert_array_equal(got.hi, hi)
+
+
+def test_windows_keep_the_first_row_and_the_peaks_between_samples():
+    data = rows(1000)
+    data[537, COL["y"]] = 50.0          # a spike between two samples (every = 10)
+    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    assert tap.every == 10
+    feed(tap, data, [3, 17, 500, 501, 999])
+    tap.finish()
+    got = tap.since(-1)
+    assert got.every == 10 and len(got) == 100
+    check(tap, data)
+    y = INDEX["y"]
+    assert got.hi[53, y] == 50.0 and got.value[53, y] != 50.0        # in window 530-539, not its sample
+    assert np.all(got.hi[:, y] >= got.value[:, y]) and np.all(got.lo[:, y] <= got.value[:, y])
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 3000), every=st.integers(1, 7), capacity=st.sampled_from([2, 4, 8, 64]),
+       cuts=st.lists(st.integers(0, 3000), max_size=12), seed=st.integers(0, 2**16))
+def test_any_block_split_and_any_coarsening_give_the_reference_windows(n, every, capacity, cuts, seed):
+    data = rows(n, seed)
+    tap = LiveTap(dt=1e-3, points_per_s=1000 / every, realtime=False, capacity=capacity)
+    feed(tap, data, [c for c in cuts if c < n])
+    assert len(tap) <= capacity
+    check(tap, data)                     # the complete windows, before the end
+    tap.finish()
+    got = tap.since(-1, limit=10**9)
+    assert len(got) <= capacity
+    # the whole run is covered: complete windows, then the last (partial) one
+    assert got.k[0] == 0 and (len(got) - 1) * got.every < n <= len(got) * got.every
+    full = n // got.every
+    k, value, lo, hi = reference(data, got.every, full)
+    np.testing.assert_array_equal(got.value[:full], value)
+    np.testing.assert_array_equal(got.hi[:full], hi)
+    if full < len(got):                  # the partial window: from its first row to the end
+        cols = [COL[s] for s in SIGNALS]
+        np.testing.assert_array_equal(got.hi[full], data[full * got.every:, cols].max(axis=0))
+        np.testing.assert_array_equal(got.lo[full], data[full * got.every:, cols].min(axis=0))
+
+
+def test_a_long_run_stays_whole_within_a_fixed_memory():
+    """10x more steps than the tap has windows for at display resolution."""
+    data = rows(200_000)
+    tap = LiveTap(dt=1e-3, points_per_s=1000, realtime=False, capacity=1 << 14)
+    nbytes = tap.nbytes
+    for a in range(0, len(data), 4096):
+        tap.listener(data[a:a + 4096])
+    tap.finish()
+    got = tap.since(-1, limit=10**9)
+    assert tap.nbytes == nbytes and len(got) <= 1 << 14
+    assert got.every == 16 and got.k[-1] + got.every >= len(data)     # coarsened 4 times, still whole
+    check(tap, data)
+    assert got.hi[:, INDEX["y"]].max() == data[:, COL["y"]].max()     # the run's peak survives
+
+
+def test_consumers_read_at_their_own_cursor():
+    data = rows(500)
+    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    tap.listener(data[:250])
+    fast = tap.since(-1)
+    assert fast.k.tolist() == list(range(0, 250, 10))
+    tap.listener(data[250:])
+    newer = tap.since(int(fast.k[-1]))
+    assert newer.k[0] == 250 and newer.k[-1] == 490
+    slow = tap.since(-1, limit=7)        # a second consumer, behind: nothing was taken from it
+    assert slow.k.tolist() == list(range(0, 70, 10))
+    assert tap.since(int(newer.k[-1])).k.tolist() == []
+
+
+def test_nan_signals_of_a_real_rig_stay_nan_and_do_not_hide_the_others():
+    data = rows(100)
+    data[:, COL["tau_true"]] = np.nan
+    data[40:45, COL["k_true"]] = np.nan
+    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    tap.listener(data)
+    got = tap.since(-1)
+    assert np.isnan(got.column("tau_true")).all() and np.isnan(got.hi[:, INDEX["tau_true"]]).all()
+    assert np.isfinite(got.hi[:, INDEX["k_true"]]).all()
+
+
+def test_a_run_feeds_the_tap_every_step_and_the_timing_columns():
+    run = Run(build_config("sim3", sets=["duration=1"]), out_dir=None)
+    tap = LiveTap(run.config.dt, 100, realtime=False)
+    run.subscribe(tap.listener)
+    assert run.execute()["state"] == "completed"
+    tap.finish()
+    got = tap.since(-1)
+    assert got.every == 10 and len(got) == 100 and got.k[-1] == 990
+    np.testing.assert_allclose(got.column("t"), np.arange(100) * 0.01, atol=1e-12)
+    assert "lateness" in SIGNALS and "rtt" in SIGNALS
+    assert abs(got.column("tau_hat")[-1] - 0.025) < 0.003
+
+
+def test_capacity_must_be_even():
+    with pytest.raises(ValueError, match="even"):
+        LiveTap(1e-3, 100, False, capacity=7)
