@@ -160,10 +160,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
 
-    sys.path.insert(0, str(REPO))
-    from server.service import optional_module
-
-    viewer = not args.no_viewer and optional_module("server.viewer") is not None
+    viewer = not args.no_viewer
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeat):

@@ -1,10 +1,11 @@
 """``create_app(settings)``: the FastAPI application.
 
-Routers per resource (``server.routers``) and the live stream
-(``server.stream``) over one ``RunService`` on ``app.state``; the dashboard
-(``web/``) as static files at ``/``; errors as JSON ``{"detail": ...}``: a
-sentence for 401/404/409/503, one ``{"key", "value", "message"}`` entry per
-bad field for 422.
+Routers per resource (``server.routers``: presets and health, runs, the
+live stream, recordings) over the ``Services`` on ``app.state``; the
+dashboard (``web/``) as static files at ``/``; errors as JSON
+``{"detail": ...}``: a sentence, or for 422 one ``{"key", "value",
+"message"}`` entry per bad field (values cut to ``server.errors.ECHO_CHARS``).
+A 405 names every method the path has.
 """
 from __future__ import annotations
 
@@ -16,16 +17,18 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import compile_path
 
 from engine import __version__
 from engine.jsonable import jsonable
 
-from . import stream
-from .errors import InvalidConfig, ServiceError
-from .routers import presets, recordings, runs
-from .service import RunService
+from .errors import InvalidConfig, ServiceError, echo
+from .routers import presets, recordings, runs, stream
+from .services import Services
 from .settings import Settings
 
+_HTTP_METHODS = ("get", "put", "post", "delete", "options", "head", "patch", "trace")
 REPO_WEB = Path(__file__).resolve().parents[1] / "web"
 INSTALLED_WEB = Path(sys.prefix) / "share" / "eadc-lab" / "web"
 
@@ -51,26 +54,25 @@ def web_dir(settings: Settings) -> Path | None:
     return None
 
 
-def create_app(settings: Settings | None = None, service: RunService | None = None) -> FastAPI:
-    """The application.  ``service`` may be passed already started (the CLI
-    starts it first, so a taken viewer port fails before anything serves);
-    otherwise one is made and started with the app's lifespan."""
-    settings = settings or Settings()
-    service = service or RunService(settings)
+def create_app(settings: Settings | None = None, services: Services | None = None) -> FastAPI:
+    """The application.  ``services`` may be passed already started (the CLI
+    starts them first, so a taken viewer port fails before anything serves);
+    otherwise they are made and started with the app's lifespan."""
+    settings = settings or (services.settings if services else Settings())
+    services = services or Services.build(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        service.start()
+        services.start()
         try:
             yield
         finally:
-            service.close()
+            services.close()
 
     app = FastAPI(title="eadc-lab", version=__version__, lifespan=lifespan,
                   description="Real-time hybrid simulation with the EKF-based adaptive compensator "
                   "(EADC): start, watch and stop tests, and review their recordings.")
-    app.state.service = service
-    app.state.settings = settings
+    app.state.services = services
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):
@@ -86,8 +88,15 @@ def create_app(settings: Settings | None = None, service: RunService | None = No
             msg = e.get("msg", "invalid")
             if e.get("type") == "extra_forbidden":
                 msg = "unknown key: the request bodies are described at /docs"
-            out.append({"key": ".".join(loc) or "(body)", "value": e.get("input"), "message": msg})
+            out.append({"key": ".".join(loc)[:200] or "(body)", "value": echo(e.get("input")), "message": msg})
         return JSONResponse({"detail": jsonable(out)}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException):
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:   # Starlette names the methods of one route only
+            headers["Allow"] = ", ".join(allowed_methods(app, request.url.path))
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
 
     app.include_router(presets.router)
     app.include_router(runs.router)
@@ -104,3 +113,14 @@ def create_app(settings: Settings | None = None, service: RunService | None = No
     else:
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method the API has for ``path`` (the paths of its OpenAPI
+    schema); a path of none is a file of the dashboard: GET."""
+    methods: set[str] = set()
+    for template, operations in app.openapi()["paths"].items():
+        if compile_path(template)[0].match(path):
+            methods |= {m.upper() for m in operations if m in _HTTP_METHODS}
+    methods = methods or {"GET"}
+    return sorted(methods | {"HEAD"} if "GET" in methods else methods)

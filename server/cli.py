@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import errno
 import logging
+import math
 import os
 import secrets
 import socket
@@ -37,6 +38,29 @@ def _port(text: str) -> int:
     return value
 
 
+def _number(text: str, ok, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"{text!r}: {what}")
+    return value
+
+
+def _positive(text: str) -> float:
+    return _number(text, lambda v: v > 0, "a positive number, e.g. 500")
+
+
+def _nonnegative(text: str) -> float:
+    return _number(text, lambda v: v >= 0, "a number of 0 or more, e.g. 256")
+
+
+def _count(text: str) -> int:
+    value = _number(text, lambda v: v >= 1 and v == int(v), "a whole number of 1 or more")
+    return int(value)
+
+
 def add_serve_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "serve", help="serve the dashboard, the REST API and the Rerun viewer",
@@ -60,8 +84,14 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--token", default=os.environ.get("EADC_TOKEN") or None,
                    help="require 'Authorization: Bearer TOKEN' on POST and DELETE requests (default: "
                    "$EADC_TOKEN if set; else none on a loopback --host, generated and printed on any other)")
-    p.add_argument("--rerun-rate", type=float, default=500.0, metavar="HZ",
-                   help="rows per simulated second sent to Rerun during a live run (default 500)")
+    p.add_argument("--display-rate", type=_positive, default=500.0, metavar="HZ",
+                   help="points per simulated second of the live view, the WebSocket stream and Rerun "
+                   "alike (default 500; the recording keeps every step)")
+    p.add_argument("--max-stream-clients", type=_count, default=8, metavar="N",
+                   help="WebSocket stream clients at once (default 8); they share a fixed message rate")
+    p.add_argument("--min-free-mb", type=_nonnegative, default=256.0, metavar="MB",
+                   help="refuse to start a run (507) when the recordings folder has less free space "
+                   "(default 256)")
     p.add_argument("--web-dir", metavar="DIR", help="serve the dashboard from here (default: web/ of the install)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
                    help="server log level (default warning)")
@@ -71,14 +101,10 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     """The engine's commands (presets, run, report, recover, rig-emulator)
-    with ``serve`` and, where Rerun is importable, ``replay``."""
-    from .service import optional_module
+    with ``serve`` and ``replay``."""
+    from .rerun_log import add_replay_parser
 
-    extensions = [add_serve_parser]
-    rerun_log = optional_module("server.rerun_log")
-    if rerun_log is not None and hasattr(rerun_log, "add_replay_parser"):
-        extensions.append(rerun_log.add_replay_parser)
-    return engine_cli.build_parser(*extensions)
+    return engine_cli.build_parser(add_serve_parser, add_replay_parser)
 
 
 def bind(host: str, port: int, flag: str) -> socket.socket:
@@ -119,14 +145,15 @@ def settings_from_args(args) -> tuple[Settings, bool]:
         token, generated = secrets.token_urlsafe(18), True
     return Settings(host=args.host, port=args.port, recordings=args.recordings, rig=args.rig,
                     grpc_port=args.grpc_port, web_port=args.web_port, viewer=not args.no_viewer,
-                    token=token, rerun_rate=args.rerun_rate, web_dir=args.web_dir), generated
+                    token=token, display_rate=args.display_rate, web_dir=args.web_dir,
+                    max_stream_clients=args.max_stream_clients, min_free_mb=args.min_free_mb), generated
 
 
 def cmd_serve(args) -> int:
     import uvicorn
 
     from .app import create_app
-    from .service import RunService
+    from .services import Services
 
     settings, generated = settings_from_args(args)
     ports = {"--port": settings.port}
@@ -150,11 +177,11 @@ def cmd_serve(args) -> int:
         return EXIT_USAGE
 
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
-    service = RunService(settings)
+    services = Services.build(settings)
     try:
-        service.start()
+        services.start()
     except Exception as exc:  # the viewer could not start: nothing may be left running
-        service.close()
+        services.close()
         sock.close()
         flag = {"grpc": "--grpc-port", "web": "--web-port"}.get(getattr(exc, "role", None))
         hint = f"choose another port with {flag} PORT, or serve" if flag else "or serve"
@@ -163,14 +190,13 @@ def cmd_serve(args) -> int:
     try:
         base = _url(settings.host, settings.port)
         print(f"eadc-lab dashboard and API: {base}/  (API docs: {base}/docs)", flush=True)
-        viewer = service.viewer_info()
+        viewer = services.viewer.info()
         if viewer:
             print(f"Rerun web viewer:           {viewer['web_url']}", flush=True)
             print(f"Rerun gRPC server:          {viewer['grpc_url']}", flush=True)
         else:
-            why = "--no-viewer" if not settings.viewer else "server.viewer is not installed"
-            print(f"Rerun viewer:               off ({why})", flush=True)
-        print(f"recordings:                 {service.recordings}", flush=True)
+            print("Rerun viewer:               off (--no-viewer)", flush=True)
+        print(f"recordings:                 {services.recordings.folder}", flush=True)
         if generated:
             print(f"API token (generated, as --host {settings.host} is not a loopback address): "
                   f"{settings.token}\n  POST and DELETE requests need 'Authorization: Bearer <token>'; "
@@ -180,11 +206,11 @@ def cmd_serve(args) -> int:
                   "'Authorization: Bearer <token>'", flush=True)
         if not is_loopback(settings.host):
             print(f"listening on {settings.host}: reachable from other machines", flush=True)
-        config = uvicorn.Config(create_app(settings, service), log_level=args.log_level, access_log=False,
+        config = uvicorn.Config(create_app(settings, services), log_level=args.log_level, access_log=False,
                                 lifespan="on", timeout_graceful_shutdown=3, ws_per_message_deflate=False)
         uvicorn.Server(config).run(sockets=[sock])
     finally:
-        service.close()
+        services.close()
         sock.close()
     return EXIT_OK
 

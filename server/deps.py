@@ -1,29 +1,43 @@
-"""Dependencies the routers declare: the service, and the token check on
-mutating requests."""
+"""Dependencies the routers declare: the services (``create_app`` puts one
+``Services`` on ``app.state``), and the token check on mutating requests."""
 from __future__ import annotations
 
 import secrets
-from typing import TYPE_CHECKING
 
 from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
-if TYPE_CHECKING:  # service -> stream -> deps: the service module imports this one
-    from .service import RunService
+from .services import RecordingService, RunService, Services, ViewerService
+from .settings import Settings
 
 _bearer = HTTPBearer(auto_error=False, description="the token `eadc serve` printed or was given with --token")
 
 
-def get_service(conn: HTTPConnection) -> "RunService":
-    """The app's one ``RunService`` (``create_app`` puts it on ``app.state``)."""
-    return conn.app.state.service
+def get_services(conn: HTTPConnection) -> Services:
+    return conn.app.state.services
+
+
+def get_settings(conn: HTTPConnection) -> Settings:
+    return conn.app.state.services.settings
+
+
+def get_runs(conn: HTTPConnection) -> RunService:
+    return conn.app.state.services.runs
+
+
+def get_recordings(conn: HTTPConnection) -> RecordingService:
+    return conn.app.state.services.recordings
+
+
+def get_viewer(conn: HTTPConnection) -> ViewerService:
+    return conn.app.state.services.viewer
 
 
 def require_token(credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),
-                  service=Depends(get_service)) -> None:
+                  settings: Settings = Depends(get_settings)) -> None:
     """POST and DELETE: when the server has a token, the request must carry it."""
-    token = service.settings.token
+    token = settings.token
     if token is None:
         return
     given = credentials.credentials if credentials else None

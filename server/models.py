@@ -24,6 +24,32 @@ class MessageResponse(BaseModel):
     detail: str = Field(description="what went wrong and what to do about it")
 
 
+_ANSWERS = {
+    401: "this server has a token (eadc serve --token) and the request's was missing or wrong",
+    403: "a cross-site request: its Origin is not this server's",
+    404: "no such run or recording",
+    409: "the state does not allow it now",
+    413: "the request body is above the server's limit (eadc serve --max-body-kb)",
+    421: "the Host header is not a name of this server (eadc serve --allowed-host)",
+    422: "each bad field",
+    503: "the server cannot do it (shutting down, no viewer, an unwritable recordings folder)",
+    507: "the recordings folder is (nearly) full (eadc serve --min-free-mb)",
+}
+
+
+def answers(*codes: int, **described: str) -> dict:
+    """The OpenAPI ``responses`` of a route's error answers: ``{"detail":
+    a sentence}``, 422 ``{"detail": [FieldError, ...]}``.  Every route may
+    answer 421; ``described`` overrides a description (``_409="..."``).
+    Declaring 422 replaces FastAPI's own ``{loc, msg, type}``, which this
+    server never sends."""
+    out = {}
+    for code in sorted({421, *codes}):
+        model = ValidationErrorResponse if code == 422 else MessageResponse
+        out[code] = {"model": model, "description": described.get(f"_{code}", _ANSWERS[code])}
+    return out
+
+
 class Event(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -65,7 +91,7 @@ class RunRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"preset": "sim3"},
         {"preset": "case1", "overrides": {"mode": "realtime", "compensator": {"alpha": 20}}},
-        {"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0}}},
+        {"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0, "ramp": 0.5}}},
     ]})
 
     preset: str | None = Field(None, description="one of GET /api/presets")
@@ -97,6 +123,8 @@ class Health(BaseModel):
     viewer: ViewerInfo | None = Field(None, description="null when started with --no-viewer")
     token_required: bool = Field(description="POST and DELETE need Authorization: Bearer <token>")
     figures: list[str] = Field(description="report figures available for recordings")
+    stream_clients: int = Field(0, description="WebSocket stream clients connected now")
+    max_stream_clients: int = Field(description="stream clients at once (eadc serve --max-stream-clients)")
 
 
 class RecordingSummary(BaseModel):

@@ -2,8 +2,10 @@
 
 One Rerun recording per run (application ``eadc-lab``, recording id = run id,
 name = preset and start time), on a duration timeline ``t`` (simulated time,
-s).  Signals go in columns (``send_columns``), in batches, decimated to a
-configurable rate; the MCAP recording keeps every step.
+s).  Signals go in columns (``send_columns``), in batches: a live run's from
+its ``server.tap.LiveTap`` (the display resolution, the same windows the
+WebSocket stream gets), a replay's from the file with the same windows; the
+MCAP recording keeps every step.
 
 Entities (time series in SI units; the XY diagrams in mm and kN, as the
 report's figures)::
@@ -33,8 +35,9 @@ from urllib.parse import urlsplit
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun_bindings import flush_and_cleanup_orphaned_recordings
 
-from engine.telemetry import COL
+from .tap import LiveTap
 
 __all__ = ["APP_ID", "DEFAULT_GRPC_URL", "LiveLogger", "ReplayError", "add_replay_parser",
            "blueprint", "cmd_replay", "recording_name", "replay"]
@@ -45,10 +48,10 @@ TIMELINE = "t"
 log = logging.getLogger(__name__)
 WINDOW_S = 10.0          # the scrolling window of a live view, s of simulated time
 
-# the telemetry columns the view needs, in this order in the buffers below
+# the signals the view needs, in this order in a replay's rows
 _NAMES = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true")
-_SRC = [COL[name] for name in _NAMES]
 _I = {name: i for i, name in enumerate(_NAMES)}
+_BATCH = 5000     # windows per send_columns call
 
 # entity -> (column, legend name, colour); the true values only where simulated
 _SERIES = {
@@ -134,9 +137,15 @@ def _open(recording_id: str, name: str, simulated: bool, grpc_url: str | None,
     view = blueprint(simulated, window_s)
     if save_path is not None:
         stream.save(save_path)
+        stream.send_blueprint(view, make_active=True, make_default=True)
     else:
-        stream.connect_grpc(grpc_url or DEFAULT_GRPC_URL)
-    stream.send_blueprint(view, make_active=True, make_default=True)
+        url = grpc_url or DEFAULT_GRPC_URL
+        stream.connect_grpc(url)
+        # not stream.send_blueprint: in rerun-sdk 0.41 it builds the blueprint in
+        # an in-memory stream that references itself and is never freed (two
+        # threads for the life of the process, every run); a blueprint sent on
+        # its own gRPC stream is released as soon as it is sent
+        view.connect_grpc(APP_ID, url=url, make_active=True, make_default=True)
     stream.send_recording_name(name)
     for entity, (_col, label, colour) in _SERIES.items():
         if simulated or entity not in _TRUE:
@@ -150,145 +159,110 @@ def _open(recording_id: str, name: str, simulated: bool, grpc_url: str | None,
     return stream
 
 
-def _send(stream: rr.RecordingStream, block: np.ndarray, simulated: bool) -> None:
-    """One batch of decimated rows (columns ``_NAMES``) as columns."""
-    index = [rr.TimeColumn(TIMELINE, duration=block[:, _I["t"]])]
-    for entity, (col, _label, _colour) in _SERIES.items():
+def _close(stream: rr.RecordingStream, timeout: float) -> None:
+    """Flush (at most ``timeout`` s) and disconnect a stream.
+
+    That alone does not free it: in rerun-sdk 0.41 a ``RecordingStream``
+    whose last reference is dropped is only disconnected and kept, with its
+    RecordingStream and ChunkBatcher threads, in a list of orphans until
+    ``flush_and_cleanup_orphaned_recordings`` (which ``rr.init`` also
+    calls) frees the orphans nobody references.  So the caller drops its
+    last reference after this, then calls that (see ``LiveLogger._run``)."""
+    try:
+        stream.flush(timeout_sec=timeout)
+    finally:
+        stream.disconnect()
+
+
+def _send(stream: rr.RecordingStream, col, simulated: bool) -> None:
+    """One batch of rows as columns; ``col(name)`` gives the array of a
+    signal of ``_NAMES``."""
+    index = [rr.TimeColumn(TIMELINE, duration=col("t"))]
+    for entity, (name, _label, _colour) in _SERIES.items():
         if simulated or entity not in _TRUE:
-            stream.send_columns(entity, indexes=index,
-                                columns=rr.Scalars.columns(scalars=block[:, _I[col]]))
+            stream.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=col(name)))
     stream.send_columns(_ERROR[0], indexes=index,
-                        columns=rr.Scalars.columns(scalars=block[:, _I["y"]] - block[:, _I["d"]]))
+                        columns=rr.Scalars.columns(scalars=col("y") - col("d")))
     for entity, (x, sx, y, sy, _colour) in _XY.items():
-        xy = np.column_stack((block[:, _I[x]] * sx, block[:, _I[y]] * sy))
+        xy = np.column_stack((col(x) * sx, col(y) * sy))
         stream.send_columns(entity, indexes=index, columns=rr.Points2D.columns(positions=xy))
 
 
-class _Decimator:
-    """Keeps the first row of every 1/rate_hz slot of simulated time, across
-    blocks: a run of n steps of dt gives ceil(n dt rate_hz) rows, or n if
-    the rate exceeds the step rate."""
-
-    def __init__(self, rate_hz: float):
-        if not rate_hz > 0:
-            raise ValueError(f"rate_hz = {rate_hz}: the Rerun rate must be positive (Hz)")
-        self.rate_hz = float(rate_hz)
-        self._last = -math.inf
-
-    def __call__(self, t: np.ndarray) -> np.ndarray:
-        slot = np.floor(t * self.rate_hz + 1e-6)
-        keep = np.empty(len(t), dtype=bool)
-        if len(t):
-            keep[0] = slot[0] > self._last
-            keep[1:] = slot[1:] > slot[:-1]
-            self._last = slot[-1]
-        return keep
-
-
-class _Ring:
-    """A bounded buffer of rows; pushing into a full one drops the oldest."""
-
-    def __init__(self, capacity: int, width: int):
-        self._data = np.empty((capacity, width))
-        self._start = 0
-        self._count = 0
-        self.dropped = 0
-        self._lock = threading.Lock()
-
-    def push(self, rows: np.ndarray) -> None:
-        cap = len(self._data)
-        with self._lock:
-            n = len(rows)
-            if n > cap:
-                self.dropped += n - cap
-                rows, n = rows[-cap:], cap
-            over = self._count + n - cap
-            if over > 0:
-                self._start = (self._start + over) % cap
-                self._count -= over
-                self.dropped += over
-            self._data[(self._start + self._count + np.arange(n)) % cap] = rows
-            self._count += n
-
-    def take(self) -> np.ndarray:
-        with self._lock:
-            out = self._data[(self._start + np.arange(self._count)) % len(self._data)]
-            self._start = self._count = 0
-        return out
-
-
 class LiveLogger:
-    """Streams a live run into Rerun: ``run.subscribe(logger.listener)``.
+    """Streams a live run into Rerun: a consumer of the run's ``LiveTap``.
 
-    ``listener(rows)`` never blocks: it decimates the block to ``rate_hz``
-    and appends it to a bounded buffer (``buffer_s`` seconds of decimated
-    samples; when the sender falls behind the oldest are dropped and counted
-    in ``dropped``).  A background thread sends what the buffer holds every
-    ``batch_s`` seconds with ``send_columns``.  ``close()`` sends the rest,
-    flushes and disconnects.
+    A thread of its own reads the tap's new windows every ``batch_s``
+    seconds (its own cursor: the tap never waits on it) and sends them with
+    ``send_columns``.  Once the tap is finished and read, it flushes,
+    disconnects and frees its stream (``_close``), and the thread ends:
+    nothing of a run stays behind in Rerun's SDK.  ``close()`` ends it
+    early (the server shutting down) and waits for that.
     """
 
-    def __init__(self, run_id: str, name: str, grpc_url: str | None = None, simulated: bool = True,
-                 rate_hz: float = 500.0, save_path: str | Path | None = None, *,
-                 window_s: float | None = WINDOW_S, buffer_s: float = 60.0, batch_s: float = 0.1):
+    def __init__(self, tap: LiveTap, run_id: str, name: str, grpc_url: str | None = None,
+                 simulated: bool = True, save_path: str | Path | None = None, *,
+                 window_s: float | None = WINDOW_S, batch_s: float = 0.1, flush_timeout: float = 10.0):
+        self.tap = tap
         self.run_id = run_id
         self.simulated = simulated
-        self.rate_hz = float(rate_hz)
         self.batch_s = batch_s
-        self._decimate = _Decimator(rate_hz)
-        self._buffer = _Ring(max(1024, int(buffer_s * rate_hz)), len(_NAMES))
+        self.flush_timeout = flush_timeout
         self.sent = 0
         self.error: BaseException | None = None
-        self._stream = _open(run_id, name, simulated, grpc_url, save_path, window_s)
+        self._cursor = -1
         self._wake = threading.Event()
         self._closing = False
-        self._closed = False
+        self._stream: rr.RecordingStream | None = _open(run_id, name, simulated, grpc_url, save_path, window_s)
         self._thread = threading.Thread(target=self._run, name=f"eadc-rerun-{run_id}", daemon=True)
         self._thread.start()
 
     @property
-    def dropped(self) -> int:
-        """Decimated samples dropped because the sender fell behind."""
-        return self._buffer.dropped
-
-    def listener(self, rows: np.ndarray) -> None:
-        """Take a block of telemetry rows (columns ``engine.telemetry.FIELDS``)."""
-        if self._closing or len(rows) == 0:
-            return
-        rows = np.asarray(rows)
-        kept = rows[self._decimate(rows[:, COL["t"]])]
-        if len(kept):
-            self._buffer.push(kept[:, _SRC])
+    def done(self) -> bool:
+        """The run is sent (or logging stopped) and the stream is freed."""
+        return not self._thread.is_alive()
 
     def _run(self) -> None:
-        while not self._closing:
-            self._wake.wait(self.batch_s)
-            self._flush_buffer()
-
-    def _flush_buffer(self) -> None:
-        block = self._buffer.take()
-        if len(block) == 0 or self.error is not None:
-            return
         try:
-            _send(self._stream, block, self.simulated)
-            self.sent += len(block)
+            while True:
+                finished = self.tap.finished   # read first: once finished, every window is in the tap
+                while self._send_new():
+                    pass
+                if finished or self._closing or self.error is not None:
+                    return
+                self._wake.wait(self.batch_s)
+        finally:
+            try:
+                _close(self._stream, self.flush_timeout)
+            except Exception as exc:  # logging must never take the server down
+                log.warning("run %s: closing its Rerun stream: %s", self.run_id, exc)
+            finally:
+                self._stream = None      # the last reference: the stream is an orphan now
+                flush_and_cleanup_orphaned_recordings()
+
+    def _send_new(self) -> bool:
+        """Send the tap's windows after the cursor; True if there may be more."""
+        w = self.tap.since(self._cursor, limit=_BATCH)
+        if len(w) == 0:
+            return False
+        try:
+            _send(self._stream, w.column, self.simulated)
         except Exception as exc:  # logging must never take the server down
             self.error = exc
             log.warning("Rerun logging of run %s stopped: %s", self.run_id, exc)
+            return False
+        self.sent += len(w)
+        self._cursor = int(w.k[-1])
+        return len(w) == _BATCH
 
-    def close(self, timeout: float = 10.0) -> None:
-        """Send what is buffered, flush (at most ``timeout`` s) and disconnect."""
-        if self._closed:
-            return
+    def close(self, timeout: float = 15.0) -> None:
+        """Stop following the tap, send what it holds, free the stream."""
         self._closing = True
         self._wake.set()
-        self._thread.join()
-        self._flush_buffer()
-        self._closed = True
-        try:
-            self._stream.flush(timeout_sec=timeout)
-        finally:
-            self._stream.disconnect()
+        self._thread.join(timeout)
+
+    def join(self, timeout: float | None = None) -> None:
+        """Wait until the finished run is sent and the stream freed."""
+        self._thread.join(timeout)
 
     def __enter__(self) -> "LiveLogger":
         return self
@@ -359,7 +333,7 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     rows = np.column_stack([np.asarray(rec.signals[name], dtype=float) if name in rec.signals
                             else np.full(n, np.nan) for name in _NAMES]) if n else np.empty((0, len(_NAMES)))
     simulated = bool(np.isfinite(rows[:, _I["tau_true"]]).any()) if n else False
-    rows = rows[_Decimator(rate_hz)(rows[:, _I["t"]])]
+    rows = rows[::_every(rec.config.get("dt"), rate_hz)]
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     recording_id = f"{rec.run_id}-replay-{stamp}-{secrets.token_hex(2)}"
     label = "max" if math.isinf(factor) else f"x{factor:g}"
@@ -369,21 +343,37 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
         t = rows[:, _I["t"]]
         if math.isinf(factor):
             for i in range(0, len(rows), 50_000):
-                _send(stream, rows[i:i + 50_000], simulated)
+                _send(stream, _columns(rows[i:i + 50_000]), simulated)
         elif len(rows):     # every batch_s, what is due by then at ``factor`` x real time
             t0, wall0, done = t[0], time.monotonic(), 0
             while done < len(rows):
                 due = t0 + (time.monotonic() - wall0) * factor
                 upto = int(np.searchsorted(t, due, side="right"))
                 if upto > done:
-                    _send(stream, rows[done:upto], simulated)
+                    _send(stream, _columns(rows[done:upto]), simulated)
                     done = upto
                 if done < len(rows):
                     time.sleep(batch_s)
-        stream.flush(timeout_sec=30.0)
     finally:
-        stream.disconnect()
+        try:
+            _close(stream, 30.0)
+        finally:
+            del stream       # the last reference (see _close)
+            flush_and_cleanup_orphaned_recordings()
     return recording_id
+
+
+def _every(dt: float | None, rate_hz: float) -> int:
+    """The window length of the live tap for ``rate_hz``: a replay shows
+    what the live view showed (the first row of every window)."""
+    if not rate_hz > 0:
+        raise ReplayError(f"rate {rate_hz!r}: a positive rate in Hz, e.g. 500")
+    return max(1, int(round(1.0 / ((dt or 1e-3) * rate_hz))))
+
+
+def _columns(rows: np.ndarray):
+    """``col(name)`` over rows whose columns are ``_NAMES``."""
+    return lambda name: rows[:, _I[name]]
 
 
 def cmd_replay(args) -> int:

@@ -1,6 +1,7 @@
 """What one ``eadc serve`` is configured with: addresses, folders, the rig
-default, the viewer and the token.  ``server.cli`` fills it from the command
-line; tests build it directly."""
+default, the viewer, the token and the limits that keep a long-running
+server within bounds.  ``server.cli`` fills it from the command line; tests
+build it directly."""
 from __future__ import annotations
 
 import ipaddress
@@ -28,11 +29,14 @@ class Settings(BaseModel):
     web_port: int = Field(DEFAULT_WEB_PORT, ge=1, le=65535, description="Rerun web viewer port")
     viewer: bool = Field(True, description="start the Rerun viewer and log live runs to it")
     token: str | None = Field(None, description="bearer token required on POST and DELETE; None: open")
-    rerun_rate: float = Field(500.0, gt=0, le=100_000, description="rows per simulated second sent to Rerun")
-    stream_points: float = Field(250.0, gt=0, le=10_000,
-                                 description="samples per simulated second on the live WebSocket stream")
+    display_rate: float = Field(500.0, gt=0, le=100_000,
+                                description="points per simulated second of the live tap, which feeds "
+                                "the WebSocket stream and Rerun (coarser on runs too long for its memory)")
     web_dir: Path | None = Field(None, description="dashboard files; None: the web/ folder of the checkout")
     keep_runs: int = Field(50, ge=1, description="finished runs kept in the runs table (their files stay)")
+    max_stream_clients: int = Field(8, ge=1, le=1000, description="WebSocket stream clients at once")
+    min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
+                               "folder has less free space than this, MB")
 
 
 def is_loopback(host: str) -> bool:

@@ -136,10 +136,14 @@ def test_stream_delivers_status_and_samples(server, long_run):
     assert status["latest"]["tau_hat"] > 0
     s = seen["samples"][-1]
     n = len(s["t"])
-    assert n > 0 and all(len(s[k]) == n for k in ("d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true"))
+    signals = ("d", "r", "y", "F", "xg_dd", "tau_hat", "k_hat", "tau_true", "k_true", "lateness", "rtt")
+    assert n > 0 and all(len(s[k]) == n for k in signals)
+    assert "min" not in s                                        # peaks only when asked for
     steps = [round(t / 1e-4) for t in s["t"]]
     assert steps[-1] == s["last_step"] and s["last_t"] == s["t"][-1]
-    assert all(b - a == 40 for a, b in zip(steps, steps[1:]))   # 250 per simulated second at dt = 0.1 ms
+    assert s["every"] == 20 and s["dt"] == 1e-4                 # 500 per simulated second at dt = 0.1 ms
+    assert all(b - a == 20 for a, b in zip(steps, steps[1:]))
+    assert all(v >= 0 for v in s["lateness"])                   # realtime: the timing columns come along
     assert s["wall"] >= s["step_wall"] and s["wall"] - s["step_wall"] < 5
     # the messages follow one another without gaps
     firsts = [round(m["t"][0] / 1e-4) for m in seen["samples"]]

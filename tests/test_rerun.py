@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import io
+import os
 import shutil
 import socket
 import subprocess
@@ -22,7 +23,8 @@ from engine.presets import build_config
 from engine.recording import load
 from engine.run import Run
 from engine.telemetry import COL, FIELDS
-from server.rerun_log import APP_ID, LiveLogger, _Ring, add_replay_parser, recording_name, replay
+from server.rerun_log import APP_ID, LiveLogger, add_replay_parser, recording_name, replay
+from server.tap import LiveTap
 from server.viewer import Viewer, ViewerError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,33 +144,27 @@ def test_replay_errors_are_sentences(sim3_mcap, tmp_path, capsys):
 def test_live_logger_to_rrd_keeps_one_recording_per_run(tmp_path):
     run = Run(build_config("sim3", sets=["duration=2"]), out_dir=None)
     out = tmp_path / "live.rrd"
-    logger = LiveLogger(run.id, recording_name("sim3", "2026-12-14T10:00:00+00:00"), save_path=out)
+    tap = LiveTap(run.config.dt, 500, realtime=False)
+    logger = LiveLogger(tap, run.id, recording_name("sim3", "2026-12-14T10:00:00+00:00"), save_path=out)
     calls: list[float] = []
 
     def timed(rows):
         t = time.perf_counter()
-        logger.listener(rows)
+        tap.listener(rows)
         calls.append(time.perf_counter() - t)
     run.subscribe(timed)
     assert run.execute()["state"] == "completed"
-    logger.close()
+    tap.finish()
+    logger.join(30)
+    assert logger.done and logger.error is None and logger.sent == 1000
     assert max(calls) < 0.05, f"listener took {max(calls) * 1e3:.1f} ms"
-    assert logger.dropped == 0 and logger.error is None
     [store] = RrdReader(out).recordings()
     assert store.recording_id == run.id
     assert rrd_property(out, "RecordingInfo:name") == "sim3 2026-12-14 10:00:00 UTC"
+    rec_t = np.arange(1000) * 2e-3
     for entity in ("/tau/tau_hat", "/tau/tau_true", "/k/k_hat", "/displacement/y", "/error/y_minus_d"):
-        assert len(rrd_series(out, entity)[0]) == 1000, entity
-
-
-def test_buffer_drops_the_oldest_when_full():
-    ring = _Ring(4, 1)
-    ring.push(np.arange(3.0)[:, None])
-    ring.push(np.arange(3.0, 6.0)[:, None])
-    assert ring.take()[:, 0].tolist() == [2.0, 3.0, 4.0, 5.0] and ring.dropped == 2
-    ring.push(np.arange(10.0)[:, None])
-    assert ring.take()[:, 0].tolist() == [6.0, 7.0, 8.0, 9.0] and ring.dropped == 8
-    assert len(ring.take()) == 0
+        t, _ = rrd_series(out, entity)
+        np.testing.assert_allclose(t, rec_t, atol=1e-9, err_msg=entity)     # the tap's windows, each once
 
 
 def test_a_real_rig_gets_no_true_values(tmp_path):
@@ -176,13 +172,45 @@ def test_a_real_rig_gets_no_true_values(tmp_path):
     rows = np.zeros((100, len(FIELDS)))
     rows[:, COL["t"]] = np.arange(100) * 1e-3
     rows[:, COL["tau_true"]] = rows[:, COL["k_true"]] = np.nan
-    with LiveLogger("real-rig-run", "test-a 2026-12-14 10:00:00 UTC", simulated=False, save_path=out) as logger:
-        logger.listener(rows[:60])
-        logger.listener(rows[60:])
+    tap = LiveTap(1e-3, 500, realtime=False)
+    with LiveLogger(tap, "real-rig-run", "test-a 2026-12-14 10:00:00 UTC", simulated=False, save_path=out):
+        tap.listener(rows[:60])
+        tap.listener(rows[60:])
+        tap.finish()
     entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
     assert "/tau/tau_hat" in entities and "/k/k_hat" in entities
     assert "/tau/tau_true" not in entities and "/k/k_true" not in entities
     assert len(rrd_series(out, "/tau/tau_hat")[0]) == 50      # 100 steps of 1 ms at 500 Hz
+
+
+def _rerun_threads() -> int:
+    """Threads of this process that belong to Rerun recording streams."""
+    names = [Path(f"/proc/self/task/{t}/comm").read_text().strip() for t in os.listdir("/proc/self/task")]
+    return sum(n.startswith(("RecordingStream", "ChunkBatcher")) for n in names)
+
+
+def test_finished_live_loggers_free_their_rerun_streams_and_threads():
+    """rerun-sdk 0.41 keeps a dropped stream's two threads until its orphans
+    are cleaned up, and never frees a stream that sent a blueprint through
+    ``send_blueprint``: 20 runs into a live viewer leave no thread behind."""
+    viewer = Viewer("127.0.0.1", free_port(), free_port()).start()
+    try:
+        before = _rerun_threads()
+        rows = np.zeros((2000, len(FIELDS)))
+        rows[:, COL["t"]] = np.arange(2000) * 1e-3
+        for i in range(20):
+            tap = LiveTap(1e-3, 500, realtime=False)
+            logger = LiveLogger(tap, f"run-{i}", f"run {i}", viewer.grpc_url, batch_s=0.01)
+            tap.listener(rows)
+            tap.finish()
+            logger.join(30)
+            assert logger.done and logger.error is None and logger.sent == 1000
+        deadline = time.monotonic() + 5
+        while _rerun_threads() > before and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _rerun_threads() == before, f"{_rerun_threads() - before} Rerun threads left after 20 runs"
+    finally:
+        viewer.stop()
 
 
 # --- (b) the supervised viewer ---------------------------------------------------
@@ -282,12 +310,14 @@ def test_web_viewer_shows_the_live_tau_hat_plot():
 
                 run = Run(build_config("sim3", sets=["duration=3", "mode=realtime"]), out_dir=None)
                 now = datetime.now(timezone.utc).isoformat()
-                logger = LiveLogger(run.id, recording_name("sim3", now), viewer.grpc_url)
-                run.subscribe(logger.listener)
+                tap = LiveTap(run.config.dt, 500, realtime=True)
+                run.subscribe(tap.listener)
+                logger = LiveLogger(tap, run.id, recording_name("sim3", now), viewer.grpc_url)
                 worker = threading.Thread(target=run.execute, daemon=True)
                 worker.start()
                 worker.join(30)
-                logger.close()
+                tap.finish()
+                logger.join(30)
                 assert run.state == "completed" and logger.sent == 1500 and logger.error is None
 
                 deadline = time.monotonic() + 40

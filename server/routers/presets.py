@@ -1,31 +1,37 @@
-"""/api/presets and /api/config/schema: what a run can be configured with."""
+"""/api/presets, /api/config/schema and /api/health: what a run can be
+configured with, and the server itself."""
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends
 
+from engine import __version__, report
 from engine.config import RunConfig
 
-from ..deps import get_service
-from ..models import Health, Preset
-from ..service import RunService
+from ..deps import get_services
+from ..models import Health, Preset, answers
+from ..services import Services
 
 router = APIRouter(prefix="/api", tags=["config"])
 
 
-@router.get("/presets", response_model=list[Preset])
-def list_presets(service: RunService = Depends(get_service)):
+@router.get("/presets", response_model=list[Preset], responses=answers())
+def list_presets(services: Services = Depends(get_services)):
     """The paper's scenarios, each with the full config a run of it starts from."""
-    return service.presets()
+    return services.runs.presets()
 
 
-@router.get("/config/schema")
+@router.get("/config/schema", responses=answers())
 def config_schema() -> dict:
     """JSON schema of the run config (``engine.config.RunConfig``): units,
     ranges and choices of every field."""
     return RunConfig.model_json_schema()
 
 
-@router.get("/health", response_model=Health, tags=["server"])
-async def health(service: RunService = Depends(get_service)):
+@router.get("/health", response_model=Health, tags=["server"], responses=answers())
+async def health(services: Services = Depends(get_services)):
     """Server version, the rig's current run, the viewer's URLs, whether a token is needed."""
-    return service.health()
+    s = services.settings
+    return {"status": "ok", "version": __version__, "active_run": services.runs.active_run(),
+            "rig": s.rig, "recordings": str(services.recordings.folder), "viewer": services.viewer.info(),
+            "token_required": s.token is not None, "figures": list(report.FIGURES),
+            "stream_clients": services.runs.stream_clients, "max_stream_clients": s.max_stream_clients}

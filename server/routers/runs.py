@@ -4,48 +4,52 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, status
 from starlette.concurrency import run_in_threadpool
 
-from ..deps import get_service, require_token
-from ..models import MessageResponse, RunRequest, RunStatus, ValidationErrorResponse
-from ..service import RunService
+from ..deps import get_runs, require_token
+from ..models import RunRequest, RunStatus, answers
+from ..services import RunService
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=RunStatus,
              dependencies=[Depends(require_token)],
-             responses={409: {"model": MessageResponse, "description": "the rig already runs a test"},
-                        422: {"model": ValidationErrorResponse, "description": "each bad field"},
-                        401: {"model": MessageResponse}})
-async def start_run(body: RunRequest, service: RunService = Depends(get_service)):
+             responses=answers(401, 403, 409, 413, 422, 503, 507,
+                               _409="the rig already runs a test (the answer names it and how to stop it)",
+                               _503="the server is shutting down, or the recordings folder cannot be written",
+                               _507="the recordings folder has less free space than eadc serve --min-free-mb"))
+async def start_run(body: RunRequest, runs: RunService = Depends(get_runs)):
     """Start a run from a preset with overrides, or from a full config.
     Returns as soon as the run is built and moving (state ``running``, or
     ``created`` if building takes long); a config or ground-motion file the
-    engine refuses is a 422 and nothing is recorded."""
-    cfg = service.build_config(body.preset, body.overrides, body.config)
-    entry = service.start_run(cfg)
-    await run_in_threadpool(service.wait_started, entry)
-    return service.status(entry)
+    engine refuses is a 422, a recordings folder that cannot take the run a
+    507 or 503, and nothing is recorded."""
+    # validating a large config takes a while: in a thread, so the event
+    # loop keeps answering (GET /api/health, the streams) meanwhile
+    cfg = await run_in_threadpool(runs.build_config, body.preset, body.overrides, body.config)
+    entry = await run_in_threadpool(runs.start_run, cfg)
+    await run_in_threadpool(runs.wait_started, entry)
+    return runs.status(entry)
 
 
 # cheap and non-blocking: answered on the event loop, no thread-pool round trip
-@router.get("", response_model=list[RunStatus])
-async def list_runs(service: RunService = Depends(get_service)):
+@router.get("", response_model=list[RunStatus], responses=answers())
+async def list_runs(runs: RunService = Depends(get_runs)):
     """Runs started by this server since it started, newest first."""
-    return [service.status(e) for e in service.runs()]
+    return [runs.status(e) for e in runs.runs()]
 
 
-@router.get("/{run_id}", response_model=RunStatus, responses={404: {"model": MessageResponse}})
-async def get_run(run_id: str, service: RunService = Depends(get_service)):
+@router.get("/{run_id}", response_model=RunStatus, responses=answers(404))
+async def get_run(run_id: str, runs: RunService = Depends(get_runs)):
     """State, progress, elapsed and simulated time, latest estimates, metrics, events."""
-    return service.status(service.entry(run_id))
+    return runs.status(runs.entry(run_id))
 
 
 @router.post("/{run_id}/stop", response_model=RunStatus, dependencies=[Depends(require_token)],
-             responses={404: {"model": MessageResponse}, 401: {"model": MessageResponse}})
-async def stop_run(run_id: str, service: RunService = Depends(get_service)):
+             responses=answers(401, 403, 404, 413))
+async def stop_run(run_id: str, runs: RunService = Depends(get_runs)):
     """Put the run into its safe state at the next step (hold the command,
     ramp it to the rest position); answers once the run has ended
     ``stopped`` with a finished recording (at most 30 s: a longer safe state
     goes on, state ``running``).  Stopping an ended run returns it unchanged."""
-    entry = await run_in_threadpool(service.stop, run_id)
-    return service.status(entry)
+    entry = await run_in_threadpool(runs.stop, run_id)
+    return runs.status(entry)

@@ -1,0 +1,128 @@
+"""The live stream of a run: a WebSocket that pushes the run's status and
+its tap's windows (``server.tap``) at the client's rate.
+
+Each client reads the run's tap with its own cursor: a slow client only
+gets bigger messages later, it never slows the tap, the run's draining
+thread or the loop, and it loses nothing the tap holds (the whole run at
+display resolution).  At most ``--max-stream-clients`` clients stream at
+once; together they share a fixed message rate (``RunService.stream_rate``),
+so viewers cannot take the loop's CPU however many connect.
+
+Messages, JSON, on ``/api/runs/{id}/stream?rate=20[&peaks=true]``::
+
+    {"type": "samples", "t": [...], "d": [...], "r": [...], "y": [...], "F": [...],
+     "xg_dd": [...], "tau_hat": [...], "k_hat": [...], "tau_true": [...], "k_true": [...],
+     "lateness": [...], "rtt": [...], "every": m, "dt": dt,
+     "last_step": k, "last_t": t_k, "step_wall": s, "wall": s, "lost": n,
+     "min": {...}, "max": {...}}                      (min and max: with peaks=true)
+    {"type": "status", ...GET /api/runs/{id} without "events"...,
+     "n_events": n, "new_events": [events since this client's previous status]}
+
+Each sample is the first step of a window of ``every`` steps; ``min`` and
+``max`` hold each signal's extremes over the window, so no peak is lost
+between samples.  ``step_wall`` is the wall clock (s since the epoch) at
+which the loop ran step ``last_step`` (realtime runs: the paced release
+time plus the step's lateness; fast runs: when the step's block left the
+loop's ring), ``wall`` when the message was made: ``receive time -
+step_wall`` is the delay from the loop to the client.  ``lost``: windows
+this client did not get (only when a long run coarsened its tap between two
+of its reads).  NaN (e.g. tau_true on a real rig) is sent as null.  After
+the run ends the last samples and the final status are sent and the socket
+is closed (code 1000).  An unknown run gets ``{"type": "error"}`` and code
+4404; a client over the limit ``{"type": "error"}`` and code 1013 (try
+again later).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import time
+
+import numpy as np
+from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
+
+from ..deps import get_runs
+from ..errors import NotFound
+from ..services import RunService
+from ..services.runs import TooManyClients
+from ..tap import SIGNALS, Windows
+
+_MAX_PER_MESSAGE = 2000
+_FULL = "too many stream clients"
+
+router = APIRouter(tags=["runs"])
+
+
+def _json_list(values: np.ndarray) -> list:
+    return [v if math.isfinite(v) else None for v in values.tolist()]
+
+
+def samples_message(w: Windows, expected_k: int, dt: float, peaks: bool) -> dict:
+    """The ``samples`` message for windows ``w``; ``expected_k``: the step
+    this client's next window would start at (-1 before the first)."""
+    msg: dict = {"type": "samples"}
+    for i, name in enumerate(SIGNALS):
+        msg[name] = _json_list(w.value[:, i])
+    if peaks:
+        msg["min"] = {name: _json_list(w.lo[:, i]) for i, name in enumerate(SIGNALS)}
+        msg["max"] = {name: _json_list(w.hi[:, i]) for i, name in enumerate(SIGNALS)}
+    msg["every"] = w.every
+    msg["dt"] = dt
+    msg["last_step"] = int(w.k[-1])
+    msg["last_t"] = msg["t"][-1]
+    msg["step_wall"] = float(w.wall[-1])
+    msg["lost"] = max(0, int(w.k[0] - expected_k) // w.every) if expected_k >= 0 else 0
+    msg["wall"] = time.time()
+    return msg
+
+
+@router.websocket("/api/runs/{run_id}/stream")
+async def stream(websocket: WebSocket, run_id: str,
+                 rate: float = Query(20.0, gt=0, le=100, description="messages per second"),
+                 peaks: bool = Query(False, description="add each window's min and max of every signal"),
+                 runs: RunService = Depends(get_runs)):
+    """Status and the tap's windows of a run, pushed ``rate`` times a second."""
+    await websocket.accept()
+    try:
+        entry = runs.entry(run_id)
+    except NotFound as exc:
+        await websocket.send_json({"type": "error", "message": str(exc)})
+        await websocket.close(code=4404, reason="unknown run")
+        return
+    try:
+        with runs.stream_seat():
+            await _push(websocket, runs, entry, rate, peaks)
+    except TooManyClients:
+        limit = runs.settings.max_stream_clients
+        await websocket.send_json({"type": "error", "message": (
+            f"{_FULL}: this server streams to {limit} at once (eadc serve --max-stream-clients {limit}); "
+            "close another dashboard or viewer, or poll GET /api/runs/{id} instead")})
+        await websocket.close(code=1013, reason=f"{_FULL} ({limit})")
+    except (WebSocketDisconnect, RuntimeError, ConnectionError):
+        return  # the client went away
+
+
+async def _push(websocket: WebSocket, runs: RunService, entry, rate: float, peaks: bool) -> None:
+    tap = entry.tap
+    dt = entry.run.config.dt
+    cursor, expected, n_events = -1, -1, 0
+    loop = asyncio.get_running_loop()
+    while True:
+        tick = loop.time()
+        finished = entry.done.is_set()   # read first: once done, every window is in the tap
+        while tap is not None and len(w := tap.since(cursor, _MAX_PER_MESSAGE)):
+            await websocket.send_text(json.dumps(samples_message(w, expected, dt, peaks)))
+            cursor, expected = int(w.k[-1]), int(w.k[-1]) + w.every
+            if len(w) < _MAX_PER_MESSAGE:
+                break
+        status = runs.status(entry)
+        events = status.pop("events")
+        status = {"type": "status", **status, "n_events": len(events), "new_events": events[n_events:]}
+        n_events = len(events)
+        await websocket.send_text(json.dumps(status))
+        if finished or runs.closing:
+            await websocket.close(code=1000)
+            return
+        period = 1.0 / runs.stream_rate(rate)
+        await asyncio.sleep(max(0.0, period - (loop.time() - tick)))

@@ -1,0 +1,48 @@
+"""The server's state, in three services that the routers are given
+(FastAPI's "bigger applications": thin routers over objects that own the
+state, injected through ``server.deps``):
+
+* ``RecordingService`` -- the recordings folder and which file is written;
+* ``ViewerService`` -- the Rerun viewer, live logging into it, replays;
+* ``RunService`` -- the rig: one run at a time, the runs table, the taps.
+
+They know nothing of HTTP and refuse with ``server.errors`` exceptions.
+``Services`` builds them in their order of dependence and starts and
+closes them together.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..settings import Settings
+from .recordings import RecordingService
+from .runs import RunService
+from .viewer import ViewerService
+
+__all__ = ["RecordingService", "RunService", "Services", "ViewerService"]
+
+
+@dataclass
+class Services:
+    settings: Settings
+    recordings: RecordingService
+    viewer: ViewerService
+    runs: RunService
+
+    @classmethod
+    def build(cls, settings: Settings) -> "Services":
+        recordings = RecordingService(settings)
+        viewer = ViewerService(settings, recordings)
+        return cls(settings, recordings, viewer, RunService(settings, recordings, viewer))
+
+    def start(self) -> None:
+        """The recordings folder, then the viewer (raises ``ViewerError``)."""
+        self.recordings.start()
+        self.viewer.start()
+
+    def close(self) -> None:
+        """Stop the running test (safe state, finished file), then the viewer."""
+        try:
+            self.runs.close()
+        finally:
+            self.viewer.close()

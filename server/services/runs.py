@@ -1,0 +1,276 @@
+"""The rig: one run at a time, the runs table, and each run's live tap.
+
+A run is ``engine.run.Run``: its ``execute()`` runs in a worker thread here
+(the engine runs the compiled loop in a further thread without the GIL and
+drains its ring in ours).  The run has one listener, its ``LiveTap``, which
+only appends; the WebSocket clients and the Rerun logger read the tap.
+
+Only the newest run keeps its tap (a few MB, fixed): an older finished run
+is its status and summary, its file holds the rest.
+"""
+from __future__ import annotations
+
+import copy
+import errno
+import logging
+import threading
+import time
+from collections import OrderedDict
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+from pydantic import ValidationError
+
+from engine.config import ConfigError, RunConfig
+from engine.jsonable import jsonable
+from engine.presets import DESCRIPTIONS, PRESETS, build_config
+from engine.run import FINAL_STATES, Run
+
+from ..errors import (Conflict, InsufficientStorage, InvalidConfig, NotFound, Unavailable, field_errors,
+                      refusal)
+from ..settings import Settings
+from ..tap import LiveTap
+from .recordings import RecordingService
+from .viewer import ViewerService
+
+log = logging.getLogger("eadc.server")
+
+SIMULATED_RIGS = ("first-order", "servo-hydraulic")
+STREAM_SHARE_HZ = 20.0   # stream messages per second each client gets with every seat taken
+
+
+def safe_state_s(cfg: RunConfig) -> float:
+    """Wall time a stopped run may take to end: its safe state's hold and
+    ramp in realtime (``engine.safety``), next to nothing in fast mode."""
+    safety = getattr(cfg.rig, "safety", None)
+    if cfg.mode != "realtime" or safety is None:
+        return 0.0
+    return safety.hold_time + safety.ramp_time
+
+
+class TooManyClients(Exception):
+    """Every stream seat is taken (``Settings.max_stream_clients``)."""
+
+
+@dataclass
+class RunEntry:
+    """A run the server started, with what it needs around it."""
+
+    run: Run
+    tap: LiveTap | None
+    thread: threading.Thread | None = None
+    done: threading.Event = field(default_factory=threading.Event)
+    error: BaseException | None = None
+
+
+class RunService:
+    def __init__(self, settings: Settings, recordings: RecordingService, viewer: ViewerService):
+        self.settings = settings
+        self.recordings = recordings
+        self.viewer = viewer
+        self.closing = False
+        self._lock = threading.Lock()
+        self._runs: OrderedDict[str, RunEntry] = OrderedDict()
+        self._active: RunEntry | None = None
+        self._clients = 0
+
+    def close(self) -> None:
+        """Stop the running test and wait for its safe state to complete and
+        its recording to be finished."""
+        self.closing = True
+        with self._lock:
+            active = self._active
+        if active is not None and not active.done.is_set():
+            active.run.stop("the server is shutting down")
+            timeout = safe_state_s(active.run.config) + 10.0
+            if not active.done.wait(timeout):
+                log.error("run %s did not end within %.0f s of the stop", active.run.id, timeout)
+
+    # --- configuration -----------------------------------------------------
+    def build_config(self, preset: str | None = None, overrides: dict | None = None,
+                     config: dict | None = None) -> RunConfig:
+        """The run config of a request, validated; ``InvalidConfig`` lists
+        every bad field at once.  May be slow for a large config: callers
+        on the event loop run it in a thread.
+
+        Rig kind, in order: the request's own ``rig.kind``; else the kind of
+        ``eadc serve --rig`` when it was given; else the preset's; else the
+        engine default (first-order)."""
+        if config is not None and (preset is not None or overrides is not None):
+            raise InvalidConfig([{"key": "config", "value": None, "message":
+                                  "give either a preset (with optional overrides) or a full config, not both"}])
+        if config is not None:
+            tree = self._with_rig_default(config)
+            try:
+                return RunConfig.model_validate(tree)
+            except ValidationError as err:
+                raise InvalidConfig(field_errors(err)) from None
+        if preset is not None and preset not in PRESETS:
+            raise InvalidConfig([{"key": "preset", "value": preset,
+                                  "message": f"unknown preset; allowed: {', '.join(PRESETS)}"}])
+        try:
+            return build_config(preset, self._with_rig_default(overrides or {}))
+        except ConfigError as err:
+            cause = err.__cause__
+            if isinstance(cause, ValidationError):
+                raise InvalidConfig(field_errors(cause)) from None
+            raise InvalidConfig([{"key": "(config)", "value": None, "message": str(err)}]) from None
+
+    def _with_rig_default(self, tree: dict) -> dict:
+        kind = self.settings.rig
+        rig = tree.get("rig")
+        if kind is None or (rig is not None and not isinstance(rig, dict)) or "kind" in (rig or {}):
+            return tree
+        tree = copy.deepcopy(tree)
+        tree.setdefault("rig", {})["kind"] = kind
+        return tree
+
+    def presets(self) -> list[dict]:
+        return [{"name": name, "description": DESCRIPTIONS.get(name, ""),
+                 "config": self.build_config(preset=name).model_dump(mode="json")} for name in PRESETS]
+
+    # --- runs --------------------------------------------------------------
+    def start_run(self, cfg: RunConfig) -> RunEntry:
+        """Create the run and start it in a worker thread.  Refused with
+        ``Conflict`` when the rig is busy, ``Unavailable`` while the server
+        shuts down, and as ``RecordingService.check_room`` says when the
+        recordings folder cannot take a run.  Returns at once: see
+        ``wait_started``."""
+        with self._lock:
+            busy = self._active
+            if busy is not None and not busy.done.is_set():
+                r = busy.run
+                raise Conflict(
+                    f"the rig is busy with run {r.id} ({r.config.preset or 'custom'}, {r.state}, "
+                    f"{r.progress * 100:.0f} %): one run per rig at a time. Stop it with "
+                    f"POST /api/runs/{r.id}/stop, or wait until it ends")
+            if self.closing:
+                raise Unavailable("the server is shutting down")
+            self.recordings.check_room()
+            run = Run(cfg, out_dir=self.recordings.folder)
+            if busy is not None:
+                busy.tap = None          # only the newest run keeps its tap
+            entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate, cfg.mode == "realtime"))
+            run.subscribe(entry.tap.listener)
+            self.recordings.begin_writing(run.path, run.id)
+            self._active = entry
+            self._runs[run.id] = entry
+            self._trim_runs()
+            entry.thread = threading.Thread(target=self._work, args=(entry,), name=f"eadc-run-{run.id}",
+                                            daemon=True)
+            entry.thread.start()
+        return entry
+
+    def _work(self, entry: RunEntry) -> None:
+        run, tap = entry.run, entry.tap
+        try:
+            run.execute()
+        except BaseException as exc:  # reported through the entry and the run's state
+            entry.error = exc
+            if run.state != "created":
+                log.error("run %s failed: %s", run.id, exc)
+        finally:
+            tap.finish()
+            self.recordings.end_writing(run.path)
+            if run.state == "created":   # refused while building, or its file could not be made
+                self.recordings.discard(run.path)
+            entry.done.set()
+
+    def wait_started(self, entry: RunEntry, timeout: float = 10.0) -> None:
+        """Block until the run has been built and moves (or ``timeout``).  A
+        run refused while building (a bad ground-motion file, an unstable
+        rig, dt too large for the substructure) is removed again and raised
+        as ``InvalidConfig``; one whose file cannot be written as
+        ``InsufficientStorage`` (a full disk) or ``Unavailable``.  Nothing
+        is left in the recordings folder."""
+        end = time.monotonic() + timeout
+        run, tap = entry.run, entry.tap
+        while run.state == "created" and not entry.done.is_set() and time.monotonic() < end:
+            time.sleep(0.002)
+        if not (entry.done.is_set() and run.state == "created"):
+            # moving (or slow to build): into the viewer; the tap holds the whole run, so a late start loses nothing
+            if tap is not None:
+                self.viewer.follow(run.id, run.config.preset, run.config.rig.kind in SIMULATED_RIGS, tap)
+            return
+        with self._lock:
+            self._runs.pop(run.id, None)
+        exc = entry.error
+        if isinstance(exc, OSError):
+            cls = InsufficientStorage if exc.errno in (errno.ENOSPC, errno.EDQUOT) else Unavailable
+            raise cls(f"run {run.id} could not start: its recording {run.path} cannot be written "
+                      f"({exc.strerror or exc}); free space in, or fix, the recordings folder "
+                      f"{self.recordings.folder}")
+        if isinstance(exc, (ValueError, NotImplementedError)):   # SignalFileError, ConfigError among them
+            raise InvalidConfig(refusal(exc, run.config)) from None
+        raise Unavailable(f"run {run.id} could not start: {type(exc).__name__}: {exc}")
+
+    def entry(self, run_id: str) -> RunEntry:
+        try:
+            return self._runs[run_id]
+        except KeyError:
+            raise NotFound(f"no run {run_id[:80]!r} on this server (GET /api/runs lists them; "
+                           "finished runs are also in GET /api/recordings)") from None
+
+    def runs(self) -> list[RunEntry]:
+        return list(reversed(self._runs.values()))
+
+    def status(self, entry: RunEntry) -> dict:
+        """``Run.status()`` with where its file is in this API.  The run is
+        reported in a final state only once ``execute()`` has returned, i.e.
+        once its recording is closed and can be downloaded whole."""
+        run = entry.run
+        s = run.status()
+        if s["state"] in FINAL_STATES and not entry.done.is_set():
+            s["state"] = "running"
+        elif s["state"] == "created" and entry.done.is_set():   # refused while building, after POST answered
+            s["state"], s["reason"] = "failed", f"refused before it started: {entry.error}"
+        path = run.path
+        s["recording_id"] = path.stem if path is not None and path.is_file() else None
+        s["mode"] = run.config.mode
+        s["rig"] = run.config.rig.kind
+        return jsonable(s)
+
+    def stop(self, run_id: str, max_wait: float = 30.0) -> RunEntry:
+        """Put the run into its safe state at the next step and wait until
+        the safe state is complete and the recording finished (at most
+        ``max_wait`` s; the stop goes on after that).  Idempotent."""
+        entry = self.entry(run_id)
+        if not entry.done.is_set():
+            entry.run.stop("stopped by the operator")
+            # the safe state plus the end of the run (metrics, closing the file), which a loaded machine slows
+            entry.done.wait(min(max_wait, safe_state_s(entry.run.config) + 10.0))
+        return entry
+
+    def active_run(self) -> str | None:
+        a = self._active
+        return a.run.id if a is not None and not a.done.is_set() else None
+
+    def _trim_runs(self) -> None:
+        finished = [k for k, e in self._runs.items() if e.done.is_set()]
+        for k in finished[:max(0, len(self._runs) - self.settings.keep_runs)]:
+            del self._runs[k]
+
+    # --- stream clients ----------------------------------------------------
+    @contextmanager
+    def stream_seat(self):
+        """One of ``max_stream_clients`` seats for a WebSocket client;
+        ``TooManyClients`` when all are taken."""
+        with self._lock:
+            if self._clients >= self.settings.max_stream_clients:
+                raise TooManyClients()
+            self._clients += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._clients -= 1
+
+    def stream_rate(self, requested: float) -> float:
+        """Messages per second for a client that asked for ``requested``:
+        the clients share ``max_stream_clients * STREAM_SHARE_HZ`` evenly,
+        so together they never cost more than that, however many there are."""
+        return min(requested, STREAM_SHARE_HZ * self.settings.max_stream_clients / max(1, self._clients))
+
+    @property
+    def stream_clients(self) -> int:
+        return self._clients

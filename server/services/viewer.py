@@ -1,0 +1,122 @@
+"""The Rerun viewer the server hosts (``server.viewer.Viewer``), the live
+logging of runs into it and the replays of recordings.
+
+Each live run gets one ``server.rerun_log.LiveLogger``: a consumer of the
+run's tap with a thread of its own, which frees its Rerun stream once the
+run is sent.  Finished loggers are dropped from the table at the next
+start, so nothing of a run stays here.
+"""
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+from collections import OrderedDict
+from datetime import datetime, timezone
+
+from ..errors import Unavailable
+from ..rerun_log import LiveLogger, recording_name, replay
+from ..settings import Settings
+from ..tap import LiveTap
+from ..viewer import Viewer
+from .recordings import RecordingService
+
+log = logging.getLogger("eadc.server")
+
+_REPLAYS_PER_RECORDING = 10
+_RECORDINGS_WITH_REPLAYS = 100
+
+
+class ViewerService:
+    def __init__(self, settings: Settings, recordings: RecordingService):
+        self.settings = settings
+        self.recordings = recordings
+        self.viewer: Viewer | None = None
+        self._lock = threading.Lock()
+        self._loggers: list[LiveLogger] = []
+        self._replays: OrderedDict[str, list[dict]] = OrderedDict()
+
+    def start(self) -> None:
+        """Start the viewer child, where ``Settings.viewer`` asks for it.
+        Raises ``server.viewer.ViewerError`` (e.g. a taken port)."""
+        if self.settings.viewer and self.viewer is None:
+            self.viewer = Viewer(self.settings.host, self.settings.grpc_port, self.settings.web_port).start()
+
+    def close(self) -> None:
+        """Send what the live loggers hold, free their streams, stop the viewer."""
+        with self._lock:
+            loggers, self._loggers = self._loggers, []
+        for logger in loggers:
+            logger.close()
+        if self.viewer is not None:
+            try:
+                self.viewer.stop()
+            finally:
+                self.viewer = None
+
+    def info(self) -> dict | None:
+        v = self.viewer
+        if v is None:
+            return None
+        return {"web_url": v.web_url, "grpc_url": v.grpc_url,
+                "web_port": self.settings.web_port, "grpc_port": self.settings.grpc_port}
+
+    # --- live ----------------------------------------------------------------
+    def follow(self, run_id: str, preset: str | None, simulated: bool, tap: LiveTap) -> None:
+        """Log a live run into the viewer from its tap (no viewer: nothing;
+        a logger that cannot start: a warning, the run goes on)."""
+        if self.viewer is None:
+            return
+        name = recording_name(preset, datetime.now(timezone.utc).isoformat())
+        try:
+            logger = LiveLogger(tap, run_id, name, self.viewer.grpc_url, simulated=simulated)
+        except Exception as exc:
+            log.warning("run %s: no live Rerun view (%s)", run_id, exc)
+            return
+        with self._lock:
+            self._loggers = [x for x in self._loggers if not x.done] + [logger]
+
+    def live_loggers(self) -> int:
+        """Loggers whose run is not sent yet (or whose stream is not freed)."""
+        with self._lock:
+            return sum(not x.done for x in self._loggers)
+
+    # --- replays -------------------------------------------------------------
+    def replay(self, rec_id: str, speed) -> dict:
+        """Stream a recording into the viewer as a new Rerun recording, in a
+        thread of its own; the file is only read.  Returns the replay's entry."""
+        if self.viewer is None:
+            path = self.recordings.path(rec_id)
+            raise Unavailable("the Rerun viewer is not running on this server (started with --no-viewer): "
+                              f"replay from the command line with `eadc replay {path}` instead")
+        path = self.recordings.readable(rec_id, "replayed")
+        entry = {"replay_id": f"{rec_id}-replay-{secrets.token_hex(3)}", "recording_id": rec_id,
+                 "speed": speed, "state": "replaying", "rerun_recording_id": None, "error": None}
+        grpc_url = self.viewer.grpc_url
+
+        def work():
+            try:
+                entry["rerun_recording_id"] = str(replay(path, speed, connect=grpc_url))
+                entry["state"] = "done"
+            except Exception as exc:
+                entry["state"], entry["error"] = "failed", f"{type(exc).__name__}: {exc}"
+                log.warning("replay of %s failed: %s", rec_id, exc)
+
+        with self._lock:
+            entries = self._replays.setdefault(rec_id, [])
+            entries.append(entry)
+            del entries[:-_REPLAYS_PER_RECORDING]
+            self._replays.move_to_end(rec_id)
+            while len(self._replays) > _RECORDINGS_WITH_REPLAYS:
+                self._replays.popitem(last=False)
+        threading.Thread(target=work, name=f"eadc-replay-{rec_id}", daemon=True).start()
+        return entry
+
+    def replays(self, rec_id: str) -> list[dict]:
+        with self._lock:
+            return [dict(r) for r in self._replays.get(rec_id, ())]
+
+    def forget(self, rec_id: str) -> None:
+        """A deleted recording: its replays go too."""
+        with self._lock:
+            self._replays.pop(rec_id, None)
