@@ -1,7 +1,8 @@
 """``create_app(settings)``: the FastAPI application.
 
 Routers per resource (``server.routers``: presets and health, runs, the
-live stream, recordings) over the ``Services`` on ``app.state``; the
+live stream, recordings) over the ``Services`` on ``app.state``; every
+request first passes ``server.guard`` (Host, Origin, body size); the
 dashboard (``web/``) as static files at ``/``; errors as JSON
 ``{"detail": ...}``: a sentence, or for 422 one ``{"key", "value",
 "message"}`` entry per bad field (values cut to ``server.errors.ECHO_CHARS``).
@@ -24,6 +25,7 @@ from engine import __version__
 from engine.jsonable import jsonable
 
 from .errors import InvalidConfig, ServiceError, echo
+from .guard import Guard
 from .routers import presets, recordings, runs, stream
 from .services import Services
 from .settings import Settings
@@ -73,6 +75,7 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
                   description="Real-time hybrid simulation with the EKF-based adaptive compensator "
                   "(EADC): start, watch and stop tests, and review their recordings.")
     app.state.services = services
+    app.add_middleware(Guard, settings=settings)
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):

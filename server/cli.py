@@ -87,11 +87,16 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--display-rate", type=_positive, default=500.0, metavar="HZ",
                    help="points per simulated second of the live view, the WebSocket stream and Rerun "
                    "alike (default 500; the recording keeps every step)")
+    p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                   help="a Host name to answer to besides the loopback names (and, on a non-loopback "
+                   "--host, this machine's names and addresses); repeatable; '*' for any")
     p.add_argument("--max-stream-clients", type=_count, default=8, metavar="N",
                    help="WebSocket stream clients at once (default 8); they share a fixed message rate")
     p.add_argument("--min-free-mb", type=_nonnegative, default=256.0, metavar="MB",
                    help="refuse to start a run (507) when the recordings folder has less free space "
                    "(default 256)")
+    p.add_argument("--max-body-kb", type=_count, default=1024, metavar="KB",
+                   help="largest request body in KiB (default 1024); larger ones get 413")
     p.add_argument("--web-dir", metavar="DIR", help="serve the dashboard from here (default: web/ of the install)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
                    help="server log level (default warning)")
@@ -146,7 +151,8 @@ def settings_from_args(args) -> tuple[Settings, bool]:
     return Settings(host=args.host, port=args.port, recordings=args.recordings, rig=args.rig,
                     grpc_port=args.grpc_port, web_port=args.web_port, viewer=not args.no_viewer,
                     token=token, display_rate=args.display_rate, web_dir=args.web_dir,
-                    max_stream_clients=args.max_stream_clients, min_free_mb=args.min_free_mb), generated
+                    allowed_hosts=tuple(args.allowed_host), max_stream_clients=args.max_stream_clients,
+                    min_free_mb=args.min_free_mb, max_body_kb=args.max_body_kb), generated
 
 
 def cmd_serve(args) -> int:

@@ -34,9 +34,13 @@ class Settings(BaseModel):
                                 "the WebSocket stream and Rerun (coarser on runs too long for its memory)")
     web_dir: Path | None = Field(None, description="dashboard files; None: the web/ folder of the checkout")
     keep_runs: int = Field(50, ge=1, description="finished runs kept in the runs table (their files stay)")
+    allowed_hosts: tuple[str, ...] = Field(
+        (), description="Host names accepted besides the loopback names (and, on a non-loopback "
+        "--host, this machine's names and addresses); '*' accepts any")
     max_stream_clients: int = Field(8, ge=1, le=1000, description="WebSocket stream clients at once")
     min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
                                "folder has less free space than this, MB")
+    max_body_kb: int = Field(1024, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
 
 
 def is_loopback(host: str) -> bool:
