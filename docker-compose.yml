@@ -7,11 +7,17 @@
 # a token: set EADC_TOKEN before `up`, or read the generated one from the log
 # (`docker compose logs eadc`).  The ports are published on the host's
 # loopback interface only; drop the "127.0.0.1:" prefixes to reach the
-# service from other machines of the lab.
+# service from other machines of the lab (and give their names with
+# --allowed-host if they are not this machine's).
+#
+# The server runs as a non-root user; ./recordings must be writable by it:
+#   EADC_UID=$(id -u) EADC_GID=$(id -g) docker compose up
+# (otherwise a start is refused with 503 naming the folder).
 services:
   eadc:
     build: .
     image: eadc-lab
+    user: "${EADC_UID:-10001}:${EADC_GID:-10001}"
     command: ["eadc", "serve", "--host", "0.0.0.0", "--recordings", "/app/recordings"]
     ports:
       - "127.0.0.1:8000:8000"   # dashboard + REST API (--port)
@@ -21,4 +27,5 @@ services:
       - ./recordings:/app/recordings
     environment:
       EADC_TOKEN: ${EADC_TOKEN:-}
+      HOME: /tmp          # a writable home for whichever user runs it
     restart: unless-stopped
