@@ -5,6 +5,11 @@
 * ``r-y`` and ``d-y`` -- the controller's and the compensation's diagrams (Figs. 14-17, 23, 27);
 * ``F-y`` -- the specimen's force-displacement loop (Fig. 18), for runs with a specimen;
 * ``accelerations`` -- ground and base acceleration (Figs. 20, 24), for runs with a substructure.
+
+A run that ended early (stopped, aborted, failed, a cut file) still gets
+every figure: its title says where and why the run ended, and what cannot
+be shown (no tracking metrics before ``metrics_start``, nothing to draw
+where no step was recorded) is said in the figure instead of failing.
 """
 from __future__ import annotations
 
@@ -41,8 +46,49 @@ def _thin(*arrays):
     return [a[::step] for a in arrays]
 
 
+def _test_steps(rec: Recording) -> int:
+    """Steps of the test itself (without a safe state's)."""
+    m = rec.metrics or {}
+    return int(m.get("test_steps", m.get("steps", rec.n_steps)) or 0)
+
+
+def _ended(rec: Recording) -> str | None:
+    """Where and why a run that did not complete ended, in a few words."""
+    if rec.state == "completed":
+        return None
+    cfg = rec.config or {}
+    dt, duration = cfg.get("dt"), cfg.get("duration")
+    planned = f" of {int(round(duration / dt))}" if dt and duration else ""
+    reason = f": {rec.reason}" if rec.reason else ""
+    if len(reason) > 90:
+        reason = reason[:87] + "..."
+    return f"{rec.state} at step {_test_steps(rec)}{planned}{reason}"
+
+
 def _title(rec: Recording, what: str) -> str:
-    return f"{rec.info.get('preset') or 'custom'} - {what}  ({rec.run_id})"
+    title = f"{rec.info.get('preset') or 'custom'} - {what}  ({rec.run_id})"
+    ended = _ended(rec)
+    return f"{title}\n{ended}" if ended else title
+
+
+def _nothing(fig, rec: Recording, what: str) -> None:
+    """A figure that says why there is nothing to draw."""
+    ax = fig.subplots()
+    ax.set_axis_off()
+    ax.text(0.5, 0.5, f"nothing to draw: {what}", ha="center", va="center", wrap=True)
+    ax.set_title(_title(rec, "no data"))
+
+
+def _tracking_metrics(rec: Recording) -> str:
+    """': NRMS 1.23 %, delay 0.45 ms', or why there are none."""
+    m, cfg = rec.metrics or {}, rec.config or {}
+    dt, start = cfg.get("dt") or 0.0, cfg.get("metrics_start") or 0.0
+    n = _test_steps(rec)
+    if m.get("nrms_pct") is None or n * dt <= start:
+        return f": no tracking metrics: the run ended at step {n} ({n * dt:.3g} s), before metrics_start = {start:g} s"
+    out = f": NRMS {m['nrms_pct']:.2f} %"
+    delay = m.get("delay_ms")
+    return out + (f", delay {delay:.2f} ms" if delay is not None else ", delay not measured")
 
 
 def _estimates(fig, rec):
@@ -78,21 +124,22 @@ def _tracking(fig, rec):
     ax2.set_xlabel("time (s)")
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
-    m = rec.metrics
-    extra = ""
-    if m.get("nrms_pct") is not None:
-        extra = f": NRMS {m['nrms_pct']:.2f} %, delay {m.get('delay_ms', float('nan')):.2f} ms"
-    ax1.set_title(_title(rec, "tracking" + extra))
+    ax1.set_title(_title(rec, "tracking" + _tracking_metrics(rec)))
 
 
 def _xy(title, x_name, x_label, y_name, y_label, scale_x=1e3, scale_y=1e3):
     def draw(fig, rec):
         s = rec.signals
         x, y = _thin(s[x_name], s[y_name])
+        finite = np.abs(np.concatenate([x, y]))
+        finite = finite[np.isfinite(finite)]
+        if len(finite) == 0:
+            _nothing(fig, rec, f"no finite {x_name} and {y_name} were recorded")
+            return
         ax = fig.subplots()
         ax.plot(x * scale_x, y * scale_y, lw=0.8)
         if x_name != "F" and y_name != "F":
-            lim = np.nanmax(np.abs(np.concatenate([x, y]))) * max(scale_x, scale_y)
+            lim = finite.max() * max(scale_x, scale_y)
             ax.plot([-lim, lim], [-lim, lim], "k:", lw=0.8, label="slope 1")
             ax.set_aspect("equal", adjustable="datalim")
             ax.legend(loc="best")
@@ -103,12 +150,17 @@ def _xy(title, x_name, x_label, y_name, y_label, scale_x=1e3, scale_y=1e3):
     return draw
 
 
+def _peak(a: np.ndarray) -> str:
+    finite = np.abs(a[np.isfinite(a)])
+    return f"{finite.max():.2f} m/s^2" if len(finite) else "none recorded"
+
+
 def _accelerations(fig, rec):
     s = rec.signals
     t, xg, a = _thin(s["t"], s["xg_dd"], s["a_abs"])
     ax = fig.subplots()
-    ax.plot(t, xg, label=f"ground (peak {np.max(np.abs(s['xg_dd'])):.2f} m/s^2)", alpha=0.8)
-    ax.plot(t, a, label=f"base (peak {np.max(np.abs(s['a_abs'])):.2f} m/s^2)", alpha=0.8)
+    ax.plot(t, xg, label=f"ground (peak {_peak(s['xg_dd'])})", alpha=0.8)
+    ax.plot(t, a, label=f"base (peak {_peak(s['a_abs'])})", alpha=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("absolute acceleration (m/s^2)")
     ax.grid(True, alpha=0.3)
@@ -126,8 +178,8 @@ _DRAW = {
 }
 
 
-def render(rec: Recording, name: str) -> bytes:
-    """One figure of a loaded recording as PNG bytes."""
+def draw(rec: Recording, name: str):
+    """One figure of a loaded recording (a matplotlib ``Figure``)."""
     if name not in FIGURES:
         raise KeyError(f"unknown figure {name!r}: allowed {', '.join(FIGURES)}")
     if name not in available(rec):
@@ -136,7 +188,16 @@ def render(rec: Recording, name: str) -> bytes:
 
     fig = Figure(figsize=(8, 6) if name in ("estimates", "tracking") else (6.5, 6), dpi=100,
                  layout="constrained")
-    _DRAW[name](fig, rec)
+    if rec.n_steps == 0:
+        _nothing(fig, rec, "the run recorded no step")
+    else:
+        _DRAW[name](fig, rec)
+    return fig
+
+
+def render(rec: Recording, name: str) -> bytes:
+    """One figure of a loaded recording as PNG bytes."""
+    fig = draw(rec, name)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()

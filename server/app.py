@@ -106,6 +106,8 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     app.include_router(stream.router)
     app.include_router(recordings.router)
 
+    app.openapi = lambda: app.openapi_schema or _as_sent(FastAPI.openapi(app))
+
     web = web_dir(settings)
     if web is None:
         where = settings.web_dir or REPO_WEB
@@ -116,6 +118,21 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     else:
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def _as_sent(schema: dict) -> dict:
+    """FastAPI's schema without the ``{loc, msg, type}`` 422 it declares on
+    every route with a parameter: this server sends its own 422 (declared
+    with ``server.models.answers`` where a body or query can be invalid),
+    and a route with string path parameters only never sends one."""
+    for operations in schema.get("paths", {}).values():
+        for op in operations.values():
+            answer = op.get("responses", {}).get("422")
+            if answer and "HTTPValidationError" in str(answer):
+                del op["responses"]["422"]
+    for name in ("HTTPValidationError", "ValidationError"):
+        schema.get("components", {}).get("schemas", {}).pop(name, None)
+    return schema
 
 
 def allowed_methods(app: FastAPI, path: str) -> list[str]:

@@ -317,3 +317,65 @@ def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_
         assert line in out, out
     assert _bindable(srv.port) and _bindable(grpc) and _bindable(web)   # nothing of it outlives the server
 
+
+
+def test_a_run_that_ended_early_has_report_figures_not_a_500(server):
+    """The config the OpenAPI example used to give aborts at step 3 (the
+    command rate interlock): its figures still come, saying why."""
+    r = server.http.post("/api/runs", json={"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0}}})
+    assert r.status_code == 201, r.text
+    done = server.wait_for(r.json()["id"])
+    assert done["state"] == "aborted" and done["metrics"]["test_steps"] == 3
+    figures = server.http.get(f"/api/recordings/{done['recording_id']}").json()["figures"]
+    for name in figures:
+        png = server.http.get(f"/api/recordings/{done['recording_id']}/report/{name}.png")
+        assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_the_openapi_examples_complete(server):
+    """Each example of the start request, run (in fast mode, to keep the
+    test short), completes: an operator copying one gets a working run."""
+    schema = server.http.get("/openapi.json").json()["components"]["schemas"]["RunRequest"]
+    examples = schema["examples"]
+    assert len(examples) >= 3
+    for example in examples:
+        body = json.loads(json.dumps(example))
+        if "config" in body:
+            body["config"]["mode"] = "fast"
+        else:
+            body.setdefault("overrides", {})["mode"] = "fast"
+        r = server.http.post("/api/runs", json=body)
+        assert r.status_code == 201, (example, r.text)
+        done = server.wait_for(r.json()["id"])
+        assert done["state"] == "completed", (example, done["reason"])
+
+
+def test_the_declared_error_answers_are_the_ones_sent(server):
+    spec = server.http.get("/openapi.json").json()
+    text = json.dumps(spec)
+    assert "HTTPValidationError" not in text      # FastAPI's {loc, msg, type}: never sent here
+    for path, operations in spec["paths"].items():
+        for method, op in operations.items():
+            codes = op["responses"]
+            assert "421" in codes, (method, path)  # the Host allow-list answers every route
+            if "422" in codes:
+                ref = codes["422"]["content"]["application/json"]["schema"]["$ref"]
+                assert ref.endswith("/ValidationErrorResponse"), (method, path)
+            if op.get("requestBody"):                 # a body can be invalid
+                assert "422" in codes and "413" in codes, (method, path)
+            if method in ("post", "delete"):
+                assert {"401", "403"} <= set(codes), (method, path)
+    field = spec["components"]["schemas"]["FieldError"]["properties"]
+    assert set(field) == {"key", "value", "message"}
+    # and a real 422 has that shape
+    r = server.http.post("/api/recordings/x/replay", json={"speed": 3})
+    assert r.status_code in (404, 422)
+    r = server.http.post("/api/runs", json={"preset": 1})
+    assert r.status_code == 422 and set(r.json()["detail"][0]) == {"key", "value", "message"}
+
+
+def test_method_not_allowed_names_every_method_of_the_path(server):
+    for path, allowed in (("/api/recordings/x", "DELETE, GET, HEAD"), ("/api/runs", "GET, HEAD, POST"),
+                          ("/api/runs/x/stop", "POST"), ("/index.html", "GET, HEAD")):
+        r = server.http.put(path)
+        assert r.status_code == 405 and r.headers["allow"] == allowed, path

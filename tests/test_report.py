@@ -1,0 +1,71 @@
+"""Report figures of runs that ended early (item 6): every figure that
+applies is drawn, and says where and why the run ended and what it cannot
+show, instead of failing (it used to be a 500 from the server)."""
+from __future__ import annotations
+
+import pytest
+
+from engine import report
+from engine.config import RunConfig
+from engine.presets import build_config
+from engine.recording import RecordingWriter, load
+from engine.run import Run
+
+PNG = b"\x89PNG\r\n\x1a\n"
+# the OpenAPI example before it had a ramp: the command rate trips at step 3
+ABORTS_AT_3 = {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0}}
+
+
+def titles(fig) -> str:
+    return "\n".join(ax.get_title() for ax in fig.axes) + "\n".join(t.get_text() for ax in fig.axes for t in ax.texts)
+
+
+@pytest.fixture(scope="module")
+def aborted(tmp_path_factory):
+    run = Run(RunConfig.model_validate(ABORTS_AT_3), out_dir=tmp_path_factory.mktemp("rec"))
+    status = run.execute()
+    assert status["state"] == "aborted" and status["metrics"]["test_steps"] == 3
+    return load(run.path)
+
+
+def test_a_run_aborted_at_step_3_gets_every_figure_saying_why(aborted):
+    for name in report.available(aborted):
+        assert report.render(aborted, name).startswith(PNG), name
+        assert "aborted at step 3 of 5000: interlock: command rate" in titles(report.draw(aborted, name)), name
+    text = titles(report.draw(aborted, "tracking"))
+    assert "no tracking metrics: the run ended at step 3 (0.003 s), before metrics_start = 2 s" in text
+    assert "NRMS" not in text
+
+
+def test_a_run_stopped_before_its_first_step(tmp_path):
+    run = Run(build_config("case1", sets=["duration=1"]), out_dir=tmp_path)
+    run.stop("stopped before it began")
+    assert run.execute()["state"] == "stopped"
+    rec = load(run.path)
+    assert set(report.available(rec)) == {"estimates", "tracking", "r-y", "d-y", "F-y", "accelerations"}
+    for name in report.available(rec):
+        assert report.render(rec, name).startswith(PNG), name
+        assert "stopped at step 0 of 10000: stopped before it began" in titles(report.draw(rec, name))
+
+
+def test_a_recording_without_a_single_step(tmp_path):
+    cfg = build_config("sim3")
+    path = tmp_path / "empty.mcap"
+    writer = RecordingWriter(path, run_id="empty", config=cfg.model_dump(mode="json"),
+                             info={"run_id": "empty", "preset": "sim3"}, substructure=False, timing=False)
+    writer.close("failed", "OSError: [Errno 28] No space left on device", {"steps": 0})
+    rec = load(path)
+    assert rec.n_steps == 0
+    for name in report.available(rec):
+        fig = report.draw(rec, name)
+        assert "nothing to draw: the run recorded no step" in titles(fig), name
+        assert "failed at step 0 of 10000: OSError" in titles(fig)
+        assert report.render(rec, name).startswith(PNG)
+
+
+def test_a_completed_run_shows_its_metrics(tmp_path):
+    run = Run(build_config("sim3", sets=["duration=4"]), out_dir=tmp_path)
+    status = run.execute()
+    text = titles(report.draw(load(run.path), "tracking"))
+    assert f"NRMS {status['metrics']['nrms_pct']:.2f} %, delay {status['metrics']['delay_ms']:.2f} ms" in text
+    assert "step" not in text.split("\n", 1)[0] and "completed" not in text
