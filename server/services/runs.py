@@ -222,8 +222,13 @@ class RunService:
         s = run.status()
         if s["state"] in FINAL_STATES and not entry.done.is_set():
             s["state"] = "running"
-        elif s["state"] == "created" and entry.done.is_set():   # refused while building, after POST answered
-            s["state"], s["reason"] = "failed", f"refused before it started: {entry.error}"
+        elif s["state"] not in FINAL_STATES and entry.done.is_set():
+            # execute() is over without a final state: refused while building
+            # (after POST answered), or an error it could not record (a full disk)
+            err = entry.error
+            s["reason"] = (f"refused before it started: {err}" if s["state"] == "created"
+                           else f"{type(err).__name__}: {err}" if err is not None else "ended without a final state")
+            s["state"] = "failed"
         path = run.path
         s["recording_id"] = path.stem if path is not None and path.is_file() else None
         s["mode"] = run.config.mode
