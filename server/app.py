@@ -106,7 +106,7 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     app.include_router(stream.router)
     app.include_router(recordings.router)
 
-    app.openapi = lambda: app.openapi_schema or _as_sent(FastAPI.openapi(app))
+    app.openapi = lambda: app.openapi_schema or _as_sent(FastAPI.openapi(app), settings)
 
     web = web_dir(settings)
     if web is None:
@@ -120,18 +120,27 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     return app
 
 
-def _as_sent(schema: dict) -> dict:
-    """FastAPI's schema without the ``{loc, msg, type}`` 422 it declares on
-    every route with a parameter: this server sends its own 422 (declared
-    with ``server.models.answers`` where a body or query can be invalid),
-    and a route with string path parameters only never sends one."""
+def _as_sent(schema: dict, settings: Settings) -> dict:
+    """FastAPI's schema made to say what this server sends.
+
+    Without the ``{loc, msg, type}`` 422 FastAPI declares on every route
+    with a parameter: this server sends its own 422 (declared with
+    ``server.models.answers`` where a body can be invalid), and a route with
+    string path parameters only never sends one.  On a server without a
+    token, without the bearer scheme and its 401s, which it never asks for."""
+    components = schema.get("components", {})
     for operations in schema.get("paths", {}).values():
         for op in operations.values():
-            answer = op.get("responses", {}).get("422")
-            if answer and "HTTPValidationError" in str(answer):
-                del op["responses"]["422"]
+            answers = op.get("responses", {})
+            if "HTTPValidationError" in str(answers.get("422", "")):
+                del answers["422"]
+            if settings.token is None:
+                op.pop("security", None)
+                answers.pop("401", None)
     for name in ("HTTPValidationError", "ValidationError"):
-        schema.get("components", {}).get("schemas", {}).pop(name, None)
+        components.get("schemas", {}).pop(name, None)
+    if settings.token is None:
+        components.pop("securitySchemes", None)
     return schema
 
 

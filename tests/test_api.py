@@ -225,6 +225,10 @@ def test_token_required_when_configured(tmp_path):
         assert r.status_code == 401
         r = srv.http.delete("/api/recordings/anything")
         assert r.status_code == 401
+        spec = srv.http.get("/openapi.json").json()
+        for path, operations in spec["paths"].items():
+            for method, op in operations.items():   # what needs the token says so, and its 401
+                assert (method in ("post", "delete")) == ("401" in op["responses"]) == ("security" in op), (method, path)
         # --rig given: it replaces the preset's rig kind, unless the request names one
         auth = {"Authorization": "Bearer s3cret"}
         r = srv.http.post("/api/runs", json={"preset": "test-a", "overrides": {"duration": 0.5}}, headers=auth)
@@ -364,7 +368,9 @@ def test_the_declared_error_answers_are_the_ones_sent(server):
             if op.get("requestBody"):                 # a body can be invalid
                 assert "422" in codes and "413" in codes, (method, path)
             if method in ("post", "delete"):
-                assert {"401", "403"} <= set(codes), (method, path)
+                assert "403" in codes, (method, path)
+            assert "401" not in codes and "security" not in op, (method, path)   # no token: never asked for
+    assert "securitySchemes" not in spec.get("components", {})
     field = spec["components"]["schemas"]["FieldError"]["properties"]
     assert set(field) == {"key", "value", "message"}
     # and a real 422 has that shape
