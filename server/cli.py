@@ -71,6 +71,10 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    "address requires a token")
     p.add_argument("--port", type=_port, default=DEFAULT_PORT,
                    help=f"port of the dashboard and API (default {DEFAULT_PORT})")
+    p.add_argument("--campaigns", default="campaigns", metavar="DIR",
+                   help="folder of the campaigns started over the API, one folder each (default campaigns)")
+    p.add_argument("--campaign-workers", type=int, default=2, metavar="N",
+                   help="worker processes of a campaign's local Dask cluster (default 2)")
     p.add_argument("--recordings", default="recordings", metavar="DIR",
                    help="folder of the run files (default recordings)")
     p.add_argument("--data-dir", action="append", metavar="DIR", dest="data_dirs",
@@ -151,7 +155,8 @@ def settings_from_args(args) -> tuple[Settings, bool]:
     generated = False
     if token is None and not is_loopback(args.host):
         token, generated = secrets.token_urlsafe(18), True
-    return Settings(host=args.host, port=args.port, recordings=args.recordings,
+    return Settings(host=args.host, port=args.port, recordings=args.recordings, campaigns=args.campaigns,
+                    campaign_workers=args.campaign_workers,
                     data_dirs=tuple(args.data_dirs or ["data"]), rig=args.rig,
                     grpc_port=args.grpc_port, web_port=args.web_port, viewer=not args.no_viewer,
                     token=token, display_rate=args.display_rate, web_dir=args.web_dir,

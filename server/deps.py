@@ -8,7 +8,7 @@ from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
-from .services import RecordingService, RunService, Services, ViewerService
+from .services import CampaignService, RecordingService, RunService, Services, ViewerService
 from .settings import Settings
 
 _bearer = HTTPBearer(auto_error=False, description="the token `eadc serve` printed or was given with --token")
@@ -28,6 +28,10 @@ def get_runs(conn: HTTPConnection) -> RunService:
 
 def get_recordings(conn: HTTPConnection) -> RecordingService:
     return conn.app.state.services.recordings
+
+
+def get_campaigns(conn: HTTPConnection) -> CampaignService:
+    return conn.app.state.services.campaigns
 
 
 def get_viewer(conn: HTTPConnection) -> ViewerService:

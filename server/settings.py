@@ -22,6 +22,8 @@ class Settings(BaseModel):
     host: str = Field(DEFAULT_HOST, description="the one address the API and the viewer listen on")
     port: int = Field(DEFAULT_PORT, ge=1, le=65535, description="port of the API and dashboard")
     recordings: Path = Field(Path("recordings"), description="folder of the run files (<run-id>.mcap)")
+    campaigns: Path = Field(Path("campaigns"), description="folder of the campaigns, one folder each")
+    campaign_workers: int = Field(2, ge=1, le=64, description="worker processes of a campaign's local cluster")
     data_dirs: tuple[Path, ...] = Field(
         (Path("data"),), description="the only folders a run's excitation.file may name; a relative name is "
         "looked up in them in order")

@@ -4,7 +4,9 @@ state, injected through ``server.deps``):
 
 * ``RecordingService`` -- the recordings folder and which file is written;
 * ``ViewerService`` -- the Rerun viewer, live logging into it, replays;
-* ``RunService`` -- the rig: one run at a time, the runs table, the taps.
+* ``RunService`` -- the rig: one run at a time, the runs table, the taps;
+* ``CampaignService`` -- simulation campaigns on a local Dask cluster, one
+  at a time, never while a realtime run is live.
 
 They know nothing of HTTP and refuse with ``server.errors`` exceptions.
 ``Services`` builds them in their order of dependence and starts and
@@ -15,11 +17,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..settings import Settings
+from .campaigns import CampaignService
 from .recordings import RecordingService
 from .runs import RunService
 from .viewer import ViewerService
 
-__all__ = ["RecordingService", "RunService", "Services", "ViewerService"]
+__all__ = ["CampaignService", "RecordingService", "RunService", "Services", "ViewerService"]
 
 
 @dataclass
@@ -28,12 +31,18 @@ class Services:
     recordings: RecordingService
     viewer: ViewerService
     runs: RunService
+    campaigns: CampaignService
 
     @classmethod
     def build(cls, settings: Settings) -> "Services":
         recordings = RecordingService(settings)
         viewer = ViewerService(settings, recordings)
-        return cls(settings, recordings, viewer, RunService(settings, recordings, viewer))
+        runs = RunService(settings, recordings, viewer)
+        campaigns = CampaignService(settings, recordings)
+        # the two refuse each other: a campaign's workers would take a realtime loop's core
+        runs.campaign_running = campaigns.busy
+        campaigns.realtime_live = runs.realtime_live
+        return cls(settings, recordings, viewer, runs, campaigns)
 
     def start(self) -> None:
         """The recordings folder, then the viewer (raises ``ViewerError``)."""
@@ -43,6 +52,7 @@ class Services:
     def close(self) -> None:
         """Stop the running test (safe state, finished file), then the viewer."""
         try:
+            self.campaigns.close()
             self.runs.close()
         finally:
             self.viewer.close()

@@ -73,6 +73,7 @@ class RunService:
         self._runs: OrderedDict[str, RunEntry] = OrderedDict()
         self._active: RunEntry | None = None
         self._clients = 0
+        self.campaign_running = lambda: None   # Services sets it: the id of a running campaign, or None
 
     def close(self) -> None:
         """Stop the running test and wait for its safe state to complete and
@@ -146,6 +147,11 @@ class RunService:
                     f"POST /api/runs/{r.id}/stop, or wait until it ends")
             if self.closing:
                 raise Unavailable("the server is shutting down")
+            campaign = self.campaign_running()
+            if campaign and cfg.mode == "realtime":
+                raise Conflict(f"campaign {campaign} is running: its workers take every core, which a realtime "
+                               f"run needs. Stop it with POST /api/campaigns/{campaign}/stop, or wait until it "
+                               "ends (a fast-mode run is allowed)")
             self.recordings.check_room()
             run = Run(cfg, out_dir=self.recordings.folder, data_dirs=self.settings.data_dirs)
             if busy is not None:
@@ -175,6 +181,13 @@ class RunService:
             if run.state == "created":   # refused while building, or its file could not be made
                 self.recordings.discard(run.path)
             entry.done.set()
+
+    def realtime_live(self) -> str | None:
+        """The id of the realtime run under way, or None."""
+        a = self._active
+        if a is not None and not a.done.is_set() and a.run.config.mode == "realtime":
+            return a.run.id
+        return None
 
     def wait_started(self, entry: RunEntry, timeout: float = 10.0) -> None:
         """Block until the run has been built and moves (or ``timeout``).  A

@@ -1,0 +1,100 @@
+"""/api/campaigns: many simulation runs on a local Dask cluster, planned from
+a spec (engine.campaign), watched, stopped, reported.  Never the rig."""
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Depends, status
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, ConfigDict, Field
+from starlette.concurrency import run_in_threadpool
+
+from ..deps import get_campaigns, require_token
+from ..models import answers
+from ..services.campaigns import CampaignService, unavailable_without_dask
+
+router = APIRouter(prefix="/api/campaigns", tags=["campaigns"])
+
+
+class CampaignRequest(BaseModel):
+    """A campaign spec as ``eadc campaign SPEC.toml`` takes it, as JSON:
+    ``preset`` (or ``config``: an inline config table, or a TOML file in the
+    server's data folders), ``repeats``, ``set``, ``grid``, ``random``,
+    ``keep_files``, ``rehearse`` (the id of a recording of this server)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    spec: dict[str, Any] = Field(description="the campaign spec (docs/campaigns.md)",
+                                 examples=[{"preset": "sim3", "repeats": 2, "set": {"duration": 2.0},
+                                            "grid": {"compensator.alpha": [10.0, 20.0]}}])
+    workers: int | None = Field(None, ge=1, le=64, description="worker processes (default: eadc serve "
+                                "--campaign-workers)")
+
+
+class CampaignStatus(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    id: str
+    state: str = Field(description="running, completed, stopped, failed (or unreadable)")
+    reason: str | None = None
+    done: int = 0
+    failed: int = 0
+    total: int = 0
+    progress: float = 0.0
+
+
+class CampaignReport(BaseModel):
+    id: str
+    markdown: str
+    figures: list[str]
+    seconds: float
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=CampaignStatus,
+             operation_id="start_campaign", dependencies=[Depends(require_token)],
+             responses=answers(401, 403, 409, 413, 422, 503,
+                               _409="a realtime run is live, or another campaign runs",
+                               _503="dask is not installed on this server"))
+async def start_campaign(body: CampaignRequest, campaigns: CampaignService = Depends(get_campaigns)):
+    """Plan and start a campaign (every sample is checked first: a bad one is
+    a 422 and nothing runs).  Refused while a realtime run is live: the
+    workers would take the loop's core."""
+    unavailable_without_dask()
+    entry = await run_in_threadpool(campaigns.start, body.spec, body.workers)
+    return entry.status()
+
+
+@router.get("", response_model=list[CampaignStatus], operation_id="list_campaigns", responses=answers())
+async def list_campaigns(campaigns: CampaignService = Depends(get_campaigns)):
+    """This server's campaigns and those in its campaigns folder, newest first."""
+    return await run_in_threadpool(campaigns.list)
+
+
+@router.get("/{campaign_id}", response_model=CampaignStatus, operation_id="get_campaign", responses=answers(404))
+async def get_campaign(campaign_id: str, campaigns: CampaignService = Depends(get_campaigns)):
+    """Progress (samples done and failed of the total), state and summary."""
+    return (await run_in_threadpool(campaigns.entry, campaign_id)).status()
+
+
+@router.post("/{campaign_id}/stop", response_model=CampaignStatus, operation_id="stop_campaign",
+             dependencies=[Depends(require_token)], responses=answers(401, 403, 404, 413))
+async def stop_campaign(campaign_id: str, campaigns: CampaignService = Depends(get_campaigns)):
+    """Stop after the samples under way; the samples done stay in the results."""
+    return (await run_in_threadpool(campaigns.stop, campaign_id)).status()
+
+
+@router.get("/{campaign_id}/report", response_model=CampaignReport, operation_id="campaign_report",
+            responses=answers(404, 409, _409="the campaign is still running"))
+async def campaign_report(campaign_id: str, campaigns: CampaignService = Depends(get_campaigns)):
+    """Write the report (J2 heat maps, stable region, recommended setting) and
+    return its Markdown and figure names."""
+    return await run_in_threadpool(campaigns.report, campaign_id)
+
+
+@router.get("/{campaign_id}/files/{name}", response_class=FileResponse, operation_id="campaign_file",
+            responses={**answers(404), 200: {"content": {"image/png": {}, "application/octet-stream": {}},
+                                             "description": "a figure (.png), the results (.parquet) or "
+                                             "the report (.md)"}})
+async def campaign_file(campaign_id: str, name: str, campaigns: CampaignService = Depends(get_campaigns)):
+    """A file of the campaign's folder: its figures, results.parquet, report.md."""
+    return FileResponse(await run_in_threadpool(campaigns.file, campaign_id, name))

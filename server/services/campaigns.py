@@ -1,0 +1,261 @@
+"""Campaigns from the API: many headless simulation runs on a local Dask
+cluster (``engine.campaign``), one campaign at a time, each in its own
+folder of the campaigns folder (``eadc serve --campaigns DIR``).
+
+A campaign never touches the rig: its samples run on simulated rigs only
+(``engine.campaign`` refuses a network rig).  Its workers take every core,
+so it is refused while a realtime run is live, and a realtime run is
+refused while it runs (``RunService`` asks ``busy()``).  The files a spec
+names follow the server's rules: ``config`` an inline table, or a file in
+the data folders (``eadc serve --data-dir``); ``rehearse`` a recording id of
+the recordings folder.  The folder holds the results (``results.parquet``)
+and, once asked for, the report (``report.md`` and its figures); the list
+of campaigns is read from the folders.
+"""
+from __future__ import annotations
+
+import logging
+import re
+import secrets
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from engine.jsonable import jsonable
+
+from ..errors import Conflict, InvalidConfig, NotFound, Unavailable
+from ..settings import Settings
+from .recordings import RecordingService
+
+log = logging.getLogger("eadc.server")
+
+_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,120}$")
+RESULTS = "results.parquet"
+REPORT = "report.md"
+
+
+class _Stopped(Exception):
+    """The operator stopped the campaign (raised from its progress callback)."""
+
+
+@dataclass
+class CampaignEntry:
+    id: str
+    folder: Path
+    spec: dict
+    state: str = "running"          # running, completed, stopped, failed
+    reason: str | None = None
+    done: int = 0
+    failed: int = 0
+    total: int = 0
+    started_at: str = field(default_factory=lambda: datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    summary: dict | None = None
+    stop: threading.Event = field(default_factory=threading.Event)
+    finished: threading.Event = field(default_factory=threading.Event)
+
+    def status(self) -> dict:
+        return jsonable({"id": self.id, "state": self.state, "reason": self.reason, "done": self.done,
+                         "failed": self.failed, "total": self.total,
+                         "progress": self.done / self.total if self.total else (1.0 if self.state != "running" else 0.0),
+                         "started_at": self.started_at, "summary": self.summary, "spec": self.spec})
+
+
+class CampaignService:
+    def __init__(self, settings: Settings, recordings: RecordingService):
+        self.settings = settings
+        self.recordings = recordings
+        self.folder = Path(settings.campaigns).expanduser().resolve()
+        self._lock = threading.Lock()
+        self._entries: dict[str, CampaignEntry] = {}
+        self._active: CampaignEntry | None = None
+        self.realtime_live = lambda: None   # RunService sets it: the id of a live realtime run, or None
+
+    # --- state -------------------------------------------------------------
+    def busy(self) -> str | None:
+        """The id of the campaign running now, or None."""
+        a = self._active
+        return a.id if a is not None and not a.finished.is_set() else None
+
+    def close(self) -> None:
+        a = self._active
+        if a is not None and not a.finished.is_set():
+            a.stop.set()
+            a.finished.wait(30)
+
+    # --- starting ----------------------------------------------------------
+    def start(self, tree: dict, workers: int | None = None) -> CampaignEntry:
+        """Check the spec (``InvalidConfig`` naming what is wrong), then run
+        it in a thread; ``Conflict`` while a realtime run is live or another
+        campaign runs."""
+        from engine.campaign.spec import SpecError, parse_spec
+
+        tree = dict(tree)
+        live = self.realtime_live()
+        if live:
+            raise Conflict(f"a realtime run is live ({live}): a campaign's workers would take the loop's core. "
+                           "Wait until it ends, or stop it with POST /api/runs/{id}/stop")
+        config = tree.pop("config", None)
+        rehearse = tree.pop("rehearse", None)
+        try:
+            spec = parse_spec(tree, self.folder)
+        except SpecError as exc:
+            raise InvalidConfig([{"key": "spec", "value": None, "message": str(exc)}]) from None
+        if config is not None:
+            spec.config = self._base_config(config)
+            spec.preset = spec.preset or spec.config.pop("preset", None)
+            spec.config.pop("preset", None)
+        if rehearse is not None:
+            spec.rehearse = self._recording(rehearse)
+        try:   # every sample is built and checked before anything runs
+            from engine.campaign.spec import plan
+
+            if spec.rehearse is None:
+                plan(spec)
+        except SpecError as exc:
+            raise InvalidConfig([{"key": "spec", "value": None, "message": str(exc)}]) from None
+        with self._lock:
+            if self.busy():
+                raise Conflict(f"campaign {self._active.id} is running ({self._active.done} of "
+                               f"{self._active.total} samples): one at a time. Stop it with "
+                               f"POST /api/campaigns/{self._active.id}/stop, or wait")
+            stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+            cid = f"{stamp}-{spec.preset or 'custom'}-{secrets.token_hex(2)}"
+            entry = CampaignEntry(cid, self.folder / cid, jsonable({**tree, "config": config, "rehearse": rehearse}))
+            spec.source = f"POST /api/campaigns ({cid})"
+            entry.folder.mkdir(parents=True)
+            self._entries[cid] = entry
+            self._active = entry
+        threading.Thread(target=self._work, args=(entry, spec, workers), name=f"eadc-campaign-{cid}",
+                         daemon=True).start()
+        return entry
+
+    def _base_config(self, config) -> dict:
+        """An inline config table, or a TOML file inside the data folders."""
+        if isinstance(config, dict):
+            return dict(config)
+        if not isinstance(config, str):
+            raise InvalidConfig([{"key": "spec.config", "value": config, "message":
+                                  "allowed: an inline config table, or the name of a TOML file in the "
+                                  "server's data folders (eadc serve --data-dir)"}])
+        from engine.files import FileRefused, read_user_file
+
+        try:
+            data, _ = read_user_file(config, key="spec.config", data_dirs=self.settings.data_dirs)
+            return tomllib.loads(data.decode("utf-8"))
+        except (FileRefused, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise InvalidConfig([{"key": "spec.config", "value": config, "message": str(exc)}]) from None
+
+    def _recording(self, rec_id) -> Path:
+        """``rehearse``: a recording of this server, by id."""
+        if not isinstance(rec_id, str):
+            raise InvalidConfig([{"key": "spec.rehearse", "value": rec_id,
+                                  "message": "allowed: the id of a recording (GET /api/recordings)"}])
+        try:
+            return self.recordings.path(rec_id)
+        except NotFound as exc:
+            raise InvalidConfig([{"key": "spec.rehearse", "value": rec_id, "message": str(exc)}]) from None
+
+    def _work(self, entry: CampaignEntry, spec, workers: int | None) -> None:
+        from engine.campaign.runner import run_campaign
+
+        def progress(done, failed, total):
+            entry.done, entry.failed, entry.total = done, failed, total
+            if entry.stop.is_set():
+                raise _Stopped()
+
+        try:
+            entry.summary = run_campaign(spec, entry.folder, workers=workers or self.settings.campaign_workers,
+                                         progress=progress)
+            entry.state = "completed"
+        except _Stopped:
+            entry.state, entry.reason = "stopped", "stopped by the operator; the samples done are kept"
+        except Exception as exc:   # reported through the entry
+            log.error("campaign %s failed: %s", entry.id, exc)
+            entry.state, entry.reason = "failed", f"{type(exc).__name__}: {exc}"
+        finally:
+            entry.finished.set()
+
+    # --- watching ----------------------------------------------------------
+    def entry(self, cid: str) -> CampaignEntry:
+        if not _ID.match(cid):
+            raise NotFound(f"no campaign {cid!r}: GET /api/campaigns lists them")
+        e = self._entries.get(cid)
+        if e is not None:
+            return e
+        folder = self.folder / cid
+        if not (folder / RESULTS).is_file():
+            raise NotFound(f"no campaign {cid!r}: GET /api/campaigns lists them")
+        return self._from_folder(folder)
+
+    def _from_folder(self, folder: Path) -> CampaignEntry:
+        """A campaign of an earlier server: what its results file says."""
+        from engine.campaign.store import read_results
+
+        rows, meta = read_results(folder / RESULTS)
+        failed = sum(1 for r in rows if r.get("state") != "completed")
+        return CampaignEntry(folder.name, folder, {"spec": meta.get("spec")}, state="completed",
+                             done=len(rows), failed=failed, total=len(rows),
+                             started_at=datetime.fromtimestamp(folder.stat().st_mtime, timezone.utc)
+                             .isoformat(timespec="seconds"))
+
+    def list(self) -> list[dict]:
+        names = set(self._entries)
+        if self.folder.is_dir():
+            names |= {p.name for p in self.folder.iterdir() if (p / RESULTS).is_file()}
+        out = []
+        for name in sorted(names, reverse=True):
+            try:
+                out.append(self.entry(name).status())
+            except Exception as exc:   # an unreadable folder is listed as such, never a 500
+                out.append({"id": name, "state": "unreadable", "reason": str(exc)})
+        return out
+
+    def stop(self, cid: str, wait: float = 30.0) -> CampaignEntry:
+        e = self.entry(cid)
+        if not e.finished.is_set():
+            e.stop.set()
+            e.finished.wait(wait)
+        return e
+
+    def report(self, cid: str) -> dict:
+        """Write (or rewrite) the campaign's report; its Markdown and figures."""
+        from engine.campaign.report import write_campaign_report
+
+        e = self.entry(cid)
+        if not e.finished.is_set() and e.id in self._entries and e.state == "running":
+            raise Conflict(f"campaign {cid} is still running ({e.done} of {e.total}): its report comes when "
+                           "it ends")
+        if not (e.folder / RESULTS).is_file():
+            raise NotFound(f"campaign {cid} has no results yet")
+        from engine.campaign.store import ResultsError
+
+        t0 = time.monotonic()
+        try:
+            files = write_campaign_report(e.folder)
+        except ResultsError as exc:
+            raise NotFound(str(exc)) from None
+        md = e.folder / REPORT
+        return {"id": cid, "markdown": md.read_text() if md.is_file() else "",
+                "figures": sorted(p.name for p in files if p.suffix == ".png"),
+                "seconds": time.monotonic() - t0}
+
+    def file(self, cid: str, name: str) -> Path:
+        """A figure or the results of a campaign: regular files in its folder only."""
+        e = self.entry(cid)
+        if not re.match(r"^[A-Za-z0-9][A-Za-z0-9._-]*\.(png|parquet|md)$", name):
+            raise NotFound(f"no file {name!r} in campaign {cid}")
+        p = e.folder / name
+        if p.is_symlink() or not p.is_file():
+            raise NotFound(f"no file {name!r} in campaign {cid} (GET /api/campaigns/{cid}/report writes the figures)")
+        return p
+
+
+def unavailable_without_dask() -> None:
+    """Raise ``Unavailable`` when dask is not installed."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise Unavailable("campaigns need dask[distributed], which is not installed") from None
