@@ -198,6 +198,17 @@ class LiveTap:
             return Windows(self._k[i].copy(), self._wall[i].copy(), self._value[i].copy(),
                            self._lo[i].copy(), self._hi[i].copy(), self.every)
 
+    def release(self) -> None:
+        """Give the windows' memory back: the run is over and no longer the
+        newest.  The run still holds ``listener`` and a late reader may
+        still hold the tap; both now see an empty, finished tap."""
+        with self._lock:
+            width = len(SIGNALS)
+            self._k, self._wall = np.zeros(0, dtype=np.int64), np.zeros(0)
+            self._value, self._lo, self._hi = (np.zeros((0, width)) for _ in range(3))
+            self._n, self._open, self.capacity = 0, None, 0
+            self.finished = True
+
     def __len__(self) -> int:
         return self._n
 

@@ -140,3 +140,12 @@ def test_a_run_feeds_the_tap_every_step_and_the_timing_columns():
 def test_capacity_must_be_even():
     with pytest.raises(ValueError, match="even"):
         LiveTap(1e-3, 100, False, capacity=7)
+
+
+def test_a_released_tap_gives_its_memory_back_and_reads_empty():
+    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    tap.listener(rows(1000))
+    tap.release()
+    assert tap.nbytes == 0 and tap.finished and len(tap.since(-1)) == 0
+    tap.listener(rows(1000))         # the run may still call its listener: nothing is kept
+    assert tap.nbytes == 0 and len(tap.since(-1)) == 0

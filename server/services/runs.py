@@ -148,8 +148,15 @@ class RunService:
                 raise Unavailable("the server is shutting down")
             self.recordings.check_room()
             run = Run(cfg, out_dir=self.recordings.folder)
-            if busy is not None:
-                busy.tap = None          # only the newest run keeps its tap
+            for _ in range(100):     # a run id is a second and 2 random bytes: back-to-back runs may meet
+                if not run.path.exists():
+                    break
+                run = Run(cfg, out_dir=self.recordings.folder)
+            else:
+                raise Unavailable(f"no free run id in {self.recordings.folder}: try again in a second")
+            if busy is not None and busy.tap is not None:
+                busy.tap.release()       # only the newest run keeps its tap (the old run still holds its listener)
+                busy.tap = None
             entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate, cfg.mode == "realtime"))
             run.subscribe(entry.tap.listener)
             self.recordings.begin_writing(run.path, run.id)
@@ -173,7 +180,7 @@ class RunService:
             tap.finish()
             self.recordings.end_writing(run.path)
             if run.state == "created":   # refused while building, or its file could not be made
-                self.recordings.discard(run.path)
+                self.recordings.discard(run.path)   # ours: the id was free when the run was made
             entry.done.set()
 
     def wait_started(self, entry: RunEntry, timeout: float = 10.0) -> None:
