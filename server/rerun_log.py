@@ -131,21 +131,32 @@ def recording_name(preset: str | None, start_time: str | None) -> str:
 # --------------------------------------------------------------------------
 # Sending
 
+# rerun-sdk 0.41 takes its list of streams while holding the GIL when it
+# creates one (new_recording, new_blueprint), and holds that list, without the
+# GIL, while flush_and_cleanup_orphaned_recordings waits for every stream to
+# flush -- whose last step, dropping an Arrow buffer over numpy data, needs the
+# GIL: a stream created while another is cleaned up deadlocks the process
+# (seen with 6 threads opening and closing streams).  Both go under this lock,
+# which a thread waits for without holding the GIL.
+_SDK = threading.Lock()
+
+
 def _open(recording_id: str, name: str, simulated: bool, grpc_url: str | None,
           save_path: str | Path | None, window_s: float | None) -> rr.RecordingStream:
-    stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    view = blueprint(simulated, window_s)
-    if save_path is not None:
-        stream.save(save_path)
-        stream.send_blueprint(view, make_active=True, make_default=True)
-    else:
-        url = grpc_url or DEFAULT_GRPC_URL
-        stream.connect_grpc(url)
-        # not stream.send_blueprint: in rerun-sdk 0.41 it builds the blueprint in
-        # an in-memory stream that references itself and is never freed (two
-        # threads for the life of the process, every run); a blueprint sent on
-        # its own gRPC stream is released as soon as it is sent
-        view.connect_grpc(APP_ID, url=url, make_active=True, make_default=True)
+    with _SDK:
+        stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        view = blueprint(simulated, window_s)
+        if save_path is not None:
+            stream.save(save_path)
+            stream.send_blueprint(view, make_active=True, make_default=True)
+        else:
+            url = grpc_url or DEFAULT_GRPC_URL
+            stream.connect_grpc(url)
+            # not stream.send_blueprint: in rerun-sdk 0.41 it builds the blueprint in
+            # an in-memory stream that references itself and is never freed (two
+            # threads for the life of the process, every run); a blueprint sent on
+            # its own gRPC stream is released as soon as it is sent
+            view.connect_grpc(APP_ID, url=url, make_active=True, make_default=True)
     stream.send_recording_name(name)
     for entity, (_col, label, colour) in _SERIES.items():
         if simulated or entity not in _TRUE:
@@ -159,6 +170,12 @@ def _open(recording_id: str, name: str, simulated: bool, grpc_url: str | None,
     return stream
 
 
+def _free_orphans() -> None:
+    """Free the streams nobody references any more (see ``_close``)."""
+    with _SDK:
+        flush_and_cleanup_orphaned_recordings()
+
+
 def _close(stream: rr.RecordingStream, timeout: float) -> None:
     """Flush (at most ``timeout`` s) and disconnect a stream.
 
@@ -167,7 +184,8 @@ def _close(stream: rr.RecordingStream, timeout: float) -> None:
     RecordingStream and ChunkBatcher threads, in a list of orphans until
     ``flush_and_cleanup_orphaned_recordings`` (which ``rr.init`` also
     calls) frees the orphans nobody references.  So the caller drops its
-    last reference after this, then calls that (see ``LiveLogger._run``)."""
+    last reference after this, then calls ``_free_orphans`` (see
+    ``LiveLogger._run``)."""
     try:
         stream.flush(timeout_sec=timeout)
     finally:
@@ -191,12 +209,13 @@ def _send(stream: rr.RecordingStream, col, simulated: bool) -> None:
 class LiveLogger:
     """Streams a live run into Rerun: a consumer of the run's ``LiveTap``.
 
-    A thread of its own reads the tap's new windows every ``batch_s``
-    seconds (its own cursor: the tap never waits on it) and sends them with
-    ``send_columns``.  Once the tap is finished and read, it flushes,
-    disconnects and frees its stream (``_close``), and the thread ends:
-    nothing of a run stays behind in Rerun's SDK.  ``close()`` ends it
-    early (the server shutting down) and waits for that.
+    A thread of its own opens the Rerun stream, reads the tap's new windows
+    every ``batch_s`` seconds (its own cursor: the tap never waits on it)
+    and sends them with ``send_columns``.  Once the tap is finished and
+    read, it flushes, disconnects and frees its stream (``_close``), and the
+    thread ends: nothing of a run stays behind in Rerun's SDK.  The caller
+    never waits on Rerun; ``close()`` ends the logger early (the server
+    shutting down) and waits for that.
     """
 
     def __init__(self, tap: LiveTap, run_id: str, name: str, grpc_url: str | None = None,
@@ -212,8 +231,9 @@ class LiveLogger:
         self._cursor = -1
         self._wake = threading.Event()
         self._closing = False
-        self._stream: rr.RecordingStream | None = _open(run_id, name, simulated, grpc_url, save_path, window_s)
-        self._thread = threading.Thread(target=self._run, name=f"eadc-rerun-{run_id}", daemon=True)
+        self._stream: rr.RecordingStream | None = None
+        self._thread = threading.Thread(target=self._run, args=(name, grpc_url, save_path, window_s),
+                                        name=f"eadc-rerun-{run_id}", daemon=True)
         self._thread.start()
 
     @property
@@ -221,7 +241,14 @@ class LiveLogger:
         """The run is sent (or logging stopped) and the stream is freed."""
         return not self._thread.is_alive()
 
-    def _run(self) -> None:
+    def _run(self, name, grpc_url, save_path, window_s) -> None:
+        try:
+            self._stream = _open(self.run_id, name, self.simulated, grpc_url, save_path, window_s)
+        except Exception as exc:  # the run goes on without its live view
+            self.error = exc
+            log.warning("run %s: no live Rerun view (%s)", self.run_id, exc)
+            _free_orphans()
+            return
         try:
             while True:
                 finished = self.tap.finished   # read first: once finished, every window is in the tap
@@ -237,7 +264,7 @@ class LiveLogger:
                 log.warning("run %s: closing its Rerun stream: %s", self.run_id, exc)
             finally:
                 self._stream = None      # the last reference: the stream is an orphan now
-                flush_and_cleanup_orphaned_recordings()
+                _free_orphans()
 
     def _send_new(self) -> bool:
         """Send the tap's windows after the cursor; True if there may be more."""
@@ -359,7 +386,7 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
             _close(stream, 30.0)
         finally:
             del stream       # the last reference (see _close)
-            flush_and_cleanup_orphaned_recordings()
+            _free_orphans()
     return recording_id
 
 

@@ -213,6 +213,54 @@ def test_finished_live_loggers_free_their_rerun_streams_and_threads():
         viewer.stop()
 
 
+_CHURN = """
+import sys, threading
+import numpy as np
+from engine.telemetry import COL, FIELDS
+from server.rerun_log import LiveLogger
+from server.tap import LiveTap
+
+url = sys.argv[1]
+rows = np.random.default_rng(1).normal(size=(1000, len(FIELDS)))
+rows[:, COL["t"]] = np.arange(1000) * 1e-3
+
+def churn(k):
+    for i in range(120):
+        tap = LiveTap(1e-3, 500, realtime=False)
+        logger = LiveLogger(tap, f"churn-{k}-{i}", "churn", url, batch_s=0.005)
+        tap.listener(rows)
+        tap.finish()
+        logger.join()
+        assert logger.error is None and logger.sent == 500, (logger.error, logger.sent)
+
+threads = [threading.Thread(target=churn, args=(k,)) for k in range(6)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+print("ok")
+"""
+
+
+def test_loggers_opening_and_freeing_streams_at_once_do_not_deadlock():
+    """rerun-sdk 0.41 deadlocks a process that creates a stream while
+    another is freed (server.rerun_log._SDK says why); 6 threads x 120
+    loggers churn against a live viewer, in a child process so that a
+    deadlock (which holds the GIL) fails this test instead of hanging it."""
+    import sys
+
+    viewer = Viewer("127.0.0.1", free_port(), free_port()).start()
+    try:
+        try:
+            p = subprocess.run([sys.executable, "-c", _CHURN, viewer.grpc_url], cwd=ROOT, capture_output=True,
+                               text=True, timeout=120)
+        except subprocess.TimeoutExpired:
+            pytest.fail("720 loggers on 6 threads did not finish in 120 s: deadlocked in rerun-sdk")
+        assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr[-2000:]
+    finally:
+        viewer.stop()
+
+
 # --- (b) the supervised viewer ---------------------------------------------------
 
 def listening(pids: list[int]) -> list[str]:

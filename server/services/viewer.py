@@ -63,16 +63,13 @@ class ViewerService:
 
     # --- live ----------------------------------------------------------------
     def follow(self, run_id: str, preset: str | None, simulated: bool, tap: LiveTap) -> None:
-        """Log a live run into the viewer from its tap (no viewer: nothing;
-        a logger that cannot start: a warning, the run goes on)."""
+        """Log a live run into the viewer from its tap, in the logger's own
+        thread: the caller never waits on Rerun (no viewer: nothing; a
+        logger that cannot start: a warning, the run goes on)."""
         if self.viewer is None:
             return
         name = recording_name(preset, datetime.now(timezone.utc).isoformat())
-        try:
-            logger = LiveLogger(tap, run_id, name, self.viewer.grpc_url, simulated=simulated)
-        except Exception as exc:
-            log.warning("run %s: no live Rerun view (%s)", run_id, exc)
-            return
+        logger = LiveLogger(tap, run_id, name, self.viewer.grpc_url, simulated=simulated)
         with self._lock:
             self._loggers = [x for x in self._loggers if not x.done] + [logger]
 
