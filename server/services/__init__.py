@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .. import heap
 from ..settings import Settings
 from .recordings import RecordingService
 from .runs import RunService
@@ -37,6 +38,7 @@ class Services:
 
     def start(self) -> None:
         """The recordings folder, then the viewer (raises ``ViewerError``)."""
+        heap.keep_large_blocks_mapped()    # a server runs for weeks: see server.heap
         self.recordings.start()
         self.viewer.start()
 
