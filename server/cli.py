@@ -95,8 +95,8 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--min-free-mb", type=_nonnegative, default=256.0, metavar="MB",
                    help="refuse to start a run (507) when the recordings folder has less free space "
                    "(default 256)")
-    p.add_argument("--max-body-kb", type=_count, default=1024, metavar="KB",
-                   help="largest request body in KiB (default 1024); larger ones get 413")
+    p.add_argument("--max-body-kb", type=_count, default=256, metavar="KB",
+                   help="largest request body in KiB (default 256, about 100 times a full config; raise it for large mdof matrices); larger ones get 413")
     p.add_argument("--web-dir", metavar="DIR", help="serve the dashboard from here (default: web/ of the install)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
                    help="server log level (default warning)")

@@ -54,12 +54,32 @@ class InvalidConfig(ServiceError):
 def echo(value: Any) -> Any:
     """``value`` as JSON, or, where its JSON is longer than ``ECHO_CHARS``,
     a string of its start that says how long it was: a 422 must not send a
-    large body back."""
-    value = jsonable(value)
-    text = json.dumps(value)
-    if len(text) <= ECHO_CHARS:
-        return value
-    return f"{text[:ECHO_CHARS]}... (truncated: {len(text)} characters)"
+    large body back (nor spend long encoding it: only the first items of
+    large lists and dicts are looked at)."""
+    head = _head(value)
+    text = json.dumps(jsonable(head))
+    whole = head == (list(value) if isinstance(value, tuple) else value)   # cheap: lengths differ at once
+    if whole and len(text) <= ECHO_CHARS:
+        return jsonable(value)
+    if isinstance(value, str):
+        size = str(len(json.dumps(value)))
+    else:
+        size = str(len(text)) if whole else f"more than {len(text)}"
+    return f"{text[:ECHO_CHARS]}... (truncated: {size} characters)"
+
+
+_HEAD = 64   # items of a list or dict looked at for the echo
+
+
+def _head(value: Any) -> Any:
+    """The first items of large lists and dicts, recursively."""
+    if isinstance(value, dict):
+        return {k: _head(v) for k, v in list(value.items())[:_HEAD]}
+    if isinstance(value, (list, tuple)):
+        return [_head(v) for v in value[:_HEAD]]
+    if isinstance(value, str) and len(value) > 4 * ECHO_CHARS:
+        return value[:4 * ECHO_CHARS]
+    return value
 
 
 def _cut(text: str) -> str:

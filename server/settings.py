@@ -40,7 +40,7 @@ class Settings(BaseModel):
     max_stream_clients: int = Field(8, ge=1, le=1000, description="WebSocket stream clients at once")
     min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
                                "folder has less free space than this, MB")
-    max_body_kb: int = Field(1024, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
+    max_body_kb: int = Field(256, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
 
 
 def is_loopback(host: str) -> bool:
