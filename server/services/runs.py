@@ -147,11 +147,10 @@ class RunService:
             if self.closing:
                 raise Unavailable("the server is shutting down")
             self.recordings.check_room()
-            run = Run(cfg, out_dir=self.recordings.folder)
             for _ in range(100):     # a run id is a second and 2 random bytes: back-to-back runs may meet
+                run = Run(cfg, out_dir=self.recordings.folder)
                 if not run.path.exists():
                     break
-                run = Run(cfg, out_dir=self.recordings.folder)
             else:
                 raise Unavailable(f"no free run id in {self.recordings.folder}: try again in a second")
             if busy is not None and busy.tap is not None:
