@@ -91,15 +91,23 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
             msg = e.get("msg", "invalid")
             if e.get("type") == "extra_forbidden":
                 msg = "unknown key: the request bodies are described at /docs"
+            if e.get("type") == "json_invalid":   # loc is ("body", position)
+                why = (e.get("ctx") or {}).get("error", "JSON decode error")
+                out.append({"key": "(body)", "value": None, "message": f"the body is not valid JSON: {why} at "
+                            f"character {loc[-1] if loc else 0}; send a JSON object, e.g. {{\"preset\": \"sim3\"}}"})
+                continue
             out.append({"key": ".".join(loc)[:200] or "(body)", "value": echo(e.get("input")), "message": msg})
         return JSONResponse({"detail": jsonable(out)}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException):
-        headers = dict(exc.headers or {})
+        headers, detail = dict(exc.headers or {}), exc.detail
         if exc.status_code == 405:   # Starlette names the methods of one route only
             headers["Allow"] = ", ".join(allowed_methods(app, request.url.path))
-        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+        if exc.status_code == 400 and detail == "There was an error parsing the body":   # FastAPI's words
+            detail = ("the request body cannot be read (not UTF-8 text): send a JSON object, e.g. "
+                      '{"preset": "sim3"}, with Content-Type: application/json')
+        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=headers)
 
     app.include_router(presets.router)
     app.include_router(runs.router)

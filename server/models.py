@@ -25,6 +25,7 @@ class MessageResponse(BaseModel):
 
 
 _ANSWERS = {
+    400: "the body cannot be read: not UTF-8 text",
     401: "this server has a token (eadc serve --token) and the request's was missing or wrong",
     403: "a cross-site request: its Origin is not this server's",
     404: "no such run or recording",

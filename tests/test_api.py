@@ -378,6 +378,12 @@ def test_the_declared_error_answers_are_the_ones_sent(server):
     assert r.status_code in (404, 422)
     r = server.http.post("/api/runs", json={"preset": 1})
     assert r.status_code == 422 and set(r.json()["detail"][0]) == {"key", "value", "message"}
+    r = server.http.post("/api/runs", content=b"\xff\xfe{", headers={"Content-Type": "application/json"})
+    assert r.status_code == 400 and "not UTF-8" in r.json()["detail"]
+    assert "400" in spec["paths"]["/api/runs"]["post"]["responses"]
+    r = server.http.post("/api/runs", content=b'{"preset": ', headers={"Content-Type": "application/json"})
+    (e,) = r.json()["detail"]
+    assert r.status_code == 422 and e["key"] == "(body)" and "not valid JSON: Expecting value at character 11" in e["message"]
 
 
 def test_method_not_allowed_names_every_method_of_the_path(server):

@@ -13,7 +13,7 @@ router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=RunStatus,
              dependencies=[Depends(require_token)],
-             responses=answers(401, 403, 409, 413, 422, 503, 507,
+             responses=answers(400, 401, 403, 409, 413, 422, 503, 507,
                                _409="the rig already runs a test (the answer names it and how to stop it)",
                                _503="the server is shutting down, or the recordings folder cannot be written",
                                _507="the recordings folder has less free space than eadc serve --min-free-mb"))
