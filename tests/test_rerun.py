@@ -185,7 +185,12 @@ def test_a_real_rig_gets_no_true_values(tmp_path):
 
 def _rerun_threads() -> int:
     """Threads of this process that belong to Rerun recording streams."""
-    names = [Path(f"/proc/self/task/{t}/comm").read_text().strip() for t in os.listdir("/proc/self/task")]
+    names = []
+    for t in os.listdir("/proc/self/task"):
+        try:
+            names.append(Path(f"/proc/self/task/{t}/comm").read_text().strip())
+        except FileNotFoundError:   # a thread that ended meanwhile
+            pass
     return sum(n.startswith(("RecordingStream", "ChunkBatcher")) for n in names)
 
 
