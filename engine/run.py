@@ -50,7 +50,7 @@ _KEPT = ("t", "xg_dd", "d", "r", "y", "tau_hat", "k_hat", "tau_true", "k_true", 
 
 def new_run_id(preset: str | None) -> str:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-    return f"{stamp}-{preset or 'custom'}-{secrets.token_hex(2)}"
+    return f"{stamp}-{preset or 'custom'}-{secrets.token_hex(4)}"  # runs back to back must not meet
 
 
 @dataclass

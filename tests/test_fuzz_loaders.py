@@ -21,7 +21,8 @@ from engine.config import ConfigError, ExcitationConfig, RunConfig
 from engine.presets import build_config
 from engine.signals import GroundMotion, SignalFileError, make_excitation, read_at2, read_text
 
-FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same examples on every run, so CI is reproducible (a new seed is a local exploration)
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 
 
 @pytest.fixture(scope="module")

@@ -52,7 +52,7 @@ class CampaignReport(BaseModel):
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=CampaignStatus,
              operation_id="start_campaign", dependencies=[Depends(require_token)],
-             responses=answers(401, 403, 409, 413, 422, 503,
+             responses=answers(400, 401, 403, 409, 413, 422, 503,
                                _409="a realtime run is live, or another campaign runs",
                                _503="dask is not installed on this server"))
 async def start_campaign(body: CampaignRequest, campaigns: CampaignService = Depends(get_campaigns)):

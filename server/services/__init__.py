@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .. import heap
 from ..settings import Settings
 from .campaigns import CampaignService
 from .recordings import RecordingService
@@ -46,6 +47,7 @@ class Services:
 
     def start(self) -> None:
         """The recordings folder, then the viewer (raises ``ViewerError``)."""
+        heap.keep_large_blocks_mapped()    # a server runs for weeks: see server.heap
         self.recordings.start()
         self.viewer.start()
 
