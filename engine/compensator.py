@@ -2,7 +2,11 @@
 
 * ``eadc`` -- Gc(s) = (1/k_hat) (tau_hat s + 1) / (tau_hat s / alpha + 1), eq. (19),
   discretised with Tustin, coefficients refreshed from the current EKF
-  estimates every step;
+  estimates every step.  The tau and k it uses follow tau_hat and k_hat at a
+  bounded relative rate (``max_adapt_rate``, 1/s; 0: the estimates as they
+  are, the paper's): a start-up transient or a burst of wrong estimates
+  then moves the command's lead and gain slowly instead of at once, while
+  steady estimates are used exactly (docs/adaptation.md);
 * ``model-based`` -- the same law with fixed, user-given tau and k (Carrion &
   Spencer, the paper's ref. [19]);
 * ``polynomial`` -- third-order polynomial extrapolation of d over a fixed
@@ -31,15 +35,16 @@ NONE, EADC, MODEL_BASED, POLYNOMIAL, ATS = 0, 1, 2, 3, 4
 KINDS = {"none": NONE, "eadc": EADC, "model-based": MODEL_BASED, "polynomial": POLYNOMIAL, "ats": ATS}
 
 # par: kind, dt, alpha, tau_fixed, k_fixed, delay in steps, stroke, length
-# of the history in the state; then the ATS block (``engine.ats``)
-C_KIND, C_DT, C_ALPHA, C_TAU, C_K, C_DELAY_STEPS, C_STROKE, C_HISTORY = range(8)
-N_PAR = 8
+# of the history in the state, the eadc's largest relative change of tau and
+# k per step (max_adapt_rate dt; 0: none); then the ATS block (``engine.ats``)
+C_KIND, C_DT, C_ALPHA, C_TAU, C_K, C_DELAY_STEPS, C_STROKE, C_HISTORY, C_ADAPT_STEP = range(9)
+N_PAR = 9
 # state: the last target d_{k-1} and unsaturated output r_{k-1} of the lead
 # filter, whether they hold real values yet, the head of the polynomial's
-# history of targets, then that history (3 delays + 1 targets); then the
-# ATS block
-S_D, S_R, S_PRIMED, S_HEAD = range(4)
-N_HEADER = 4
+# history of targets, the tau and k in force (eadc: after the rate limit),
+# then the polynomial's history (3 delays + 1 targets); then the ATS block
+S_D, S_R, S_PRIMED, S_HEAD, S_TAU, S_K = range(6)
+N_HEADER = 6
 
 
 def make(cfg: CompensatorConfig, dt: float, stroke: float) -> tuple[np.ndarray, np.ndarray]:
@@ -55,6 +60,7 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float) -> tuple[np.ndarray, 
     par[C_DELAY_STEPS] = m
     par[C_STROKE] = stroke
     par[C_HISTORY] = history
+    par[C_ADAPT_STEP] = cfg.max_adapt_rate * dt
     state = np.zeros(N_HEADER + history)
     if cfg.kind == "ats":
         block = ats.parameters(cfg, dt)
@@ -102,7 +108,17 @@ def compensate(par, state, d, y, tau_hat, k_hat):
         state[S_D] = d
         state[S_R] = d / k
         hist[:] = d
+        state[S_TAU] = tau
+        state[S_K] = k
         state[S_PRIMED] = 1.0
+    step = par[C_ADAPT_STEP]
+    if kind == EADC and step > 0.0:
+        # the estimates, followed at a relative rate of at most max_adapt_rate
+        # (symmetric in log: up by 1 + step, down by 1 / (1 + step))
+        tau = _follow(state[S_TAU], tau, step)
+        k = _follow(state[S_K], k, step)
+    state[S_TAU] = tau
+    state[S_K] = k
     if kind == NONE:
         r = d
     elif kind == POLYNOMIAL:
@@ -130,6 +146,28 @@ def compensate(par, state, d, y, tau_hat, k_hat):
     if kind == ATS:
         state[N_HEADER + size + ats.U_PREV] = r
     return r, saturated
+
+
+@njit(cache=True, nogil=True)
+def _follow(current, target, step):
+    """``target`` clipped to [current / (1 + step), current (1 + step)]."""
+    up = current * (1.0 + step)
+    if target > up:
+        return up
+    down = current / (1.0 + step)
+    if target < down:
+        return down
+    return target
+
+
+@njit(cache=True, nogil=True)
+def in_force(par, state):
+    """The tau (s) and k eq. (19) used at the last step: eadc after the rate
+    limit, model-based its fixed ones; NaN for the other kinds."""
+    kind = int(par[C_KIND])
+    if kind != EADC and kind != MODEL_BASED:
+        return np.nan, np.nan
+    return state[S_TAU], state[S_K]
 
 
 @njit(cache=True, nogil=True)

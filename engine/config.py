@@ -120,6 +120,11 @@ class SafetyConfig(_Section):
         10.0, gt=0, le=1e6, allow_inf_nan=False,
         description="limit on the command rate |r_k - r_{k-1}| / dt, m/s; none: no limit "
         "(set the actuator's velocity for a real rig)")
+    min_stability_margin: float | None = Field(
+        None, gt=0, le=100.0, allow_inf_nan=False,
+        description="RTHS runs: enter the safe state when the live stability margin (critical delay / effective "
+        "delay of the loop, engine.stability) falls below this; none: no such interlock (the margin is still "
+        "computed, recorded and shown)")
     hold_time: float = Field(
         0.5, ge=0, le=60.0, allow_inf_nan=False,
         description="safe state: hold the last command sent this long (at least one step), s")
@@ -174,6 +179,11 @@ class RigConfig(_Section):
     tau_amplitude_slope: float = Field(
         0.0, ge=0, le=100.0, description="first-order: tau grows by this fraction per metre of |y|")
     seed: int = Field(7, ge=0, description="seed of the measurement noise")
+    max_velocity: float | None = Field(
+        None, gt=0, le=100.0, allow_inf_nan=False,
+        description="the actuator's rated velocity, m/s: a step whose command asks the first-order model for "
+        "more (|k_hat r - y| / tau_hat above it) is velocity saturation; none: not checked (a simulated "
+        "servo-hydraulic rig reports its valve saturation itself)")
     # servo-hydraulic
     kp: float = Field(800.0, gt=0, le=1e5, description="servo-hydraulic: proportional gain of the controller")
     specimen: Literal["spring", "bouc-wen"] = Field("bouc-wen", description="servo-hydraulic: specimen model")
@@ -215,6 +225,19 @@ class EstimatorConfig(_Section):
     R: float = Field(1e-10, gt=0, description="measurement noise variance, m^2 (1e-10: 10 um rms)")
     tau_floor: float = Field(1e-3, gt=0, description="tau_hat is kept above this, s")
     k_floor: float = Field(0.01, gt=0, description="k_hat is kept above this (the compensator divides by it)")
+    # where tau and k are not learnt (engine.estimator, docs/adaptation.md)
+    min_excitation: float = Field(
+        10.0, ge=0, le=1e6, allow_inf_nan=False,
+        description="hold tau_hat and k_hat while |r| and |y| are both below this many sqrt(R) (the rig's motion "
+        "is at the noise level, as at the start of a faded-in test); 0: learn from every sample, as the paper")
+    hold_on_saturation: bool = Field(
+        True, description="hold tau_hat and k_hat while the command is at the stroke, the rig reports saturation "
+        "or the command asks for more than rig.max_velocity, and for saturation_hold after; false: learn from "
+        "every sample, as the paper")
+    saturation_hold: float = Field(
+        0.02, ge=0, le=10.0, allow_inf_nan=False,
+        description="keep holding tau_hat and k_hat this long after a saturation ends (the rig's recovery is not "
+        "first-order either), s")
 
     @model_validator(mode="after")
     def _positive(self):
@@ -245,6 +268,10 @@ class CompensatorConfig(_Section):
     a0_range: tuple[float, float] = Field((0.9, 1.1), description="ats: bounds of a0")
     a1_range: tuple[float, float] = Field((0.0, 0.060), description="ats: bounds of a1, s")
     a2_range: tuple[float, float] = Field((0.0, 3.2e-3), description="ats: bounds of a2, s^2")
+    max_adapt_rate: float = Field(
+        2.0, ge=0, le=1e6, allow_inf_nan=False,
+        description="eadc: the tau and k that eq. (19) uses follow tau_hat and k_hat at most this fast, as a "
+        "relative change per second, 1/s (2: doubling takes 0.35 s); 0: the estimates as they are, as the paper")
     max_change: float = Field(0.01, gt=0, le=1.0, allow_inf_nan=False,
                               description="ats: largest change of a coefficient per update, "
                               "as a fraction of its range")

@@ -15,6 +15,25 @@ Discretisation of the state equation, a named method as in
   Against a plant that is continuous in time it biases tau_hat by about dt/2.
 * ``exact`` (zero-order hold): a = exp(-dt/tau), y_k = a y_{k-1} + k (1 - a) r_{k-1}.
 
+Where the parameters are held (docs/adaptation.md).  The filter learns tau
+and k only from samples where the rig is the linear first-order system of
+eq. (1) and where the data say something about them.  On the other samples
+the update of eq. (15) is restricted to y: the gain's parameter rows are
+zero, K = [P-_yy / S, 0, 0], and eq. (16) becomes the Joseph form for that
+gain (a Schmidt, or "consider", update), so tau and k and their covariance
+keep their a priori values (the covariance still grows by Q, eq. 11):
+
+* no excitation (``estimator.min_excitation``, flag ``NO_EXCITATION``):
+  while |r_{k-1}| and |y_k| are both below ``min_excitation`` sqrt(R),
+  the rig's motion is at the level of the measurement noise.  The
+  Jacobian of eq. (12) is then evaluated at a y that is mostly noise, and
+  a wide prior P0 turns one such sample into a jump of tau_hat to its floor
+  (the start-up of a sine faded in from zero);
+* held by the caller (``hold``, flag ``HELD``): the loop holds the
+  parameters while the command is saturated or the rig is (``engine.loop``).
+
+With ``min_excitation = 0`` and no hold the step is the paper's, eqs. (10)-(18).
+
 References
 ----------
 The seed paper, eqs. (3)-(18).
@@ -31,21 +50,26 @@ from .config import EstimatorConfig
 FORWARD, EXACT = 0, 1
 DISCRETISATIONS = {"forward": FORWARD, "exact": EXACT}
 
-# Guard flags returned by ekf_step (bit mask).
-TAU_FLOOR, K_FLOOR, FROZEN = 1, 2, 4
+# Guard flags returned by ekf_step (bit mask).  NO_EXCITATION and HELD:
+# tau and k were not updated this step (module docstring).
+TAU_FLOOR, K_FLOOR, FROZEN, NO_EXCITATION, HELD = 1, 2, 4, 8, 16
 
 # Layout of the parameter vector ``par``.
-P_DT, P_QY, P_QTAU, P_QK, P_R, P_TAU_FLOOR, P_K_FLOOR, P_METHOD = range(8)
+P_DT, P_QY, P_QTAU, P_QK, P_R, P_TAU_FLOOR, P_K_FLOOR, P_METHOD, P_EXCITATION = range(9)
+N_PAR = 9
 
 
 def make_par(cfg: EstimatorConfig, dt: float) -> np.ndarray:
-    par = np.zeros(8)
+    """The ``par`` vector of ``ekf_step`` (layout above) for a config and dt (s)."""
+    par = np.zeros(N_PAR)
     par[P_DT] = dt
     par[P_QY], par[P_QTAU], par[P_QK] = cfg.Q
     par[P_R] = cfg.R
     par[P_TAU_FLOOR] = cfg.tau_floor
     par[P_K_FLOOR] = cfg.k_floor
     par[P_METHOD] = DISCRETISATIONS[cfg.discretisation]
+    # the excitation gate as an amplitude, m
+    par[P_EXCITATION] = cfg.min_excitation * np.sqrt(cfg.R)
     return par
 
 
@@ -77,7 +101,7 @@ def model(x, r, dt, method):
 
 
 @njit(cache=True, nogil=True)
-def ekf_step(x, P, par, r_prev, z):
+def ekf_step(x, P, par, r_prev, z, hold=False):
     """One EKF step, eqs. (10)-(18), in place on ``x`` (3,) and ``P`` (3, 3).
 
     Parameters
@@ -86,10 +110,11 @@ def ekf_step(x, P, par, r_prev, z):
     par : see ``make_par``
     r_prev : command r_{k-1} held over the last interval, m
     z : measurement y_k, m (eq. 6, H = [1 0 0], M = 1)
+    hold : keep tau and k: update y only (module docstring)
 
     Returns
     -------
-    flags : bit mask of guard actions (TAU_FLOOR, K_FLOOR, FROZEN)
+    flags : bit mask of guard actions (TAU_FLOOR, K_FLOOR, FROZEN, NO_EXCITATION, HELD)
     innovation : z_k - h(x_k^-), m
     """
     dt = par[P_DT]
@@ -108,20 +133,36 @@ def ekf_step(x, P, par, r_prev, z):
     # gain, eq. (14), with H = [1 0 0] (eq. 17) and M = 1 (eq. 18): S = P-[0,0] + R
     S = m00 + par[P_R]
     k0, k1, k2 = m00 / S, m01 / S, m02 / S
+    flags = 0
+    if hold:
+        flags = HELD
+    elif abs(r_prev) < par[P_EXCITATION] and abs(z) < par[P_EXCITATION]:
+        flags = NO_EXCITATION
     # a posteriori state, eq. (15)
     innovation = z - y_next
     y_new = y_next + k0 * innovation
-    tau_new = x[1] + k1 * innovation
-    k_new = x[2] + k2 * innovation
-    # a posteriori covariance, eq. (16): P+ = (I - K H) P-, i.e. P+[i,j] = P-[i,j] - K_i P-[0,j]
+    if flags == 0:
+        tau_new = x[1] + k1 * innovation
+        k_new = x[2] + k2 * innovation
+        # a posteriori covariance, eq. (16): P+ = (I - K H) P-, i.e. P+[i,j] = P-[i,j] - K_i P-[0,j]
+        n01 = m01 - k0 * m01
+        n02 = m02 - k0 * m02
+        n11 = m11 - k1 * m01
+        n12 = m12 - k1 * m02
+        n22 = m22 - k2 * m02
+    else:
+        # parameters held: K = [k0, 0, 0], and eq. (16) in the Joseph form for
+        # that gain, (I - K H) P- (I - K H)^T + K R K^T: the parameter block
+        # keeps P-, the cross terms shrink with y's (1 - k0)
+        tau_new = x[1]
+        k_new = x[2]
+        n01 = (1.0 - k0) * m01
+        n02 = (1.0 - k0) * m02
+        n11 = m11
+        n12 = m12
+        n22 = m22
     n00 = m00 - k0 * m00
-    n01 = m01 - k0 * m01
-    n02 = m02 - k0 * m02
-    n11 = m11 - k1 * m01
-    n12 = m12 - k1 * m02
-    n22 = m22 - k2 * m02
 
-    flags = 0
     # one sum is finite only if every term is: a single test for all of them
     if not np.isfinite(y_new + tau_new + k_new + innovation + n00 + n01 + n02 + n11 + n12 + n22):
         # keep the last good estimates: x and P are left as they were
@@ -149,7 +190,7 @@ def ekf_run(x, P, par, r, z, out):
     """Run ``ekf_step`` over whole arrays: z[k] is y_k, r[k] is r_{k-1}.
     ``out`` (n, 5) receives y_hat, tau_hat, k_hat, innovation, flags."""
     for k in range(z.shape[0]):
-        flags, innovation = ekf_step(x, P, par, r[k], z[k])
+        flags, innovation = ekf_step(x, P, par, r[k], z[k], False)
         out[k, 0] = x[0]
         out[k, 1] = x[1]
         out[k, 2] = x[2]

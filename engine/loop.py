@@ -2,9 +2,10 @@
 
 One step k, in the order of DESIGN.md (paper Figs. 1-2):
 
-    read        y_k, F_k from the rig
+    read        y_k, F_k from the rig (and whether it could follow)
     check       the reading against the rig's interlocks (engine.safety)
     estimate    EKF with (r_{k-1}, y_k), eqs. (5)-(18)         -> tau_hat, k_hat
+                (tau and k held where the rig was saturated)
     integrate   NS central difference with xg_dd_k and F_k     -> d_{k+1}
     compensate  eq. (19) with the estimates                    -> r_k (target for t_{k+1})
     check       the command against the interlocks
@@ -12,7 +13,20 @@ One step k, in the order of DESIGN.md (paper Figs. 1-2):
     publish     the step's telemetry row
 
 ``control_step`` is estimate -> integrate -> compensate -> publish on numbers
-and arrays.  ``guarded_step`` puts the interlocks around it and, once the
+and arrays.
+
+Saturation.  The EKF learns tau and k only where the rig is the linear
+first-order system of eq. (1) (docs/adaptation.md).  Three signs say it is
+not, each a guard bit of the step (the row's ``guards``) and an event:
+the command r_{k-1} was at the stroke (GUARD_SATURATED), the rig reports
+that its valve was at the limit during the last step (GUARD_RIG_SATURATED,
+``engine.rigs.compiled.rig_saturated``), or the command asks the model for
+more velocity than the actuator has, |k_hat r_{k-1} - y_k| / tau_hat >
+``rig.max_velocity`` (GUARD_VELOCITY).  A bit stays on for
+``estimator.saturation_hold`` after its cause ends; while any is on (and
+``estimator.hold_on_saturation``), the EKF updates y only (``ekf_step``'s
+``hold``), so tau_hat and k_hat keep the values from before.  In the safe
+state the estimator does not run at all.  ``guarded_step`` puts the interlocks around it and, once the
 run is in its safe state, publishes the safe state's steps instead
 (``safe_step``: hold the last command, ramp to rest; estimates frozen).
 
@@ -49,8 +63,14 @@ overruns in a row (END_OVERRUNS) or in a window (END_LATE_FRACTION), a full
 ring (END_RING_FULL) or a recording that failed (END_WRITE_ERROR).
 END_NETWORK: the rig cannot be reached any more at step ``L_LINK_K`` (no
 safe state is possible then; ``L_END_BEFORE`` keeps what was under way).
-``stop[0]``: STOP_REQUEST, STOP_EMERGENCY or STOP_WRITE_ERROR ask for the
-safe state at the next step; STOP_ABANDON (the owner is gone) ends at once.
+``stop[0]``: STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR or
+STOP_STABILITY (the live stability margin fell below
+``rig.safety.min_stability_margin``, END_STABILITY) ask for the safe state
+at the next step; STOP_ABANDON (the owner is gone) ends at once.
+``stop[1]``: with ``P_MARGIN_GATE`` (fast mode with the stability
+interlock), the loop waits before step ``stop[1]`` until the owner has
+checked the margin on the steps before it and moved it on, so a fast run
+cannot outrun its interlock.
 """
 from __future__ import annotations
 
@@ -60,9 +80,9 @@ import numpy as np
 from numba import njit
 
 from .clock import monotonic, wait_until
-from .compensator import coefficients, compensate
+from .compensator import coefficients, compensate, in_force
 from .estimator import FROZEN, K_FLOOR, TAU_FLOOR, ekf_step
-from .rigs.compiled import rig_read, rig_rtt, rig_truth, rig_write
+from .rigs.compiled import rig_read, rig_rtt, rig_saturated, rig_truth, rig_write
 from .safety import (
     HOLD_STEPS,
     REST,
@@ -108,6 +128,9 @@ _Y = COL["y"]
 _A0 = COL["a0"]
 _A1 = COL["a1"]
 _A2 = COL["a2"]
+_GUARDS = COL["guards"]
+_TAU_C = COL["tau_c"]
+_K_C = COL["k_c"]
 
 # loop.par layout: what the skeleton is told
 P_DT = 0               # control period dt, s
@@ -118,7 +141,11 @@ P_WAIT_FOR_RING = 4    # 1: a full ring waits for the owner (fast mode); 0: it i
 P_MAX_CONSECUTIVE = 5  # watchdog: overruns in a row before the safe state; 0: off
 P_WINDOW = 6           # watchdog: steps per window of the overrun fraction
 P_MAX_FRACTION = 7     # watchdog: overrun fraction of a window before the safe state; >= 1: off
-N_LOOP_PAR = 8
+P_HOLD_ON_SAT = 8      # 1: the EKF holds tau and k while a saturation guard is on
+P_SAT_HOLD = 9         # steps a saturation guard stays on after its cause
+P_MAX_VELOCITY = 10    # rig.max_velocity, m/s (inf: not checked)
+P_MARGIN_GATE = 11     # 1: wait before step stop[1] for the owner's stability check (fast mode)
+N_LOOP_PAR = 12
 
 # loop.state layout
 L_R_PREV = 0      # r_{k-1}: the command held over the interval that ends at t_k
@@ -148,11 +175,14 @@ L_LINK_K = 23     # END_NETWORK: the step at which the rig was lost
 L_END_BEFORE = 24  # END_NETWORK: the END_* code under way when the rig was lost
 L_EMERGENCY = 25  # 1 once an emergency stop's ramp is under way
 L_PLAN_K0 = 26    # first step of the hold and ramp under way (an emergency stop re-plans them)
-N_LOOP_STATE = 27
+L_SAT_COMMAND = 27   # last step whose sample is held for the command at the stroke
+L_SAT_RIG = 28       # ... for the rig's own report of saturation
+L_SAT_VELOCITY = 29  # ... for a command beyond rig.max_velocity
+N_LOOP_STATE = 30
 
 END_DONE, END_STOP, END_OVERRUNS, END_RING_FULL, END_TRIP, END_NETWORK = 0, 1, 2, 3, 4, 5
-END_LATE_FRACTION, END_EMERGENCY, END_WRITE_ERROR = 6, 7, 8
-STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR, STOP_ABANDON = 1, 2, 3, 9   # values of stop[0]
+END_LATE_FRACTION, END_EMERGENCY, END_WRITE_ERROR, END_STABILITY = 6, 7, 8, 9
+STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR, STOP_STABILITY, STOP_ABANDON = 1, 2, 3, 4, 9   # values of stop[0]
 
 # begin_step's answers
 BEGIN_GO, BEGIN_WAIT, BEGIN_END = 0, 1, 2
@@ -164,15 +194,20 @@ RING_WRITTEN, RING_CONSUMED, RING_EVENTS = 0, 1, 2
 EV_TAU_FLOOR, EV_TAU_FLOOR_OFF = 1, 2
 EV_K_FLOOR, EV_K_FLOOR_OFF = 3, 4
 EV_FROZEN, EV_FROZEN_OFF = 5, 6
-EV_SATURATED, EV_SATURATED_OFF = 7, 8
+EV_SATURATED, EV_SATURATED_OFF = 7, 8              # values: r, d; then the hold's end: r, d
 EV_OVERRUN_ABORT = 9     # values: overruns in a row, overruns in all
 EV_RING_FULL = 10        # values: ring rows
 EV_SAFE_STATE = 11       # values: r_hold, rest position
 EV_SAFE_DONE = 12        # values: r (the rest position), y
 EV_LATE_FRACTION = 13    # values: overrun fraction of the window, its limit
 EV_EMERGENCY = 14        # values: r_hold, ramp steps
+EV_RIG_SATURATED, EV_RIG_SATURATED_OFF = 15, 16      # values: y, r_{k-1}
+EV_VELOCITY, EV_VELOCITY_OFF = 17, 18                # values: the velocity asked for, rig.max_velocity
 EV_TRIP = 20             # + engine.safety TRIP_* code; values as TRIP_TEXT
-GUARD_SATURATED = 8  # beside the estimator's TAU_FLOOR=1, K_FLOOR=2, FROZEN=4
+# guard bits beside the estimator's (TAU_FLOOR 1, K_FLOOR 2, FROZEN 4,
+# NO_EXCITATION 8, HELD 16): the saturations (module docstring)
+GUARD_SATURATED, GUARD_RIG_SATURATED, GUARD_VELOCITY = 32, 64, 128
+GUARDS_SATURATION = GUARD_SATURATED | GUARD_RIG_SATURATED | GUARD_VELOCITY
 
 
 def new_ring(capacity: int, event_capacity: int = 4096) -> Ring:
@@ -181,8 +216,13 @@ def new_ring(capacity: int, event_capacity: int = 4096) -> Ring:
 
 
 def new_loop(dt: float, n_steps: int, realtime: bool, pace_safe: bool, max_consecutive: int,
-             window: int, max_fraction: float, safety_par: np.ndarray) -> Loop:
-    """The loop's state and parameters at step 0 (layouts above)."""
+             window: int, max_fraction: float, safety_par: np.ndarray, hold_on_saturation: bool = True,
+             saturation_hold: float = 0.0, max_velocity: float | None = None, margin_gate: bool = False) -> Loop:
+    """The loop's state and parameters at step 0 (layouts above).
+
+    ``saturation_hold`` (s) and ``max_velocity`` (m/s, None: not checked)
+    as in the module docstring; ``margin_gate``: the loop waits on the
+    owner's stability check (``stop[1]``)."""
     par = np.zeros(N_LOOP_PAR)
     par[P_DT] = dt
     par[P_STEPS] = n_steps
@@ -192,9 +232,19 @@ def new_loop(dt: float, n_steps: int, realtime: bool, pace_safe: bool, max_conse
     par[P_MAX_CONSECUTIVE] = max_consecutive
     par[P_WINDOW] = max(1, window)
     par[P_MAX_FRACTION] = max_fraction
+    par[P_HOLD_ON_SAT] = 1.0 if hold_on_saturation else 0.0
+    par[P_SAT_HOLD] = round(saturation_hold / dt)
+    par[P_MAX_VELOCITY] = np.inf if max_velocity is None else max_velocity
+    par[P_MARGIN_GATE] = 1.0 if margin_gate else 0.0
     state = np.zeros(N_LOOP_STATE)
     state[L_LAST_START] = -np.inf
-    return Loop(state, par, safety_par, np.zeros(1, dtype=np.int64))
+    state[L_SAT_COMMAND] = state[L_SAT_RIG] = state[L_SAT_VELOCITY] = -1.0
+    return Loop(state, par, safety_par, new_stop())
+
+
+def new_stop() -> np.ndarray:
+    """The stop flag ``stop[0]`` and the stability gate ``stop[1]`` (module docstring)."""
+    return np.zeros(2, dtype=np.int64)
 
 
 def start_clock(lp: Loop, t_origin: float) -> None:
@@ -224,14 +274,40 @@ def _guard_events(ring, k, before, after, bit, on, off, a, b):
 
 
 @njit(cache=True, nogil=True)
-def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring):
+def _saturations(k, y, rig_sat, est, lp):
+    """The saturation guard bits of step k's sample (r_{k-1}, y_k): each on
+    from its cause for ``P_SAT_HOLD`` steps more (module docstring).
+    Returns (bits, the velocity the command asks for in m/s)."""
+    ls, par = lp.state, lp.par
+    tau, gain = est.x[1], est.x[2]
+    velocity = abs(gain * ls[L_R_PREV] - y) / tau  # the first-order model's y' (eq. 1)
+    if rig_sat:
+        ls[L_SAT_RIG] = k + par[P_SAT_HOLD]
+    if velocity > par[P_MAX_VELOCITY]:
+        ls[L_SAT_VELOCITY] = k + par[P_SAT_HOLD]
+    bits = 0
+    if k <= ls[L_SAT_COMMAND]:
+        bits |= GUARD_SATURATED
+    if k <= ls[L_SAT_RIG]:
+        bits |= GUARD_RIG_SATURATED
+    if k <= ls[L_SAT_VELOCITY]:
+        bits |= GUARD_VELOCITY
+    return bits, velocity
+
+
+@njit(cache=True, nogil=True)
+def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring, rig_sat=False):
     """Estimate, integrate, compensate and publish for step k; returns r_k.
 
     ``xg_dd`` is this step's ground acceleration; ``drive.d`` the prescribed
-    d (length n+1) when there is no substructure (``ns.par`` empty)."""
+    d (length n+1) when there is no substructure (``ns.par`` empty);
+    ``rig_sat`` the rig's report that it could not follow the last command."""
     ls = lp.state
-    # estimate: eqs. (10)-(18) with (r_{k-1}, y_k)
-    flags, innovation = ekf_step(est.x, est.P, est.par, ls[L_R_PREV], y)
+    # estimate: eqs. (10)-(18) with (r_{k-1}, y_k), tau and k held on a
+    # saturated sample
+    sat, velocity = _saturations(k, y, rig_sat, est, lp)
+    hold = sat != 0 and lp.par[P_HOLD_ON_SAT] != 0.0
+    flags, innovation = ekf_step(est.x, est.P, est.par, ls[L_R_PREV], y, hold)
     tau_hat = est.x[1]
     k_hat = est.x[2]
     # integrate: d_{k+1}
@@ -243,16 +319,22 @@ def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring):
         x_top = 0.0
     # compensate: eq. (19) (or a baseline), saturated to the stroke
     r, saturated = compensate(comp.par, comp.state, d_next, y, tau_hat, k_hat)
-    # guard changes become events (the estimator's guards and the saturation)
-    guards = flags
     if saturated:
-        guards |= GUARD_SATURATED
+        # the next sample, (r_k, y_{k+1}), is the one the stroke spoils
+        ls[L_SAT_COMMAND] = k + 1 + lp.par[P_SAT_HOLD]
+        sat |= GUARD_SATURATED
+    # guard changes become events (the estimator's guards and the saturations)
+    guards = flags | sat
     before = int(ls[L_GUARDS])
     if guards != before:
         _guard_events(ring, k, before, guards, TAU_FLOOR, EV_TAU_FLOOR, EV_TAU_FLOOR_OFF, tau_hat, k_hat)
         _guard_events(ring, k, before, guards, K_FLOOR, EV_K_FLOOR, EV_K_FLOOR_OFF, tau_hat, k_hat)
         _guard_events(ring, k, before, guards, FROZEN, EV_FROZEN, EV_FROZEN_OFF, y, innovation)
         _guard_events(ring, k, before, guards, GUARD_SATURATED, EV_SATURATED, EV_SATURATED_OFF, r, d_next)
+        _guard_events(ring, k, before, guards, GUARD_RIG_SATURATED, EV_RIG_SATURATED, EV_RIG_SATURATED_OFF,
+                      y, ls[L_R_PREV])
+        _guard_events(ring, k, before, guards, GUARD_VELOCITY, EV_VELOCITY, EV_VELOCITY_OFF,
+                      velocity, lp.par[P_MAX_VELOCITY])
         ls[L_GUARDS] = guards
     # publish
     row[_T] = k * lp.par[P_DT]
@@ -270,6 +352,8 @@ def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring):
     row[_A_ABS] = a_abs
     row[_X_TOP] = x_top
     row[_A0], row[_A1], row[_A2] = coefficients(comp.par, comp.state)
+    row[_GUARDS] = guards
+    row[_TAU_C], row[_K_C] = in_force(comp.par, comp.state)
     ls[L_R_PREV] = r
     ls[L_D] = d_next
     return r
@@ -344,6 +428,8 @@ def safe_step(k, y, F, est, comp, lp, row, ring):
     row[_A_ABS] = np.nan
     row[_X_TOP] = np.nan
     row[_A0], row[_A1], row[_A2] = coefficients(comp.par, comp.state)
+    row[_GUARDS] = ls[L_GUARDS]
+    row[_TAU_C], row[_K_C] = in_force(comp.par, comp.state)
     ls[L_R_PREV] = r
     if done:
         _event(ring, k, EV_SAFE_DONE, r, y)
@@ -351,7 +437,7 @@ def safe_step(k, y, F, est, comp, lp, row, ring):
 
 
 @njit(cache=True, nogil=True)
-def guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring):
+def guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring, rig_sat=False):
     """Step k between read and write, interlocks included; returns (r_k, done).
 
     check the reading -> estimate, integrate, compensate (``control_step``)
@@ -365,7 +451,7 @@ def guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring):
         code, a, b = check_reading(lp.safety, y, F, r_prev)
         if code == TRIP_NONE:
             xg = drive.xg_dd[k] if drive.xg_dd.shape[0] > 0 else 0.0
-            r = control_step(k, y, F, xg, drive, est, ns, comp, lp, row, ring)
+            r = control_step(k, y, F, xg, drive, est, ns, comp, lp, row, ring, rig_sat)
             code, a, b = check_command(lp.safety, r, r_prev, lp.par[P_DT])
             if code == TRIP_NONE:
                 return r, False
@@ -383,7 +469,8 @@ def begin_step(k, lp, ring):
     """Before step k: act on a stop request, make sure the ring has room, and
     wait for the step's release.  Returns BEGIN_GO (the step may run; its
     release and start are in ``L_RELEASE`` / ``L_START``), BEGIN_WAIT (the
-    ring is full: call again once the owner has drained it) or BEGIN_END."""
+    ring is full, or the stability gate is closed: call again once the owner
+    has drained it) or BEGIN_END."""
     ls, par, stop = lp.state, lp.par, lp.stop
     if stop[0] >= STOP_ABANDON:
         return BEGIN_END
@@ -396,6 +483,10 @@ def begin_step(k, lp, ring):
             enter_safe_state(k, END_EMERGENCY, lp, ring)
         elif stop[0] == STOP_WRITE_ERROR:
             enter_safe_state(k, END_WRITE_ERROR, lp, ring)
+        elif stop[0] == STOP_STABILITY:
+            enter_safe_state(k, END_STABILITY, lp, ring)
+        elif par[P_MARGIN_GATE] != 0.0 and k >= stop[1]:
+            return BEGIN_WAIT  # the owner has not checked the margin up to here yet
     elif stop[0] == STOP_EMERGENCY and ls[L_EMERGENCY] == 0:
         _emergency_during_safe_state(k, lp, ring)
     if k - ring.ctrl[RING_CONSUMED] >= ring.rows.shape[0]:
@@ -518,7 +609,7 @@ def run_steps(k0, drive, est, ns, comp, rig, lp, ring):
             _link_lost(k, lp)
             return k
         tau_true, k_true = rig_truth(rig)
-        r, done = guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring)
+        r, done = guarded_step(k, y, F, drive, est, ns, comp, lp, row, ring, rig_saturated(rig))
         if not rig_write(rig, r):
             _link_lost(k, lp)
             return k

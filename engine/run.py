@@ -49,8 +49,14 @@ _EVENT_TEXT = {
     loop.EV_K_FLOOR_OFF: ("estimator-guard", "k_hat left the floor"),
     loop.EV_FROZEN: ("estimator-guard", "non-finite EKF result: estimates frozen at the last good ones"),
     loop.EV_FROZEN_OFF: ("estimator-guard", "EKF finite again: estimates released"),
-    loop.EV_SATURATED: ("saturation", "command r saturated at the rig's stroke"),
-    loop.EV_SATURATED_OFF: ("saturation", "command r back within the stroke"),
+    loop.EV_SATURATED: ("saturation", "command r = {a:.4g} m saturated at the rig's stroke (d = {b:.4g} m){held}"),
+    loop.EV_SATURATED_OFF: ("saturation", "command r back within the stroke{released}"),
+    loop.EV_RIG_SATURATED: ("saturation", "the rig reports valve saturation at y = {a:.4g} m: it cannot follow "
+                            "the command r = {b:.4g} m{held}"),
+    loop.EV_RIG_SATURATED_OFF: ("saturation", "the rig's valve saturation ended{released}"),
+    loop.EV_VELOCITY: ("saturation", "velocity saturation: the command asks for {a:.3g} m/s, above "
+                       "rig.max_velocity = {b:.3g} m/s; the rig cannot follow{held}"),
+    loop.EV_VELOCITY_OFF: ("saturation", "velocity saturation ended{released}"),
     loop.EV_OVERRUN_ABORT: ("overrun", "{a:.0f} realtime overruns in a row: the watchdog ends the run"),
     loop.EV_LATE_FRACTION: ("overrun", "{a:.1%} of the steps of the last overrun window were late (limit "
                             "{b:.1%}): the watchdog ends the run"),
@@ -67,13 +73,19 @@ _EVENT_VALUES = {
     loop.EV_K_FLOOR: ("tau_hat", "k_hat"), loop.EV_K_FLOOR_OFF: ("tau_hat", "k_hat"),
     loop.EV_FROZEN: ("y", "innovation"), loop.EV_FROZEN_OFF: ("y", "innovation"),
     loop.EV_SATURATED: ("r", "d"), loop.EV_SATURATED_OFF: ("r", "d"),
+    loop.EV_RIG_SATURATED: ("y", "r"), loop.EV_RIG_SATURATED_OFF: ("y", "r"),
+    loop.EV_VELOCITY: ("velocity", "max_velocity"), loop.EV_VELOCITY_OFF: ("velocity", "max_velocity"),
     loop.EV_OVERRUN_ABORT: ("consecutive", "overruns"), loop.EV_RING_FULL: ("ring_rows", "unused"),
     loop.EV_LATE_FRACTION: ("fraction", "max_overrun_fraction"), loop.EV_EMERGENCY: ("r_hold", "ramp_steps"),
     loop.EV_SAFE_STATE: ("r_hold", "rest_position"), loop.EV_SAFE_DONE: ("r", "y"),
 }
 # columns kept in memory for the metrics and the live status
 _KEPT = ("t", "xg_dd", "d", "r", "y", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt",
-         "t_wall")
+         "t_wall", "guards")
+# what a saturation guard bit is called in a run's reason
+_SATURATION_NAMES = ((loop.GUARD_RIG_SATURATED, "the rig reported valve saturation"),
+                     (loop.GUARD_VELOCITY, "the command asked for more than rig.max_velocity"),
+                     (loop.GUARD_SATURATED, "the command was at the stroke"))
 
 
 def new_run_id(preset: str | None) -> str:
@@ -115,7 +127,7 @@ class Run:
         self.started_at: str | None = None
         self.steps_done = 0
         self._rig = rig
-        self._stop = np.zeros(1, dtype=np.int64)
+        self._stop = loop.new_stop()
         self._stop_reason: str | None = None
         self._listeners: list[Callable[[np.ndarray], None]] = []
         self._t_start = 0.0
@@ -201,8 +213,11 @@ class Run:
             rig.set_reference_frequency(cfg.excitation.frequency)
         realtime = cfg.mode == "realtime"
         # a rig that may be real gets its safe state paced at dt in every mode
+        est = cfg.estimator
         lp = loop.new_loop(cfg.dt, n, realtime, not isinstance(rig, SimulatedRig), cfg.watchdog_consecutive,
-                           cfg.watchdog_window, cfg.max_overrun_fraction, safety_par)._replace(stop=self._stop)
+                           cfg.watchdog_window, cfg.max_overrun_fraction, safety_par,
+                           hold_on_saturation=est.hold_on_saturation, saturation_hold=est.saturation_hold,
+                           max_velocity=cfg.rig.max_velocity)._replace(stop=self._stop)
         return _Parts(
             excitation=exc, structure=structure, rig=rig, compiled=compiled_parts(rig),
             drive=loop.Drive(exc.xg_dd if exc.xg_dd is not None else np.zeros(0),
@@ -366,6 +381,7 @@ class Run:
         rig, lp = p.rig, p.lp
         cap = ring.rows.shape[0]
         truth = getattr(rig, "truth", None)
+        saturated = getattr(rig, "saturated", None)
         timed = hasattr(rig, "last_rtt")
         lp.state[loop.L_END] = loop.END_DONE
         k = 0
@@ -381,7 +397,8 @@ class Run:
             try:
                 y, F = rig.read()
                 tau_true, k_true = truth() if truth else (math.nan, math.nan)
-                r, done = loop.guarded_step(k, y, F, p.drive, p.est, p.ns, p.comp, lp, row, ring)
+                sat = bool(saturated()) if saturated else False
+                r, done = loop.guarded_step(k, y, F, p.drive, p.est, p.ns, p.comp, lp, row, ring, sat)
                 rig.write(r)
             except RigLinkError as exc:
                 self._link_error = exc
@@ -479,7 +496,9 @@ class Run:
             else:
                 names = _EVENT_VALUES.get(code, ("a", "b"))
                 values = {names[0]: a, names[1]: b}
-                message = message.format(a=a, b=b)
+                holds = cfg.estimator.hold_on_saturation
+                message = message.format(a=a, b=b, held=": the estimator holds tau_hat and k_hat" if holds else "",
+                                         released=": the estimator learns again" if holds else "")
             t = float(row[0]) * cfg.dt
         else:
             t = row
@@ -586,6 +605,10 @@ class Run:
             return self._stop_reason or "emergency stop"
         if end == loop.END_TRIP:
             text, _ = safety.describe_trip(int(ls[loop.L_TRIP]), float(ls[loop.L_TRIP_A]), float(ls[loop.L_TRIP_B]))
+            saturations = [name for bit, name in _SATURATION_NAMES if int(ls[loop.L_GUARDS]) & bit]
+            if saturations:
+                # the rig could not follow the commanded motion: say so, it is the cause
+                text += f" while the rig was saturated ({'; '.join(saturations)})"
             return f"interlock: {text}"
         if end == loop.END_OVERRUNS:
             return f"{cfg.watchdog_consecutive} consecutive realtime overruns (max_consecutive_overruns)"

@@ -30,7 +30,8 @@ def _sim1_data(n, preset="sim1"):
 def test_kernel_agrees_with_filterpy_on_sim1(discretisation):
     n = 10_000
     cfg, r, z = _sim1_data(n)
-    est = cfg.estimator.model_copy(update={"discretisation": discretisation})
+    # the paper's filter: every sample updates tau and k (no excitation gate)
+    est = cfg.estimator.model_copy(update={"discretisation": discretisation, "min_excitation": 0.0})
     x, P = initial_state(est)
     out = np.zeros((n, 5))
     ekf_run(x, P, make_par(est, cfg.dt), r, z, out)

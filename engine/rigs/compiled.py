@@ -14,6 +14,9 @@ Per step k (DESIGN.md, "The physics in one step")::
     ...
     ok = rig_write(rig, r_k)          # r_k held over [t_k, t_k+1)
 
+``rig_saturated(rig)``: the rig could not follow during the last step (a
+simulated servo-hydraulic valve at its limit; a rig that cannot tell: False).
+
 ``ok`` is False only for the network rig, when the rig cannot be reached
 any more (the failure is in its state).
 """
@@ -25,7 +28,7 @@ import numpy as np
 from numba import njit
 
 from .network import NETWORK, RTT, net_read, net_write
-from .simulated import sim_read, sim_truth, sim_write
+from .simulated import sim_read, sim_saturated, sim_truth, sim_write
 
 RigParts = namedtuple("RigParts", "kind state par rng")
 
@@ -62,6 +65,16 @@ def rig_truth(rig):
     if rig.kind == NETWORK:
         return np.nan, np.nan
     return sim_truth(rig.kind, rig.state, rig.par)
+
+
+@njit(cache=True, nogil=True)
+def rig_saturated(rig):
+    """The rig reports that it could not follow during the last step (its
+    valve at the limit); False for a rig that cannot tell (the network rig:
+    OpenFresco's protocol carries no such value)."""
+    if rig.kind == NETWORK:
+        return False
+    return sim_saturated(rig.kind, rig.state)
 
 
 @njit(cache=True, nogil=True)

@@ -51,6 +51,9 @@ state block (float64, length ``STATE_SIZE``):
  3    ``SPOOL``        servo-valve spool position x_v, 1 = fully open
  4    ``SPOOL_RATE``   spool velocity, 1/s
  5    ``Z``            Bouc-Wen hysteretic variable z, -1..1
+ 6    ``SATURATED``    1: the controller's command or the spool was at its
+                       limit during the last step (the valve could not
+                       open further: the rig cannot follow), 0: not
 ====  ===============  ================================================
 
 par block (float64, length ``PAR_SIZE``):
@@ -100,8 +103,8 @@ from numba import njit
 from ..config import ConfigError, RigConfig
 
 # ---- state block -----------------------------------------------------------
-Y, V, P_LOAD, SPOOL, SPOOL_RATE, Z = range(6)
-STATE_SIZE = 6
+Y, V, P_LOAD, SPOOL, SPOOL_RATE, Z, SATURATED = range(7)
+STATE_SIZE = 7
 
 # ---- par block -------------------------------------------------------------
 (KP, U_MAX, VALVE_OMEGA, VALVE_ZETA, FLOW_RATED, SUPPLY_PRESSURE, BULK_MODULUS,
@@ -368,7 +371,10 @@ def advance(s, p, r, t, dt):
     n = int(p[N_SUB])
     h = dt / n
     y, v, p_load, spool, spool_rate, z = s[Y], s[V], s[P_LOAD], s[SPOOL], s[SPOOL_RATE], s[Z]
+    saturated = False
     for _ in range(n):
+        # the valve at its limit: the controller's command clipped, or the spool fully open
+        saturated |= abs(p[KP] * (r - y)) >= p[U_MAX] or abs(spool) >= 1.0
         a = _rates(p, r, y, v, p_load, spool, spool_rate, z)
         b = _rates_at(p, r, y, v, p_load, spool, spool_rate, z, a, 0.5 * h)
         c = _rates_at(p, r, y, v, p_load, spool, spool_rate, z, b, 0.5 * h)
@@ -381,6 +387,7 @@ def advance(s, p, r, t, dt):
         spool_rate += w * (a[4] + 2.0 * b[4] + 2.0 * c[4] + d[4])
         z += w * (a[5] + 2.0 * b[5] + 2.0 * c[5] + d[5])
     s[Y], s[V], s[P_LOAD], s[SPOOL], s[SPOOL_RATE], s[Z] = y, v, p_load, spool, spool_rate, z
+    s[SATURATED] = 1.0 if saturated else 0.0
 
 
 @njit(cache=True, nogil=True)

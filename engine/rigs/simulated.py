@@ -12,7 +12,8 @@ so the next ``sim_read`` returns the measurement at t_{k+1}.  ``sim_read``
 adds white noise to y and F (each call draws two normals from ``rng``, always,
 so the stream does not depend on which noise levels are zero) and, when
 enabled, quantises y to 16 bits over +-stroke.  ``sim_truth`` gives the
-plant's current first-order (tau, k) for the telemetry.  ``SimulatedRig``
+plant's current first-order (tau, k) for the telemetry, ``sim_saturated``
+whether the rig could follow the last command (the servo-hydraulic valve).  ``SimulatedRig``
 is the Python owner of the arrays, implementing ``engine.rigs.Rig`` with the
 same kernels.
 
@@ -186,6 +187,15 @@ def sim_truth(kind, state, par):
 
 
 @njit(cache=True, nogil=True)
+def sim_saturated(kind, state):
+    """True when the rig knows it could not follow during the last step:
+    the servo-hydraulic rig's valve at its limit; the linear rigs never."""
+    if kind == SERVO_HYDRAULIC:
+        return state[STATE_HEADER + servo_hydraulic.SATURATED] != 0.0
+    return False
+
+
+@njit(cache=True, nogil=True)
 def sim_response(kind, state, par, rng, r):
     """Drive the rig open-loop with the command sequence r (m): read, then write, each step.
 
@@ -248,6 +258,10 @@ class SimulatedRig:
 
     def write(self, r: float) -> None:
         sim_write(self.kind_code, self.state, self.par, self.rng, float(r))
+
+    def saturated(self) -> bool:
+        """The rig could not follow during the last step (``sim_saturated``)."""
+        return bool(sim_saturated(self.kind_code, self.state))
 
     def truth(self) -> tuple[float, float]:
         """The plant's current first-order (tau in s, k); NaN where unknown."""
