@@ -512,6 +512,57 @@ def synthetic_accelerogram(seed: int, duration: float = 10.0, dt: float = 0.005,
     return GroundMotion(acc=acc, dt=float(dt), source="synthetic", units="g", header=header)
 
 
+def mavroeidis_papageorgiou(peak_velocity: float, frequency: float, gamma: float = 2.0, phase: float = 0.0,
+                            t_peak: float = 2.0, duration: float = 10.0, dt: float = 0.005) -> GroundMotion:
+    """A near-fault velocity pulse (Mavroeidis and Papageorgiou 2003) as a ground acceleration.
+
+    The ground velocity is, for |t - t_peak| <= gamma / (2 f),
+
+        v(t) = (A / 2) (1 + cos(2 pi f (t - t_peak) / gamma)) cos(2 pi f (t - t_peak) + phase)
+
+    and 0 outside; the acceleration returned is its exact derivative, so
+    the ground velocity peaks at about A and returns to zero.
+
+    Parameters
+    ----------
+    peak_velocity : float
+        A, m/s.
+    frequency : float
+        Pulse frequency f, Hz.
+    gamma : float
+        Oscillatory character (about the number of half cycles), > 1.
+    phase : float
+        Phase nu, rad.
+    t_peak : float
+        Time of the envelope's peak, s.
+    duration, dt : float
+        Time of the last sample and sample interval, s.
+
+    Returns
+    -------
+    GroundMotion
+        In m/s^2, ``source = "mavroeidis-papageorgiou"``.
+
+    References
+    ----------
+    G. P. Mavroeidis, A. S. Papageorgiou, "A mathematical representation of
+    near-fault ground motions", Bull. Seismol. Soc. Am. 93(3), 1099-1131, 2003.
+    """
+    if not (peak_velocity > 0 and frequency > 0 and gamma > 1 and dt > 0 and duration > 0):
+        raise ValueError("mavroeidis_papageorgiou: peak_velocity, frequency, dt and duration must be > 0, gamma > 1")
+    t = np.arange(int(round(duration / dt)) + 1) * dt
+    w = 2.0 * np.pi * frequency
+    u = t - t_peak
+    inside = np.abs(u) <= gamma / (2.0 * frequency)
+    envelope = 1.0 + np.cos(w * u / gamma)
+    acc = -0.5 * peak_velocity * w * (np.sin(w * u / gamma) / gamma * np.cos(w * u + phase)
+                                      + envelope * np.sin(w * u + phase))
+    acc = np.where(inside, acc, 0.0)
+    header = {"peak_velocity": peak_velocity, "frequency": frequency, "gamma": gamma, "phase": phase,
+              "t_peak": t_peak}
+    return GroundMotion(acc, dt, "mavroeidis-papageorgiou", "m/s2", header)
+
+
 def synthetic_filter(fs: float) -> np.ndarray:
     """The synthetic accelerogram's filter as second-order sections (rows
     ``[b0, b1, b2, 1, a1, a2]``, as ``scipy.signal.sosfilt`` takes them):
