@@ -30,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__, compensator, estimator, loop, metrics, safety, substructure
+from . import __version__, compensator, estimator, loop, metrics, safety, stability, substructure
 from .config import RunConfig
 from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
@@ -80,8 +80,9 @@ _EVENT_VALUES = {
     loop.EV_SAFE_STATE: ("r_hold", "rest_position"), loop.EV_SAFE_DONE: ("r", "y"),
 }
 # columns kept in memory for the metrics and the live status
-_KEPT = ("t", "xg_dd", "d", "r", "y", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt",
+_KEPT = ("t", "xg_dd", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt",
          "t_wall", "guards")
+_MARGIN = COL["stability_margin"]
 # what a saturation guard bit is called in a run's reason
 _SATURATION_NAMES = ((loop.GUARD_RIG_SATURATED, "the rig reported valve saturation"),
                      (loop.GUARD_VELOCITY, "the command asked for more than rig.max_velocity"),
@@ -107,6 +108,7 @@ class _Parts:
     ns: loop.Substructure
     comp: loop.Compensator
     lp: loop.Loop
+    stability: stability.StabilityMonitor | None  # RTHS runs: the live margin
 
 
 class Run:
@@ -142,6 +144,11 @@ class Run:
         self._timing: dict = {}
         self._late_max = 0.0
         self.kept = {name: np.zeros(0) for name in _KEPT}
+        self._margin: stability.Margin | None = None   # the latest
+        self._margin_min: stability.Margin | None = None
+        self._margin_value = math.nan                   # in the rows from the latest evaluation on
+        self._next_check = 0                            # the step of the next evaluation
+        self._stability_reason: str | None = None
 
     # --- control -----------------------------------------------------------
     def stop(self, reason: str = "stop requested") -> None:
@@ -181,6 +188,7 @@ class Run:
             "simulated_s": self.steps_done * self.config.dt,
             "elapsed_s": (end - self._t_start) if self._t_start else 0.0,
             "started_at": self.started_at, "latest": dict(self._latest), "timing": dict(self._timing),
+            "stability": jsonable(self._margin.as_dict()) if self._margin else None,
             "metrics": self.metrics, "events": list(self.events),
             "recording": str(self.path) if self.path else None,
         }
@@ -212,18 +220,26 @@ class Run:
         if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
             rig.set_reference_frequency(cfg.excitation.frequency)
         realtime = cfg.mode == "realtime"
+        monitor = stability.StabilityMonitor(structure, cfg.dt) if structure is not None else None
+        # a fast run with the stability interlock waits at each evaluation
+        # for the margin, so it cannot outrun the interlock (engine.loop)
+        gate = monitor is not None and not realtime and cfg.rig.safety.min_stability_margin is not None
+        if monitor is not None:
+            self._next_check = monitor.every
+            self._stop[1] = monitor.every
         # a rig that may be real gets its safe state paced at dt in every mode
         est = cfg.estimator
         lp = loop.new_loop(cfg.dt, n, realtime, not isinstance(rig, SimulatedRig), cfg.watchdog_consecutive,
                            cfg.watchdog_window, cfg.max_overrun_fraction, safety_par,
                            hold_on_saturation=est.hold_on_saturation, saturation_hold=est.saturation_hold,
-                           max_velocity=cfg.rig.max_velocity)._replace(stop=self._stop)
+                           max_velocity=cfg.rig.max_velocity, margin_gate=gate)._replace(stop=self._stop)
         return _Parts(
             excitation=exc, structure=structure, rig=rig, compiled=compiled_parts(rig),
             drive=loop.Drive(exc.xg_dd if exc.xg_dd is not None else np.zeros(0),
                              exc.d if exc.d is not None else np.zeros(0)),
             est=loop.Estimator(x0, P0, estimator.make_par(cfg.estimator, cfg.dt)),
-            ns=loop.Substructure(ns_par, ns_state), comp=loop.Compensator(comp_par, comp_state), lp=lp)
+            ns=loop.Substructure(ns_par, ns_state), comp=loop.Compensator(comp_par, comp_state), lp=lp,
+            stability=monitor)
 
     @staticmethod
     def _check_start(rig, safety_par: np.ndarray) -> None:
@@ -419,13 +435,19 @@ class Run:
         written, consumed = int(ctrl[loop.RING_WRITTEN]), int(ctrl[loop.RING_CONSUMED])
         n_events = int(ctrl[loop.RING_EVENTS])
         try:
-            # events first: they may explain the rows
-            for i in range(drained_events, min(n_events, ring.events.shape[0])):
-                self._add_event(ring.events[i], writer)
+            # events first: they may explain the rows; the loop's and the
+            # stability margin's in the order of their times
+            pending = [(float(ring.events[i, 0]) * self.config.dt, (ring.events[i],))
+                       for i in range(drained_events, min(n_events, ring.events.shape[0]))]
+            block = None
             if written > consumed:
                 block = ring.rows[np.arange(consumed, written) % ring.rows.shape[0]]
                 ctrl[loop.RING_CONSUMED] = written
                 self._keep(block, consumed, written, p)
+                pending += [(e[0], e) for e in self._check_stability(p, block, consumed, written)]
+            for _, event in sorted(pending, key=lambda item: item[0]):
+                self._add_event(event[0], writer, *event[1:])
+            if block is not None:
                 if writer is not None:
                     writer.write_block(block)
                 for listener in self._listeners:
@@ -438,6 +460,62 @@ class Run:
         except OSError as exc:
             writer = self._recording_failed(exc, writer)
         return n_events, writer
+
+    def _check_stability(self, p: _Parts, block: np.ndarray, consumed: int, written: int) -> list[tuple]:
+        """The live stability margin (``engine.stability``), every
+        ``stability.INTERVAL`` s of the test, from the kept y and F: into
+        the block's ``stability_margin`` column, the status, events when it
+        crosses 1, and the safe state when it falls below
+        ``rig.safety.min_stability_margin``.  Opens the loop's gate to the
+        next evaluation (fast mode with the interlock).  Returns the events
+        as (t, kind, message, values)."""
+        column = block[:, _MARGIN]
+        column[:] = self._margin_value
+        mon = p.stability
+        events: list[tuple] = []
+        if mon is None:
+            return events
+        self._latest["stability_margin"] = None  # set below once there is one
+        ls = p.lp.state
+        limit = self.config.rig.safety.min_stability_margin
+        while self._next_check <= written:
+            m = self._next_check
+            self._next_check += mon.every
+            in_test = m <= self.config.n_steps and not (ls[loop.L_SAFE] != 0 and m > ls[loop.L_SAFE_K0])
+            if in_test:
+                result = mon.evaluate(m * self.config.dt, self.kept["d"][:m], self.kept["y"][:m], self.kept["F"][:m])
+                if result is not None:
+                    events += self._stability_events(result, limit)
+                    column[m - consumed:] = self._margin_value
+            self._stop[1] = self._next_check  # the loop may run to the next evaluation
+        self._latest["stability_margin"] = jsonable(self._margin_value)
+        return events
+
+    def _stability_events(self, result: stability.Margin, limit: float | None) -> list[tuple]:
+        """Keep a new margin; events where it crosses 1, the interlock below ``limit``."""
+        before = self._margin
+        out = []
+        self._margin, self._margin_value = result, result.margin
+        # the run's least, from metrics_start on as the other metrics (the
+        # first windows are the start's small motion)
+        if result.t >= self.config.metrics_start and (self._margin_min is None
+                                                      or result.margin < self._margin_min.margin):
+            self._margin_min = result
+        values = {k: v for k, v in result.as_dict().items() if k != "t"}
+        if before is None:
+            out.append((result.t, "stability", f"live stability margin: {result.describe()}", values))
+        elif result.margin < 1.0 <= before.margin:
+            out.append((result.t, "stability", "the RTHS loop is predicted unstable (delay-induced): "
+                        f"{result.describe()}", values))
+        elif before.margin < 1.0 <= result.margin:
+            out.append((result.t, "stability", f"the RTHS loop is predicted stable again: {result.describe()}",
+                        values))
+        if limit is not None and result.margin < limit and self._stop[0] == 0:
+            self._stability_reason = (f"stability interlock: margin {result.margin:.3g} below "
+                                      f"rig.safety.min_stability_margin = {limit:g} ({result.describe()})")
+            out.append((result.t, "stability", self._stability_reason, values))
+            self._stop[0] = loop.STOP_STABILITY
+        return out
 
     def _recording_failed(self, exc: OSError, writer):
         """A write error (a full disk, a lost mount): the safe state at the
@@ -551,6 +629,9 @@ class Run:
         if n_test < n:
             self.metrics["test_steps"] = n_test
             self.metrics["safe_state_steps"] = n - n_test
+        if self._margin_min is not None:
+            # the run's least margin (above 1: stable; None: stable whatever the delay)
+            self.metrics["stability_margin"] = jsonable(self._margin_min.margin)
         self.metrics["wall_s"] = (self._t_end or time.monotonic()) - self._t_start
         self.metrics.update(self._timing_metrics(parts, n))
         if state == "completed" and self.metrics.get("overruns"):
@@ -619,4 +700,6 @@ class Run:
             return "the recorder fell behind the realtime loop"
         if end == loop.END_WRITE_ERROR:
             return f"the recording could not be written: {self._write_error}"
+        if end == loop.END_STABILITY:
+            return self._stability_reason
         return None
