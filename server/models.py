@@ -52,6 +52,10 @@ class RunStatus(BaseModel):
     latest: dict[str, float | None] = Field(
         description="tau_hat (s), k_hat, d (m), y (m), tracking_error y - d (m) of the last step drained")
     metrics: dict[str, Any] = Field(description="metrics (when the run has ended)")
+    stability: dict[str, Any] | None = Field(
+        None, description="RTHS runs: the latest live stability margin (engine.stability): t (s), margin "
+        "(critical / effective delay, above 1 stable; null: stable whatever the delay, or a lead), "
+        "critical_delay_ms, effective_delay_ms, frequency_hz, k_e (N/m), c_e (N s/m), delay_independent")
     events: list[Event] = []
     recording: str | None = Field(None, description="path of the MCAP file on the server")
     recording_id: str | None = Field(None, description="id of the file in /api/recordings")

@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 WINDOW_S = 10.0          # the scrolling window of a live view, s of simulated time
 
 # the telemetry columns the view needs, in this order in the buffers below
-_NAMES = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true")
+_NAMES = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true", "stability_margin")
 _SRC = [COL[name] for name in _NAMES]
 _I = {name: i for i, name in enumerate(_NAMES)}
 
@@ -59,6 +59,7 @@ _SERIES = {
     "displacement/d": ("d", "d desired", (120, 200, 90)),
     "displacement/r": ("r", "r command", (240, 180, 50)),
     "displacement/y": ("y", "y measured", (60, 140, 230)),
+    "stability/margin": ("stability_margin", "margin (above 1 stable)", (200, 60, 60)),
 }
 _TRUE = ("tau/tau_true", "k/k_true")
 _ERROR = ("error/y_minus_d", "y - d", (210, 70, 170))
@@ -76,7 +77,8 @@ class ReplayError(RuntimeError):
 
 def blueprint(simulated: bool, window_s: float | None = WINDOW_S) -> rrb.Blueprint:
     """The run's view: tau_hat and k_hat (with the true values where the rig
-    is simulated), d / r / y, the tracking error y - d, and the XY diagrams
+    is simulated), d / r / y, the tracking error y - d, the live stability
+    margin (RTHS runs), and the XY diagrams
     r-y, d-y and F-y; every view shows the last ``window_s`` seconds before
     the time cursor (None: the whole run)."""
     window = None if window_s is None else rrb.VisibleTimeRange(
@@ -98,6 +100,7 @@ def blueprint(simulated: bool, window_s: float | None = WINDOW_S) -> rrb.Bluepri
                 series("/k", "k_hat", "k_hat", *(["k_true"] if true else [])),
                 series("/displacement", "d, r, y (m)", "d", "r", "y"),
                 series("/error", "tracking error y - d (m)", "y_minus_d"),
+                series("/stability", "stability margin (RTHS)", "margin"),
             ),
             rrb.Vertical(
                 xy("/xy/r_y", "r-y (mm): y against r"),
@@ -155,8 +158,9 @@ def _send(stream: rr.RecordingStream, block: np.ndarray, simulated: bool) -> Non
     index = [rr.TimeColumn(TIMELINE, duration=block[:, _I["t"]])]
     for entity, (col, _label, _colour) in _SERIES.items():
         if simulated or entity not in _TRUE:
+            values = block[:, _I[col]]   # an infinite margin (stable whatever the delay) is left out
             stream.send_columns(entity, indexes=index,
-                                columns=rr.Scalars.columns(scalars=block[:, _I[col]]))
+                                columns=rr.Scalars.columns(scalars=np.where(np.isinf(values), np.nan, values)))
     stream.send_columns(_ERROR[0], indexes=index,
                         columns=rr.Scalars.columns(scalars=block[:, _I["y"]] - block[:, _I["d"]]))
     for entity, (x, sx, y, sy, _colour) in _XY.items():

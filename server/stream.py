@@ -11,7 +11,7 @@ itself never waits on either.  The run's MCAP file gets every step anyway.
 Messages, JSON, on ``/api/runs/{id}/stream?rate=20``::
 
     {"type": "samples", "t": [...], "d": [...], "r": [...], "y": [...], "F": [...],
-     "tau_hat": [...], "k_hat": [...], "tau_true": [...], "k_true": [...],
+     "tau_hat": [...], "k_hat": [...], "tau_true": [...], "k_true": [...], "stability_margin": [...],
      "last_step": k, "last_t": t_k, "step_wall": s, "wall": s, "lost": n}
     {"type": "status", ...GET /api/runs/{id} without "events"...,
      "n_events": n, "new_events": [events since this client's previous status]}
@@ -23,7 +23,9 @@ when the message was made: ``receive time - step_wall`` is the delay from
 the loop to the client.  NaN (e.g. tau_true on a real rig) is sent as null.
 After the run ends the last samples and the final status are sent and the
 socket is closed (code 1000).  An unknown run gets ``{"type": "error"}`` and
-code 4404.
+code 4404.  ``stability_margin`` is the live margin of an RTHS run in force
+at each sample (``engine.stability``; null before the first estimate, without
+a substructure, or where the loop is stable whatever the delay).
 """
 from __future__ import annotations
 
@@ -42,7 +44,7 @@ from engine.telemetry import COL
 from .deps import get_service
 from .errors import NotFound
 
-SIGNALS = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true")
+SIGNALS = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true", "stability_margin")
 _COLS = [COL[name] for name in SIGNALS]
 _LATE = COL["lateness"]
 _MAX_PER_MESSAGE = 2000
@@ -53,7 +55,7 @@ router = APIRouter(tags=["runs"])
 class SampleBuffer:
     """Decimated telemetry of one run: every ``m``-th step, the newest
     ``maxlen`` of them.  Entries are ``(k, t, d, r, y, F, tau_hat, k_hat,
-    tau_true, k_true, step_wall)``."""
+    tau_true, k_true, stability_margin, step_wall)``."""
 
     def __init__(self, dt: float, points_per_s: float, realtime: bool, seconds: float = 30.0):
         self.dt = dt

@@ -25,6 +25,10 @@ from engine.telemetry import COL, FIELDS, N_FIELDS
 
 # the ATS coefficients have no MCAP channel yet
 ATS_COLUMNS = {"a0", "a1", "a2"}
+# the guards, the tau and k eq. (19) used, and the live stability margin:
+# in the row, no MCAP channel yet either
+ADAPT_COLUMNS = {"guards", "tau_c", "k_c", "stability_margin"}
+NO_CHANNEL = ATS_COLUMNS | ADAPT_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 START_NS = 1_700_000_000_123_456_789
@@ -227,7 +231,7 @@ def test_load_returns_rows_exactly(run_file):
     path, rows = run_file
     rec = recording.load(path)
     assert rec.n_steps == len(rows) and rec.complete
-    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt", "t_wall"} - ATS_COLUMNS
+    assert set(rec.signals) == set(FIELDS) - {"a_abs", "x_top", "lateness", "rtt", "t_wall"} - NO_CHANNEL
     for name, values in rec.signals.items():
         assert values.dtype == np.float64
         assert values.tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes(), name
@@ -242,8 +246,8 @@ def test_load_returns_rows_exactly(run_file):
 def test_load_reads_substructure_and_timing_channels(full_file):
     path, rows = full_file
     rec = recording.load(path)
-    assert set(rec.signals) == set(FIELDS) - ATS_COLUMNS
-    for name in set(FIELDS) - ATS_COLUMNS:
+    assert set(rec.signals) == set(FIELDS) - NO_CHANNEL
+    for name in set(FIELDS) - NO_CHANNEL:
         assert rec.signals[name].tobytes() == np.ascontiguousarray(rows[:, COL[name]]).tobytes()
     assert rec.substructure and rec.timing
 

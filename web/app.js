@@ -686,6 +686,7 @@ function renderRun() {
   if (m.nrms_pct != null) parts.push(`NRMS ${fmtFixed(m.nrms_pct, 2)} %`);
   if (m.delay_ms != null) parts.push(`delay ${fmtFixed(m.delay_ms, 1)} ms`);
   $("nrms").textContent = parts.join(" · ");
+  showStability(r.stability);
 
   const list = $("events");
   list.replaceChildren(...app.events.map(e => {
@@ -704,6 +705,28 @@ function renderRun() {
     return li;
   }));
   $("events-count").textContent = String(app.events.length);
+}
+
+// The live stability margin of an RTHS run (engine/stability.py): "–"
+// without a substructure or before the first estimate; "∞" where the loop
+// is stable whatever the delay, or the compensation leads.
+function showStability(st) {
+  const value = $("stability-margin");
+  const delays = $("stability-delays");
+  if (!st) {
+    value.textContent = "–";
+    value.parentElement.classList.remove("unstable");
+    delays.textContent = "";
+    return;
+  }
+  value.textContent = st.margin != null ? fmtFixed(st.margin, 2) : "∞";
+  value.parentElement.classList.toggle("unstable", st.margin != null && st.margin < 1);
+  if (st.delay_independent) {
+    delays.textContent = "stable whatever the delay";
+  } else {
+    delays.textContent = `critical ${fmtFixed(st.critical_delay_ms, 1)} ms · effective `
+      + `${st.effective_delay_ms != null ? fmtFixed(st.effective_delay_ms, 1) : "–"} ms`;
+  }
 }
 
 function updateButtons() {
