@@ -269,9 +269,9 @@ class CompensatorConfig(_Section):
     a1_range: tuple[float, float] = Field((0.0, 0.060), description="ats: bounds of a1, s")
     a2_range: tuple[float, float] = Field((0.0, 3.2e-3), description="ats: bounds of a2, s^2")
     max_adapt_rate: float = Field(
-        10.0, ge=0, le=1e6, allow_inf_nan=False,
+        20.0, ge=0, le=1e6, allow_inf_nan=False,
         description="eadc: the tau and k that eq. (19) uses follow tau_hat and k_hat at most this fast, as a "
-        "relative change per second, 1/s (10: doubling takes 70 ms); 0: the estimates as they are, as the paper")
+        "relative change per second, 1/s (20: doubling takes 35 ms); 0: the estimates as they are, as the paper")
     max_change: float = Field(0.01, gt=0, le=1.0, allow_inf_nan=False,
                               description="ats: largest change of a coefficient per update, "
                               "as a fraction of its range")
