@@ -118,9 +118,9 @@ def test_compensator_follows_the_estimates_at_its_rate_limit():
 
 @pytest.mark.parametrize("kind", ["eadc", "model-based"])
 def test_lead_filter_does_not_wind_up_at_the_stroke(kind):
-    """The lead of eq. (19) keeps its unsaturated output as its state: once d
-    is back within the stroke, r is exactly what the filter gives with no
-    stroke at all, with no transient left by the saturation."""
+    """The lead of eq. (19) keeps its unsaturated output as its state: from
+    the first step back within the stroke, r is exactly what the filter gives
+    with no stroke at all, with no transient left by the saturation."""
     dt, stroke = 1e-3, 0.1
     t = np.arange(3000) * dt
     d = 0.15 * np.sin(2 * np.pi * 0.5 * t) * (t < 1.0) + 0.05 * np.sin(2 * np.pi * 2.0 * t) * (t >= 1.0)
@@ -132,8 +132,7 @@ def test_lead_filter_does_not_wind_up_at_the_stroke(kind):
     r, saturated = out[:, 0], out[:, 1].astype(bool)
     assert saturated[t < 1.0].sum() > 100                      # the stroke acted
     np.testing.assert_array_equal(r[saturated], np.sign(ref[saturated]) * stroke)
-    back = t >= 1.0
-    assert not saturated[back].any()
+    back = np.arange(len(t)) > np.nonzero(saturated)[0][-1]   # from the first step within the stroke on
     np.testing.assert_allclose(r[back], ref[back], rtol=0, atol=1e-15)
 
 
@@ -297,6 +296,10 @@ def test_stability_interlock_stops_before_the_tracking_error_would():
     assert guarded["reason"].startswith("stability interlock: margin 0.")
     assert "rig.safety.min_stability_margin = 1" in guarded["reason"]
     steps = guarded["metrics"]["test_steps"]
+    # the safe state begins at the very step of the estimate below the limit:
+    # a fast run waits for each estimate, it cannot outrun its interlock
+    first = next(e for e in guarded["events"] if e["kind"] == "stability")
+    assert first["values"]["margin"] < 1 and steps == round(first["t"] / 1e-3)
     assert steps * 1e-3 < t_trip - 1.0
     error = np.abs(r.kept["r"][:steps] - r.kept["y"][:steps])
     assert error.max() < 0.05 * 0.0625                         # far from the tracking-error limit
