@@ -279,12 +279,13 @@ def _saturations(k, y, rig_sat, est, lp):
     from its cause for ``P_SAT_HOLD`` steps more (module docstring).
     Returns (bits, the velocity the command asks for in m/s)."""
     ls, par = lp.state, lp.par
-    tau, gain = est.x[1], est.x[2]
-    velocity = abs(gain * ls[L_R_PREV] - y) / tau  # the first-order model's y' (eq. 1)
+    velocity = 0.0
+    if par[P_MAX_VELOCITY] < np.inf:
+        velocity = abs(est.x[2] * ls[L_R_PREV] - y) / est.x[1]  # the first-order model's y' (eq. 1)
+        if velocity > par[P_MAX_VELOCITY]:
+            ls[L_SAT_VELOCITY] = k + par[P_SAT_HOLD]
     if rig_sat:
         ls[L_SAT_RIG] = k + par[P_SAT_HOLD]
-    if velocity > par[P_MAX_VELOCITY]:
-        ls[L_SAT_VELOCITY] = k + par[P_SAT_HOLD]
     bits = 0
     if k <= ls[L_SAT_COMMAND]:
         bits |= GUARD_SATURATED

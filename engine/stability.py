@@ -26,7 +26,7 @@ no delay-induced instability (``inf``).
 
 The effective delay and gain are measured, not modelled: the phase delay
 and gain of y behind d at the crossing frequency, from y = a d + b d'
-fitted over the last ``WINDOW`` s (``effective_response``).
+fitted over the last ``WINDOW`` s (``rig_response``).
 It is what the compensation leaves of the rig's lag, the loop's timing
 included (the command for t_{k+1} is sent at t_k and held; d_{k+1} is
 integrated with F_k), as the rig really responds.  A model of it from the
@@ -103,32 +103,45 @@ def interface_stiffness(M: np.ndarray, C: np.ndarray, K: np.ndarray, j: int, w: 
     return 1.0 / x[:, j]
 
 
+def _fit(x: np.ndarray, target: np.ndarray, dt: float) -> tuple[float, float] | None:
+    """(a, b) of target = a x + b x' + c by least squares, x' by a central
+    difference over 1 ms (normal equations: a 3 x 3 system, so a window of
+    20,000 samples costs well under a millisecond); None where x hardly
+    moves (rms below ``MIN_MOTION``) or the data are not finite."""
+    m = max(1, int(round(1e-3 / dt)))
+    if len(x) < 4 * m + 8 or not np.all(np.isfinite(x + target)) or np.std(x) < MIN_MOTION:
+        return None
+    v = (x[2 * m:] - x[:-2 * m]) / (2 * m * dt)
+    xc, tc = x[m:-m] - np.mean(x[m:-m]), target[m:-m] - np.mean(target[m:-m])  # the constant c, eliminated
+    v = v - np.mean(v)
+    # the sums by numpy's own reductions, not BLAS: a multi-threaded BLAS
+    # spinning beside the loop's busy core slows both down a hundredfold
+    sxx, sxv, svv = np.sum(xc * xc), np.sum(xc * v), np.sum(v * v)
+    sxt, svt = np.sum(xc * tc), np.sum(v * tc)
+    det = sxx * svv - sxv * sxv
+    if not det > 0:
+        return None
+    a, b = (svv * sxt - sxv * svt) / det, (sxx * svt - sxv * sxt) / det
+    return (float(a), float(b)) if math.isfinite(a) and math.isfinite(b) else None
+
+
 def identify_specimen(y: np.ndarray, F: np.ndarray, dt: float) -> tuple[float, float] | None:
     """(k_e in N/m, c_e in N s/m) of F = k_e y + c_e y' + F0 by least squares,
     c_e clipped at 0; None where y hardly moves (rms below ``MIN_MOTION``)."""
-    m = max(1, int(round(1e-3 / dt)))
-    if len(y) < 4 * m + 8 or not np.all(np.isfinite(y + F)) or np.std(y) < MIN_MOTION:
-        return None
-    v = (y[2 * m:] - y[:-2 * m]) / (2 * m * dt)
-    yc, Fc = y[m:-m], F[m:-m]
-    A = np.column_stack((yc, v, np.ones_like(yc)))
-    (k_e, c_e, _), *_ = np.linalg.lstsq(A, Fc, rcond=None)
-    if not (math.isfinite(k_e) and math.isfinite(c_e)):
-        return None
-    return float(k_e), max(0.0, float(c_e))
+    fit = _fit(y, F, dt)
+    return None if fit is None else (fit[0], max(0.0, fit[1]))
 
 
-def effective_response(d: np.ndarray, y: np.ndarray, dt: float, w: float) -> tuple[float, float]:
-    """(delay in s, gain) of y behind d at w (rad/s): y = a d + b d' + y0 fitted
-    by least squares (d' by a central difference over 1 ms), whose response
-    at w is a + i w b = g e^(-i w tau); for a delay tau and a gain g exactly
-    so on a sine at w.  NaN where d hardly moves."""
-    m = max(1, int(round(1e-3 / dt)))
-    if len(d) < 4 * m + 8 or np.std(d) < MIN_MOTION:
-        return math.nan, math.nan
-    v = (d[2 * m:] - d[:-2 * m]) / (2 * m * dt)
-    A = np.column_stack((d[m:-m], v, np.ones(len(v))))
-    (a, b, _), *_ = np.linalg.lstsq(A, y[m:-m], rcond=None)
+def rig_response(d: np.ndarray, y: np.ndarray, dt: float) -> tuple[float, float] | None:
+    """(a, b) of y = a d + b d' + y0 by least squares: the compensated rig as
+    seen from the substructure, a + i w b = g e^(-i w tau) at w (for a delay
+    tau and a gain g exactly so on a sine at w; ``delay_and_gain``)."""
+    return _fit(d, y, dt)
+
+
+def delay_and_gain(fit: tuple[float, float], w: float) -> tuple[float, float]:
+    """(delay in s, gain) of ``rig_response``'s fit at w (rad/s)."""
+    a, b = fit
     return math.atan2(-b * w, a) / w, math.hypot(a, b * w)
 
 
@@ -170,10 +183,11 @@ class StabilityMonitor:
 
     def evaluate(self, t: float, d: np.ndarray, y: np.ndarray, F: np.ndarray) -> Margin | None:
         """The margin from the last window of d, y (m) and F (N) up to t (s);
-        None where the specimen cannot be identified (y hardly moves)."""
+        None where the specimen or the rig cannot be identified (no motion)."""
         d, y, F = d[-self.window:], y[-self.window:], F[-self.window:]
         specimen = identify_specimen(y, F, self.dt)
-        if specimen is None:
+        rig = rig_response(d, y, self.dt)
+        if specimen is None or rig is None:
             return None
         k_e, c_e = specimen
         S = k_e + 1j * self.w * c_e
@@ -181,12 +195,8 @@ class StabilityMonitor:
         # gain at the crossing of |Z| and |S| moves the crossing a little
         tau_cr, f = critical_delay(self.w, self.Z, S)
         if math.isfinite(f):
-            _, gain = effective_response(d, y, self.dt, 2 * math.pi * f)
-            if math.isfinite(gain):
-                tau_cr, f = critical_delay(self.w, self.Z, gain * S)
+            tau_cr, f = critical_delay(self.w, self.Z, delay_and_gain(rig, 2 * math.pi * f)[1] * S)
         # the delay at the crossing; stable whatever the delay: its low-frequency limit
-        tau_eff, _ = effective_response(d, y, self.dt, 2 * math.pi * f if math.isfinite(f) else 1e-6)
-        if not math.isfinite(tau_eff):
-            return None
+        tau_eff = delay_and_gain(rig, 2 * math.pi * f)[0] if math.isfinite(f) else -rig[1] / (rig[0] or math.nan)
         value = tau_cr / tau_eff if tau_eff > 0 else math.inf
         return Margin(t, value, tau_cr, tau_eff, f, k_e, c_e)
