@@ -130,7 +130,13 @@ def main() -> int:
         verdict = "--" if eadc is None else ("yes" if tied(eadc, best) else f"no ({eadc / best:.2f}x)")
         print(f"| {row} | " + " | ".join(cells) + f" | {verdict} |")
     if args.full:
-        lines = ["| run | compensator | aborts | J1 ms median / worst | J2 % median / worst | J3 % median / worst |",
+        lines = ["# Tracking accuracy of every compensator on every preset", "",
+                 f"`python bench/bench_accuracy.py --full {args.full}` ({time.perf_counter() - t0:.0f} s): every "
+                 f"row and compensator over `rig.seed` 1-{args.seeds}, fast mode; J1 = `delay_ms`, J2 = `nrms_pct`, "
+                 "J3 = `peak_pct` from the preset's `metrics_start`; the worst J1 is the largest |J1|.  The fixed "
+                 "compensators get the rig's true first-order lag at the test frequency (1 Hz for the "
+                 "ground-motion rows).  Summary and goals: README, \"Adaptation that never makes a test worse\".",
+                 "", "| run | compensator | aborts | J1 ms median / worst | J2 % median / worst | J3 % median / worst |",
                  "|---|---|---|---|---|---|"]
         for row, res in results.items():
             for c, r in res.items():

@@ -10,6 +10,7 @@ import pytest
 from scipy.optimize import brentq
 
 from engine import stability
+from engine.cli import load_config_file
 from engine.compensator import compensate, in_force, make
 from engine.config import CompensatorConfig, EstimatorConfig, RigConfig
 from engine.estimator import HELD, NO_EXCITATION, ekf_step, initial_state, make_par
@@ -19,7 +20,7 @@ from engine.rigs import make_rig
 from engine.run import Run
 from engine.signals import G, mavroeidis_papageorgiou
 
-from test_openfresco import Emulator
+from test_openfresco import ROOT, Emulator
 
 PAPER = ["estimator.min_excitation=0", "estimator.hold_on_saturation=false", "compensator.max_adapt_rate=0"]
 TUNED = ["estimator.P0=[1e-6,1e-4,1e-4]"]
@@ -256,12 +257,16 @@ def test_critical_delay_of_two_dofs_puts_the_loop_on_its_boundary():
     assert abs(Z + k_e * np.exp(-1j * wc * tau_cr)) < 1e-3 * k_e
 
 
+UNSTABLE = load_config_file(str(ROOT / "docs" / "unstable-rths.toml"))
+
+
 def _rths_on_benchmark(c, *sets):
-    """A 1-DOF substructure (2 t, 1 MN/m, damping c) on the benchmark rig's
-    1.19 MN/m specimen, driven by the synthetic record, no compensation."""
-    return run("benchmark", "excitation.kind=ground-motion", "substructure.kind=mdof",
-               "substructure.mass=[[2000]]", f"substructure.damping=[[{c}]]", "substructure.stiffness=[[1e6]]",
-               "compensator.kind=none", *sets, keep=True)
+    """docs/unstable-rths.toml: a 1-DOF substructure (2 t, 1 MN/m, damping c
+    instead of the file's 10 kN s/m) on the benchmark rig's 1.19 MN/m
+    specimen, driven by the synthetic record, no compensation."""
+    r = Run(build_config("benchmark", overrides=UNSTABLE, sets=[f"substructure.damping=[[{c}]]", *sets]),
+            out_dir=None, keep_signals=True)
+    return r, r.execute()
 
 
 def test_margin_predicts_where_a_real_loop_goes_unstable():
@@ -285,13 +290,13 @@ def test_stability_interlock_stops_before_the_tracking_error_would():
     """docs/stability.md: c = 10 kN s/m, margin about 0.45; without the
     interlock the tracking-error limit trips at about 3.9 s, with it the run
     stops at the margin's first estimate, while the motion is still small."""
-    r, free = _rths_on_benchmark(1e4, "excitation.pga=0.01")
+    r, free = _rths_on_benchmark(1e4)
     assert free["state"] == "aborted" and "tracking error" in free["reason"]
     t_trip = next(e["t"] for e in free["events"] if e["kind"] == "interlock")
     below = next(e for e in free["events"] if e["kind"] == "stability")
     assert below["values"]["margin"] < 1 and below["t"] < t_trip - 1.0   # the margin knew first
 
-    r, guarded = _rths_on_benchmark(1e4, "excitation.pga=0.01", "rig.safety.min_stability_margin=1")
+    r, guarded = _rths_on_benchmark(1e4, "rig.safety.min_stability_margin=1")
     assert guarded["state"] == "aborted"
     assert guarded["reason"].startswith("stability interlock: margin 0.")
     assert "rig.safety.min_stability_margin = 1" in guarded["reason"]
