@@ -68,6 +68,7 @@ def format_metrics(metrics: dict) -> str:
         ("k_hat settles (2 %)", "k_hat_settle_s", "s"), ("peak ground acceleration", "pga", "m/s^2"),
         ("peak base acceleration", "peak_base_acceleration", "m/s^2"),
         ("peak isolator displacement", "peak_isolator_displacement", "m"),
+        ("stability margin (least)", "stability_margin", ""),
         ("overruns", "overrun_pct", "%"), ("lateness p99", "lateness_p99_us", "us"),
         ("steps", "steps", ""), ("wall time", "wall_s", "s"),
     ]

@@ -127,16 +127,21 @@ def test_stream_delivers_status_and_samples(server, long_run):
     seen = {"status": [], "samples": []}
     with ws_connect(url, open_timeout=10) as ws:
         deadline = time.monotonic() + 15
-        while (len(seen["samples"]) < 3 or len(seen["status"]) < 3) and time.monotonic() < deadline:
+        # until the live stability margin's first estimate (at 0.5 s of the test) is in
+        while (len(seen["samples"]) < 3 or len(seen["status"]) < 3 or not seen["status"][-1]["stability"]
+               or seen["samples"][-1]["stability_margin"][-1] is None) and time.monotonic() < deadline:
             msg = json.loads(ws.recv(timeout=5))
             seen[msg["type"]].append(msg)
     status = seen["status"][-1]
+    assert status["stability"]["k_e"] > 1e5 and status["stability"]["critical_delay_ms"] > 0
+    assert seen["samples"][-1]["stability_margin"][-1] > 0
     assert status["id"] == long_run["id"] and status["state"] == "running"
     assert "events" not in status and "n_events" in status and 0 < status["progress"] < 1
     assert status["latest"]["tau_hat"] > 0
     s = seen["samples"][-1]
     n = len(s["t"])
-    assert n > 0 and all(len(s[k]) == n for k in ("d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true"))
+    assert n > 0 and all(len(s[k]) == n for k in ("d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true",
+                                                   "stability_margin"))
     steps = [round(t / 1e-4) for t in s["t"]]
     assert steps[-1] == s["last_step"] and s["last_t"] == s["t"][-1]
     assert all(b - a == 40 for a, b in zip(steps, steps[1:]))   # 250 per simulated second at dt = 0.1 ms

@@ -287,3 +287,26 @@ def test_server_with_a_token_asks_for_it_and_runs_once_given(page: Page, tmp_pat
         assert len(srv.runs()) == 1
     finally:
         srv.close()
+
+
+def test_rths_run_shows_its_stability_margin(page: Page, server: Server):
+    """case1, 3 s: the fourth number is the live stability margin of the
+    run's status, with its critical and effective delays; sim3, which has no
+    substructure, shows none."""
+    open_dashboard(page, server, "case1")
+    field(page, "duration").fill("3")
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=60_000)
+    status = server.http.get(f"/api/runs/{server.runs()[0]['id']}").json()
+    margin = status["stability"]["margin"]
+    expect(page.get_by_test_id("stability-margin")).to_have_text(f"{margin:.2f}")
+    expect(page.get_by_test_id("stability-delays")).to_have_text(
+        re.compile(rf"critical {status['stability']['critical_delay_ms']:.1f} ms · effective "
+                   rf"{status['stability']['effective_delay_ms']:.1f} ms"))
+    server.wait_until_idle()
+
+    open_dashboard(page, server, "sim3")
+    field(page, "duration").fill("1")
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=60_000)
+    expect(page.get_by_test_id("stability-margin")).to_have_text("–")
