@@ -375,7 +375,7 @@ class Run:
         ns = loop.Substructure(p.ns.par, p.ns.state.copy())
         comp = loop.Compensator(p.comp.par, p.comp.state.copy())
         loop.begin_step(0, lp, ring)
-        loop.guarded_step(0, 0.0, 0.0, p.drive, est, ns, comp, lp, ring.rows[0], ring)
+        loop.guarded_step(0, 0.0, 0.0, p.drive, est, ns, comp, lp, ring.rows[0], ring, False)  # as _python_loop calls it
         loop.end_step(0, lp, ring.rows[0], ring, 0.0, math.nan, math.nan, True)
 
     def _loop(self, p: _Parts, ring: loop.Ring) -> None:
