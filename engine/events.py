@@ -29,8 +29,15 @@ _TEXT = {
     loop.EV_FROZEN: ("estimator-guard", "warning", "non-finite EKF result: estimates frozen at the last good ones",
                      ("y", "innovation")),
     loop.EV_FROZEN_OFF: ("estimator-guard", "info", "EKF finite again: estimates released", ("y", "innovation")),
-    loop.EV_SATURATED: ("saturation", "warning", "command r saturated at the rig's stroke", ("r", "d")),
-    loop.EV_SATURATED_OFF: ("saturation", "info", "command r back within the stroke", ("r", "d")),
+    loop.EV_SATURATED: ("saturation", "warning", "command r = {a:.4g} m saturated at the rig's stroke (d = {b:.4g} "
+                        "m){held}", ("r", "d")),
+    loop.EV_SATURATED_OFF: ("saturation", "info", "command r back within the stroke{released}", ("r", "d")),
+    loop.EV_RIG_SATURATED: ("saturation", "warning", "the rig reports valve saturation at y = {a:.4g} m: it cannot "
+                            "follow the command r = {b:.4g} m{held}", ("y", "r")),
+    loop.EV_RIG_SATURATED_OFF: ("saturation", "info", "the rig's valve saturation ended{released}", ("y", "r")),
+    loop.EV_VELOCITY: ("saturation", "warning", "velocity saturation: the command asks for {a:.3g} m/s, above "
+                       "rig.max_velocity = {b:.3g} m/s; the rig cannot follow{held}", ("velocity", "max_velocity")),
+    loop.EV_VELOCITY_OFF: ("saturation", "info", "velocity saturation ended{released}", ("velocity", "max_velocity")),
     loop.EV_OVERRUN_ABORT: ("overrun", "alarm", "{a:.0f} realtime overruns in a row: the watchdog ends the run",
                             ("consecutive", "overruns")),
     loop.EV_LATE_FRACTION: ("overrun", "alarm", "{a:.1%} of the steps of the last overrun window were late (limit "
@@ -46,14 +53,18 @@ _TEXT = {
 }
 
 # events the run itself adds (not from the loop's table), by kind
-SEVERITY = {"network": "alarm", "abort": "alarm", "stop": "info", "recorder": "alarm"}
+SEVERITY = {"network": "alarm", "abort": "alarm", "stop": "info", "recorder": "alarm", "stability": "warning"}
 
 
-def describe(code: int, a: float, b: float) -> dict:
-    """kind, severity, message and values of a loop event (code with its two values)."""
+def describe(code: int, a: float, b: float, holds: bool = True) -> dict:
+    """kind, severity, message and values of a loop event (code with its two
+    values); ``holds``: the estimator holds tau_hat and k_hat through a
+    saturation (``estimator.hold_on_saturation``), which its message says."""
     if code > loop.EV_TRIP:
         message, values = safety.describe_trip(code - loop.EV_TRIP, a, b)
         return {"kind": "interlock", "severity": "alarm", "message": message, "values": jsonable(values)}
     kind, severity, text, names = _TEXT.get(code, ("event", "warning", f"event code {code}", ("a", "b")))
-    return {"kind": kind, "severity": severity, "message": text.format(a=a, b=b),
+    message = text.format(a=a, b=b, held=": the estimator holds tau_hat and k_hat" if holds else "",
+                          released=": the estimator learns again" if holds else "")
+    return {"kind": kind, "severity": severity, "message": message,
             "values": jsonable({names[0]: a, names[1]: b})}

@@ -19,10 +19,10 @@ import numpy as np
 from engine.jsonable import jsonable
 from engine.telemetry import COL
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Of the eadc layout below, stored in the "run" metadata.  2: ``t_wall`` on
 ``/eadc/timing``; 1 (still read): the timing channel without it."""
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 ZSTD_LEVEL = 1               # fastest level; float data gains little from higher ones
 STATES = ("completed", "stopped", "aborted", "failed", "incomplete")
 RECOVERED_REASON = "recovered from a cut file"
@@ -32,6 +32,7 @@ UNITS = {
     "tau_hat": "s", "k_hat": "1", "P_y": "m^2", "P_tau": "s^2", "P_k": "1",
     "innovation": "m", "tau_true": "s", "k_true": "1", "a_abs": "m/s^2",
     "x_top": "m", "lateness": "s", "rtt": "s", "t_wall": "s", "a0": "1", "a1": "s", "a2": "s^2",
+    "guards": "1", "tau_c": "s", "k_c": "1", "stability_margin": "1",
 }
 
 
@@ -212,6 +213,10 @@ class StepChannel:
 
 SIGNALS = StepChannel(1, "/eadc/signals", "Signals", ("t", "xg_dd", "d", "r", "y", "F"))
 ESTIMATES = StepChannel(2, "/eadc/estimates", "Estimates", (
+    "t", "tau_hat", "k_hat", "P_y", "P_tau", "P_k", "innovation", "tau_true", "k_true",
+    "tau_c", "k_c", "guards", "stability_margin"))
+# format_version 1 and 2: before the compensator's own tau and k, the guards and the margin
+ESTIMATES_V2 = StepChannel(2, "/eadc/estimates", "Estimates", (
     "t", "tau_hat", "k_hat", "P_y", "P_tau", "P_k", "innovation", "tau_true", "k_true"))
 SUBSTRUCTURE = StepChannel(3, "/eadc/substructure", "Substructure", ("t", "a_abs", "x_top"))
 TIMING = StepChannel(4, "/eadc/timing", "Timing", ("t", "lateness", "rtt", "t_wall"))
@@ -227,7 +232,8 @@ def step_channels(substructure: bool, timing: bool, version: int = FORMAT_VERSIO
     signals, estimates, then the substructure's, the timing and the
     compensator's coefficients (an ATS compensator) where the run has them."""
     timing_channel = TIMING if version >= 2 else TIMING_V1
-    return ((SIGNALS, ESTIMATES) + ((SUBSTRUCTURE,) if substructure else ())
+    estimates = ESTIMATES if version >= 3 else ESTIMATES_V2
+    return ((SIGNALS, estimates) + ((SUBSTRUCTURE,) if substructure else ())
             + ((timing_channel,) if timing else ()) + ((COMPENSATOR,) if compensator else ()))
 
 
