@@ -3,7 +3,16 @@
 Computation only; the engine never imports ``server`` or ``web``.
 """
 import hashlib
+import os
 from pathlib import Path
+
+# One BLAS thread: the realtime loop busy-waits on one core, and a BLAS call
+# of the drain (or of anything else in the process) that spreads over every
+# core spins against it -- numpy.linalg in the drain ran about 100x slower
+# beside the loop.  Set before numpy is imported (the engine is imported
+# first by `eadc`); a value the user exported is kept.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 __version__ = "0.1.0"
 
