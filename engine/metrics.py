@@ -22,6 +22,7 @@ METRIC_NAMES = (
     "overruns", "overrun_pct", "lateness_p50_us", "lateness_p99_us", "lateness_max_us",
     "stretched_s", "stretched_pct", "min_step_gap_us",
     "rtt_p50_us", "rtt_p99_us", "rtt_max_us",
+    "stability_margin",
 )
 # the metrics among them that are counts (integers); the others are floats
 COUNT_METRICS = frozenset({"steps", "test_steps", "safe_state_steps", "overruns"})

@@ -149,7 +149,8 @@ def critical_delay(w: np.ndarray, Z: np.ndarray, S: np.ndarray) -> tuple[float, 
     """(tau_cr in s, its frequency in Hz) from the responses on the grid w
     (rad/s), crossings refined by linear interpolation in log w; (inf, NaN)
     where |Z| and |S| never cross (module docstring)."""
-    g = np.log(np.abs(Z)) - np.log(np.abs(S))
+    with np.errstate(divide="ignore"):   # a zero response (no specimen yet) is -inf: no crossing there
+        g = np.log(np.abs(Z)) - np.log(np.abs(S))
     idx = np.nonzero(np.sign(g[:-1]) != np.sign(g[1:]))[0]
     best = (math.inf, math.nan)
     for i in idx:

@@ -359,7 +359,9 @@ def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_
 def test_a_run_that_ended_early_has_report_figures_not_a_500(server):
     """The config the OpenAPI example used to give aborts at step 3 (the
     command rate interlock): its figures still come, saying why."""
-    r = server.http.post("/api/runs", json={"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0}}})
+    r = server.http.post("/api/runs", json={"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0},
+                                                       "compensator": {"max_adapt_rate": 0},
+                                                       "estimator": {"min_excitation": 0}}})
     assert r.status_code == 201, r.text
     done = server.wait_for(r.json()["id"])
     assert done["state"] == "aborted" and done["metrics"]["test_steps"] == 3

@@ -12,8 +12,10 @@ from engine.recording import RecordingWriter, load
 from engine.run import Run
 
 PNG = b"\x89PNG\r\n\x1a\n"
-# the OpenAPI example before it had a ramp: the command rate trips at step 3
-ABORTS_AT_3 = {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0}}
+# the OpenAPI example before it had a ramp, on the paper's algorithm (no rate
+# limit on the compensator's estimates): the command rate trips at step 3
+ABORTS_AT_3 = {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0},
+               "compensator": {"max_adapt_rate": 0}, "estimator": {"min_excitation": 0}}
 
 
 def titles(fig) -> str:
