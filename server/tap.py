@@ -9,10 +9,17 @@ and keeps, per window,
 * the window's first row (the decimated sample, at step ``k``),
 * the minimum and the maximum of every signal over the window, so a peak
   between two samples is never lost to the decimation,
-* the wall clock at which the loop ran step ``k``.
+* the wall clock at which the loop ran step ``k`` (its ``t_wall``, put on
+  the epoch clock).
 
 Signals are ``SIGNALS``: d / r / y / F, xg_dd, tau_hat / k_hat, the true
-values of a simulated rig and the timing columns (lateness, rtt).
+values of a simulated rig, the timing columns (lateness, rtt), and the
+quantities the interlocks of ``engine.safety`` check, derived from
+consecutive rows (``DERIVED``): |r_k|, |y_k|, |F_k|, the rig's tracking
+error |r_{k-1} - y_k| and the command rate |r_k - r_{k-1}| / dt, with r_{-1}
+= 0 as in the loop.  Their window maxima are the peaks the dashboard's
+margin bars show, so a limit approached between two samples is never
+hidden by the decimation.
 
 Memory is fixed: at most ``capacity`` windows, allocated at the start.  The
 tap keeps the whole run: when a long run would need more windows, pairs of
@@ -35,10 +42,16 @@ import numpy as np
 
 from engine.telemetry import COL
 
-SIGNALS = ("t", "d", "r", "y", "F", "xg_dd", "tau_hat", "k_hat", "tau_true", "k_true", "lateness", "rtt")
+# telemetry columns taken as they are (a later engine's stability margin
+# joins them: a value above 1 is stable, its window minimum is its peak)
+COLUMNS = ("t", "d", "r", "y", "F", "xg_dd", "tau_hat", "k_hat", "tau_true", "k_true", "lateness", "rtt") \
+    + (("stability_margin",) if "stability_margin" in COL else ())
+# what the interlocks check (engine.safety.check_reading / check_command)
+DERIVED = ("abs_r", "abs_y", "abs_F", "abs_error", "rate")
+SIGNALS = COLUMNS + DERIVED
 INDEX = {name: i for i, name in enumerate(SIGNALS)}
-_COLS = np.array([COL[name] for name in SIGNALS])
-_LATE = COL["lateness"]
+_COLS = np.array([COL[name] for name in COLUMNS])
+_R, _Y, _F, _T_WALL = COL["r"], COL["y"], COL["F"], COL["t_wall"]
 
 
 @dataclass(frozen=True)
@@ -74,19 +87,15 @@ class LiveTap:
         The run's control period, s.
     points_per_s : float
         Display resolution: windows per simulated second at the start.
-    realtime : bool
-        A realtime run: the wall clock of a step is its paced release time
-        plus its lateness; in fast mode, the time its block was drained.
     capacity : int
         Windows kept at most (an even number): the tap's memory is fixed at
         about ``capacity * (3 * len(SIGNALS) + 2) * 8`` bytes.
     """
 
-    def __init__(self, dt: float, points_per_s: float, realtime: bool, capacity: int = 1 << 14):
+    def __init__(self, dt: float, points_per_s: float, capacity: int = 1 << 14):
         if capacity < 2 or capacity % 2:
             raise ValueError(f"capacity = {capacity}: the tap needs an even number of windows, at least 2")
         self.dt = float(dt)
-        self.realtime = realtime
         self.capacity = capacity
         self.every = max(1, int(round(1.0 / (dt * points_per_s))))
         width = len(SIGNALS)
@@ -98,7 +107,8 @@ class LiveTap:
         self._n = 0                      # windows complete
         self._open: list | None = None   # the window being filled: [k, wall, value, lo, hi]
         self._seen = 0                   # steps received
-        self._origin = math.inf          # realtime: wall clock of step 0's release, estimated
+        self._origin = math.inf          # epoch time of t_wall = 0, estimated
+        self._r_prev = 0.0               # r_{k-1} of the next block's first row
         self._lock = threading.Lock()
         self.finished = False
 
@@ -109,20 +119,29 @@ class LiveTap:
         if n == 0 or self.finished:
             return
         now = time.time()
+        rows = np.asarray(rows)
         first = self._seen
         self._seen += n
-        vals = np.asarray(rows)[:, _COLS]
-        if self.realtime:
-            # the last row was written just before the drain read it: an upper
-            # bound on the origin, which the minimum over blocks tightens
-            self._origin = min(self._origin, now - (first + n - 1) * self.dt - rows[-1, _LATE])
-            wall = self._origin + (first + np.arange(n)) * self.dt + vals[:, INDEX["lateness"]]
-        else:
-            wall = np.full(n, now)
+        vals = np.concatenate((rows[:, _COLS], self._derived(rows)), axis=1)
+        # t_wall is on the monotonic clock of the run: the last row was
+        # written just before the drain read it, so now - its t_wall bounds
+        # the epoch of t_wall = 0 from above, and the minimum over blocks
+        # tightens the bound
+        t_wall = rows[:, _T_WALL]
+        self._origin = min(self._origin, now - t_wall[-1])
+        wall = self._origin + t_wall
         with self._lock:
             while self._n + (n + self.every - 1) // self.every + 1 > self.capacity:
                 self._coarsen()
             self._take(vals, wall, first)
+
+    def _derived(self, rows: np.ndarray) -> np.ndarray:
+        """``DERIVED`` of each row: what check_reading and check_command see."""
+        r, y = rows[:, _R], rows[:, _Y]
+        r_prev = np.concatenate(([self._r_prev], r[:-1]))
+        self._r_prev = float(r[-1])
+        return np.column_stack((np.abs(r), np.abs(y), np.abs(rows[:, _F]), np.abs(r_prev - y),
+                                np.abs(r - r_prev) / self.dt))
 
     def finish(self) -> None:
         """The run has ended: its last, partial window becomes complete."""

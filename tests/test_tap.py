@@ -3,7 +3,8 @@ kept, the whole run within a fixed memory, each consumer at its own cursor.
 
 The reference is the plain definition, computed from all the rows at once:
 window j of length e holds steps [j e, (j + 1) e); its sample is its first
-row, its min and max those of its rows."""
+row, its min and max those of its rows; the derived columns are what the
+interlocks check, from consecutive rows with r_{-1} = 0."""
 from __future__ import annotations
 
 import numpy as np
@@ -13,7 +14,9 @@ from hypothesis import given, settings, strategies as st
 from engine.presets import build_config
 from engine.run import Run
 from engine.telemetry import COL, N_FIELDS
-from server.tap import INDEX, SIGNALS, LiveTap
+from server.tap import COLUMNS, INDEX, SIGNALS, LiveTap
+
+DT = 1e-3
 
 
 def rows(n: int, seed: int = 0) -> np.ndarray:
@@ -23,10 +26,19 @@ def rows(n: int, seed: int = 0) -> np.ndarray:
     return out
 
 
+def signals(data: np.ndarray) -> np.ndarray:
+    """Every row's SIGNALS: the telemetry columns, then |r|, |y|, |F|,
+    |r_{k-1} - y_k| and |r_k - r_{k-1}| / dt (engine.safety's checks)."""
+    r, y, F = data[:, COL["r"]], data[:, COL["y"]], data[:, COL["F"]]
+    r_prev = np.r_[0.0, r[:-1]]
+    derived = {"abs_r": np.abs(r), "abs_y": np.abs(y), "abs_F": np.abs(F), "abs_error": np.abs(r_prev - y),
+               "rate": np.abs(r - r_prev) / DT}
+    return np.column_stack([data[:, COL[name]] if name in COLUMNS else derived[name] for name in SIGNALS])
+
+
 def reference(data: np.ndarray, every: int, windows: int):
     """(k, first rows, min, max) of the first ``windows`` windows of ``every`` steps."""
-    cols = [COL[name] for name in SIGNALS]
-    w = data[:windows * every, cols].reshape(windows, every, len(cols))
+    w = signals(data)[:windows * every].reshape(windows, every, len(SIGNALS))
     return np.arange(windows) * every, w[:, 0], w.min(axis=1), w.max(axis=1)
 
 
@@ -48,7 +60,7 @@ def check(tap: LiveTap, data: np.ndarray) -> None:
 def test_windows_keep_the_first_row_and_the_peaks_between_samples():
     data = rows(1000)
     data[537, COL["y"]] = 50.0          # a spike between two samples (every = 10)
-    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    tap = LiveTap(dt=DT, points_per_s=100)
     assert tap.every == 10
     feed(tap, data, [3, 17, 500, 501, 999])
     tap.finish()
@@ -65,7 +77,7 @@ def test_windows_keep_the_first_row_and_the_peaks_between_samples():
        cuts=st.lists(st.integers(0, 3000), max_size=12), seed=st.integers(0, 2**16))
 def test_any_block_split_and_any_coarsening_give_the_reference_windows(n, every, capacity, cuts, seed):
     data = rows(n, seed)
-    tap = LiveTap(dt=1e-3, points_per_s=1000 / every, realtime=False, capacity=capacity)
+    tap = LiveTap(dt=DT, points_per_s=1000 / every, capacity=capacity)
     feed(tap, data, [c for c in cuts if c < n])
     assert len(tap) <= capacity
     check(tap, data)                     # the complete windows, before the end
@@ -79,15 +91,14 @@ def test_any_block_split_and_any_coarsening_give_the_reference_windows(n, every,
     np.testing.assert_array_equal(got.value[:full], value)
     np.testing.assert_array_equal(got.hi[:full], hi)
     if full < len(got):                  # the partial window: from its first row to the end
-        cols = [COL[s] for s in SIGNALS]
-        np.testing.assert_array_equal(got.hi[full], data[full * got.every:, cols].max(axis=0))
-        np.testing.assert_array_equal(got.lo[full], data[full * got.every:, cols].min(axis=0))
+        np.testing.assert_array_equal(got.hi[full], signals(data)[full * got.every:].max(axis=0))
+        np.testing.assert_array_equal(got.lo[full], signals(data)[full * got.every:].min(axis=0))
 
 
 def test_a_long_run_stays_whole_within_a_fixed_memory():
     """10x more steps than the tap has windows for at display resolution."""
     data = rows(200_000)
-    tap = LiveTap(dt=1e-3, points_per_s=1000, realtime=False, capacity=1 << 14)
+    tap = LiveTap(dt=DT, points_per_s=1000, capacity=1 << 14)
     nbytes = tap.nbytes
     for a in range(0, len(data), 4096):
         tap.listener(data[a:a + 4096])
@@ -101,7 +112,7 @@ def test_a_long_run_stays_whole_within_a_fixed_memory():
 
 def test_consumers_read_at_their_own_cursor():
     data = rows(500)
-    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    tap = LiveTap(dt=DT, points_per_s=100)
     tap.listener(data[:250])
     fast = tap.since(-1)
     assert fast.k.tolist() == list(range(0, 250, 10))
@@ -117,7 +128,7 @@ def test_nan_signals_of_a_real_rig_stay_nan_and_do_not_hide_the_others():
     data = rows(100)
     data[:, COL["tau_true"]] = np.nan
     data[40:45, COL["k_true"]] = np.nan
-    tap = LiveTap(dt=1e-3, points_per_s=100, realtime=False)
+    tap = LiveTap(dt=DT, points_per_s=100)
     tap.listener(data)
     got = tap.since(-1)
     assert np.isnan(got.column("tau_true")).all() and np.isnan(got.hi[:, INDEX["tau_true"]]).all()
@@ -126,7 +137,7 @@ def test_nan_signals_of_a_real_rig_stay_nan_and_do_not_hide_the_others():
 
 def test_a_run_feeds_the_tap_every_step_and_the_timing_columns():
     run = Run(build_config("sim3", sets=["duration=1"]), out_dir=None)
-    tap = LiveTap(run.config.dt, 100, realtime=False)
+    tap = LiveTap(run.config.dt, 100)
     run.subscribe(tap.listener)
     assert run.execute()["state"] == "completed"
     tap.finish()
@@ -139,4 +150,49 @@ def test_a_run_feeds_the_tap_every_step_and_the_timing_columns():
 
 def test_capacity_must_be_even():
     with pytest.raises(ValueError, match="even"):
-        LiveTap(1e-3, 100, False, capacity=7)
+        LiveTap(1e-3, 100, capacity=7)
+
+
+def run_peaks(sets: list[str]) -> tuple[dict, LiveTap]:
+    run = Run(build_config("sim3", sets=["duration=1", *sets]), out_dir=None)
+    tap = LiveTap(run.config.dt, 100)
+    run.subscribe(tap.listener)
+    status = run.execute()
+    tap.finish()
+    return status, tap
+
+
+@pytest.mark.parametrize("limit, peak", [("max_rate", "rate"), ("max_error", "abs_error")])
+def test_the_derived_peaks_are_what_the_interlocks_trip_on(limit, peak):
+    """The run's peak of a derived column, read from the tap, is the value
+    engine.safety checks: a limit 1 % below it trips that interlock, 1 %
+    above it lets the same run complete."""
+    status, tap = run_peaks([])
+    assert status["state"] == "completed"
+    worst = float(tap.since(-1, limit=10**9).hi[:, INDEX[peak]].max())
+    assert worst > 0
+    below, _ = run_peaks([f"rig.safety.{limit}={worst * 0.99!r}"])
+    assert below["state"] == "aborted" and limit in below["reason"], below["reason"]
+    above, _ = run_peaks([f"rig.safety.{limit}={worst * 1.01!r}"])
+    assert above["state"] == "completed", above["reason"]
+
+
+def test_the_wall_clock_of_a_step_is_its_t_wall_on_the_epoch():
+    """Blocks handed over as a run's drain does, just after their last step
+    ran: each step's wall clock is the epoch time it ran at (its t_wall
+    from the run's start), never later than when it was received."""
+    import time
+
+    data = rows(300)
+    data[:, COL["t_wall"]] = np.arange(300) * 1e-3
+    tap = LiveTap(dt=DT, points_per_s=1000)
+    start = time.time()
+    received = np.empty(300)
+    for a, b in ((0, 100), (100, 250), (250, 300)):
+        time.sleep(max(0.0, start + data[b - 1, COL["t_wall"]] - time.time()))
+        tap.listener(data[a:b])
+        received[a:b] = time.time()
+    wall = tap.since(-1).wall
+    ran = start + data[:, COL["t_wall"]]
+    assert np.all(wall <= received)
+    np.testing.assert_allclose(wall, ran, atol=0.02)     # the drain's delay, on a busy machine
