@@ -7,16 +7,19 @@ its ``server.tap.LiveTap`` (the display resolution, the same windows the
 WebSocket stream gets), a replay's from the file with the same windows; the
 MCAP recording keeps every step.
 
-Entities (time series in SI units; the XY diagrams in mm and kN, as the
-report's figures)::
+Entities, in the dashboard's units (ms, mm, kN), each panel's title
+naming its unit::
 
-    tau/tau_hat, tau/tau_true      s
+    tau/tau_hat, tau/tau_true      ms
     k/k_hat, k/k_true              -
-    displacement/d, /r, /y         m
-    error/y_minus_d                m
+    displacement/d, /r, /y         mm
+    error/y_minus_d                mm
     xy/r_y/points                  (r, y) mm
     xy/d_y/points                  (d, y) mm
     xy/F_y/points                  (y mm, F kN)
+
+A panel without data is left out: the true values on a real rig, the F-y
+diagram on a rig that reports no force (``reports_force``).
 """
 from __future__ import annotations
 
@@ -53,35 +56,54 @@ _NAMES = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true")
 _I = {name: i for i, name in enumerate(_NAMES)}
 _BATCH = 5000     # windows per send_columns call
 
-# entity -> (column, legend name, colour); the true values only where simulated
+MS = MM = 1e3         # s -> ms, m -> mm
+KN = 1e-3             # N -> kN
+# entity -> (column, scale, legend name, colour); the true values only where simulated
 _SERIES = {
-    "tau/tau_hat": ("tau_hat", "tau_hat", (230, 80, 60)),
-    "tau/tau_true": ("tau_true", "tau (true)", (160, 160, 160)),
-    "k/k_hat": ("k_hat", "k_hat", (60, 140, 230)),
-    "k/k_true": ("k_true", "k (true)", (160, 160, 160)),
-    "displacement/d": ("d", "d desired", (120, 200, 90)),
-    "displacement/r": ("r", "r command", (240, 180, 50)),
-    "displacement/y": ("y", "y measured", (60, 140, 230)),
+    "tau/tau_hat": ("tau_hat", MS, "tau_hat (ms)", (230, 80, 60)),
+    "tau/tau_true": ("tau_true", MS, "tau true (ms)", (160, 160, 160)),
+    "k/k_hat": ("k_hat", 1.0, "k_hat", (60, 140, 230)),
+    "k/k_true": ("k_true", 1.0, "k true", (160, 160, 160)),
+    "displacement/d": ("d", MM, "d desired (mm)", (120, 200, 90)),
+    "displacement/r": ("r", MM, "r command (mm)", (240, 180, 50)),
+    "displacement/y": ("y", MM, "y measured (mm)", (60, 140, 230)),
 }
 _TRUE = ("tau/tau_true", "k/k_true")
-_ERROR = ("error/y_minus_d", "y - d", (210, 70, 170))
+_ERROR = ("error/y_minus_d", "y - d (mm)", (210, 70, 170))
 # entity -> (x column, x scale, y column, y scale, colour)
 _XY = {
-    "xy/r_y/points": ("r", 1e3, "y", 1e3, (240, 180, 50)),
-    "xy/d_y/points": ("d", 1e3, "y", 1e3, (120, 200, 90)),
-    "xy/F_y/points": ("y", 1e3, "F", 1e-3, (200, 120, 220)),
+    "xy/r_y/points": ("r", MM, "y", MM, (240, 180, 50)),
+    "xy/d_y/points": ("d", MM, "y", MM, (120, 200, 90)),
+    "xy/F_y/points": ("y", MM, "F", KN, (200, 120, 220)),
 }
+_FORCE = ("xy/F_y/points",)
+
+
+def reports_force(rig: dict) -> bool:
+    """Whether a rig (its config section, as JSON) measures a specimen
+    force: a first-order plant has no specimen (F = 0 but for noise), an
+    identified model only where its specimen has a stiffness or a damping;
+    the others (a servo-hydraulic rig's isolator, the benchmark's specimen,
+    a real rig's load cell) do."""
+    kind = rig.get("kind", "first-order")
+    if kind == "first-order":
+        return False
+    if kind == "identified":
+        model = rig.get("model") or {}
+        return bool(model.get("specimen_stiffness") or model.get("specimen_damping"))
+    return True
 
 
 class ReplayError(RuntimeError):
     """A replay cannot go where it was asked to (no viewer there, bad speed)."""
 
 
-def blueprint(simulated: bool, window_s: float | None = WINDOW_S) -> rrb.Blueprint:
+def blueprint(simulated: bool, window_s: float | None = WINDOW_S, force: bool = True) -> rrb.Blueprint:
     """The run's view: tau_hat and k_hat (with the true values where the rig
     is simulated), d / r / y, the tracking error y - d, and the XY diagrams
-    r-y, d-y and F-y; every view shows the last ``window_s`` seconds before
-    the time cursor (None: the whole run)."""
+    r-y, d-y and F-y (where the rig reports a ``force``); every view shows
+    the last ``window_s`` seconds before the time cursor (None: the whole
+    run)."""
     window = None if window_s is None else rrb.VisibleTimeRange(
         TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
         end=rrb.TimeRangeBoundary.cursor_relative())
@@ -97,15 +119,15 @@ def blueprint(simulated: bool, window_s: float | None = WINDOW_S) -> rrb.Bluepri
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                series("/tau", "tau_hat (s)", "tau_hat", *(["tau_true"] if true else [])),
-                series("/k", "k_hat", "k_hat", *(["k_true"] if true else [])),
-                series("/displacement", "d, r, y (m)", "d", "r", "y"),
-                series("/error", "tracking error y - d (m)", "y_minus_d"),
+                series("/tau", "tau_hat (ms)", "tau_hat", *(["tau_true"] if true else [])),
+                series("/k", "k_hat (-)", "k_hat", *(["k_true"] if true else [])),
+                series("/displacement", "d, r, y (mm)", "d", "r", "y"),
+                series("/error", "tracking error y - d (mm)", "y_minus_d"),
             ),
             rrb.Vertical(
                 xy("/xy/r_y", "r-y (mm): y against r"),
                 xy("/xy/d_y", "d-y (mm): y against d"),
-                xy("/xy/F_y", "F-y: F (kN) against y (mm)"),
+                *([xy("/xy/F_y", "F-y: F (kN) against y (mm)")] if force else []),
             ),
             column_shares=[3, 2],
         ),
@@ -131,10 +153,10 @@ def recording_name(preset: str | None, start_time: str | None) -> str:
 # --------------------------------------------------------------------------
 # Sending
 
-def _open(recording_id: str, name: str, simulated: bool, grpc_url: str | None,
+def _open(recording_id: str, name: str, simulated: bool, force: bool, grpc_url: str | None,
           save_path: str | Path | None, window_s: float | None) -> rr.RecordingStream:
     stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    view = blueprint(simulated, window_s)
+    view = blueprint(simulated, window_s, force)
     if save_path is not None:
         stream.save(save_path)
         stream.send_blueprint(view, make_active=True, make_default=True)
@@ -147,11 +169,11 @@ def _open(recording_id: str, name: str, simulated: bool, grpc_url: str | None,
         # its own gRPC stream is released as soon as it is sent
         view.connect_grpc(APP_ID, url=url, make_active=True, make_default=True)
     stream.send_recording_name(name)
-    for entity, (_col, label, colour) in _SERIES.items():
+    for entity, (_col, _scale, label, colour) in _SERIES.items():
         if simulated or entity not in _TRUE:
             stream.log(entity, rr.SeriesLines(names=label, colors=[colour]), static=True)
     stream.log(_ERROR[0], rr.SeriesLines(names=_ERROR[1], colors=[_ERROR[2]]), static=True)
-    for entity, (*_axes, colour) in _XY.items():
+    for entity, (*_axes, colour) in _xy(force).items():
         # the 2D view draws y downwards: flip the points' frame so y is up
         stream.log(entity, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         stream.log(entity, rr.Points2D.from_fields(colors=[colour], radii=rr.Radius.ui_points(1.5)),
@@ -174,16 +196,20 @@ def _close(stream: rr.RecordingStream, timeout: float) -> None:
         stream.disconnect()
 
 
-def _send(stream: rr.RecordingStream, col, simulated: bool) -> None:
-    """One batch of rows as columns; ``col(name)`` gives the array of a
-    signal of ``_NAMES``."""
+def _xy(force: bool) -> dict:
+    return {e: v for e, v in _XY.items() if force or e not in _FORCE}
+
+
+def _send(stream: rr.RecordingStream, col, simulated: bool, force: bool) -> None:
+    """One batch of rows as columns, in the units of ``_SERIES``;
+    ``col(name)`` gives the array of a signal of ``_NAMES`` (SI)."""
     index = [rr.TimeColumn(TIMELINE, duration=col("t"))]
-    for entity, (name, _label, _colour) in _SERIES.items():
+    for entity, (name, scale, _label, _colour) in _SERIES.items():
         if simulated or entity not in _TRUE:
-            stream.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=col(name)))
+            stream.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=col(name) * scale))
     stream.send_columns(_ERROR[0], indexes=index,
-                        columns=rr.Scalars.columns(scalars=col("y") - col("d")))
-    for entity, (x, sx, y, sy, _colour) in _XY.items():
+                        columns=rr.Scalars.columns(scalars=(col("y") - col("d")) * MM))
+    for entity, (x, sx, y, sy, _colour) in _xy(force).items():
         xy = np.column_stack((col(x) * sx, col(y) * sy))
         stream.send_columns(entity, indexes=index, columns=rr.Points2D.columns(positions=xy))
 
@@ -200,11 +226,12 @@ class LiveLogger:
     """
 
     def __init__(self, tap: LiveTap, run_id: str, name: str, grpc_url: str | None = None,
-                 simulated: bool = True, save_path: str | Path | None = None, *,
+                 simulated: bool = True, save_path: str | Path | None = None, *, force: bool = True,
                  window_s: float | None = WINDOW_S, batch_s: float = 0.1, flush_timeout: float = 10.0):
         self.tap = tap
         self.run_id = run_id
         self.simulated = simulated
+        self.force = force
         self.batch_s = batch_s
         self.flush_timeout = flush_timeout
         self.sent = 0
@@ -212,7 +239,8 @@ class LiveLogger:
         self._cursor = -1
         self._wake = threading.Event()
         self._closing = False
-        self._stream: rr.RecordingStream | None = _open(run_id, name, simulated, grpc_url, save_path, window_s)
+        self._stream: rr.RecordingStream | None = _open(run_id, name, simulated, force, grpc_url, save_path,
+                                                        window_s)
         self._thread = threading.Thread(target=self._run, name=f"eadc-rerun-{run_id}", daemon=True)
         self._thread.start()
 
@@ -245,7 +273,7 @@ class LiveLogger:
         if len(w) == 0:
             return False
         try:
-            _send(self._stream, w.column, self.simulated)
+            _send(self._stream, w.column, self.simulated, self.force)
         except Exception as exc:  # logging must never take the server down
             self.error = exc
             log.warning("Rerun logging of run %s stopped: %s", self.run_id, exc)
@@ -333,24 +361,25 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     rows = np.column_stack([np.asarray(rec.signals[name], dtype=float) if name in rec.signals
                             else np.full(n, np.nan) for name in _NAMES]) if n else np.empty((0, len(_NAMES)))
     simulated = bool(np.isfinite(rows[:, _I["tau_true"]]).any()) if n else False
+    force = reports_force(rec.config.get("rig") or {})
     rows = rows[::_every(rec.config.get("dt"), rate_hz)]
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     recording_id = f"{rec.run_id}-replay-{stamp}-{secrets.token_hex(2)}"
     label = "max" if math.isinf(factor) else f"x{factor:g}"
     name = f"{recording_name(rec.info.get('preset'), rec.info.get('start_time'))} (replay {label})"
-    stream = _open(recording_id, name, simulated, connect, save, window_s)
+    stream = _open(recording_id, name, simulated, force, connect, save, window_s)
     try:
         t = rows[:, _I["t"]]
         if math.isinf(factor):
             for i in range(0, len(rows), 50_000):
-                _send(stream, _columns(rows[i:i + 50_000]), simulated)
+                _send(stream, _columns(rows[i:i + 50_000]), simulated, force)
         elif len(rows):     # every batch_s, what is due by then at ``factor`` x real time
             t0, wall0, done = t[0], time.monotonic(), 0
             while done < len(rows):
                 due = t0 + (time.monotonic() - wall0) * factor
                 upto = int(np.searchsorted(t, due, side="right"))
                 if upto > done:
-                    _send(stream, _columns(rows[done:upto]), simulated)
+                    _send(stream, _columns(rows[done:upto]), simulated, force)
                     done = upto
                 if done < len(rows):
                     time.sleep(batch_s)

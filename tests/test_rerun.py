@@ -101,17 +101,61 @@ def test_replay_saves_rrd_with_decimated_samples(sim3_mcap, tmp_path, rate, expe
 
     rec = load(sim3_mcap)
     stride = max(1, round(1.0 / (float(rate) * rec.config["dt"])))
-    for entity, field in (("/tau/tau_hat", "tau_hat"), ("/displacement/y", "y")):
+    # in the dashboard's units: tau_hat in ms, displacements in mm
+    for entity, field, scale in (("/tau/tau_hat", "tau_hat", 1e3), ("/displacement/y", "y", 1e3),
+                                 ("/k/k_hat", "k_hat", 1.0)):
         t, v = rrd_series(out, entity)
         assert len(t) == expected, f"{entity}: {len(t)} samples, expected {expected}"
         np.testing.assert_allclose(t, rec.signals["t"][::stride], atol=1e-9)
-        np.testing.assert_array_equal(v, rec.signals[field][::stride])
+        np.testing.assert_allclose(v, rec.signals[field][::stride] * scale, rtol=1e-12)
 
     [store] = RrdReader(out).recordings()
     assert store.application_id == APP_ID
     assert store.recording_id.startswith(f"{rec.run_id}-replay-")
     assert rrd_property(out, "RecordingInfo:name").startswith("sim3 ")
     assert RrdReader(out).blueprints(), "the .rrd carries no blueprint"
+
+
+def _view_names(view) -> list[str]:
+    out, todo = [], [view.root_container]
+    while todo:
+        node = todo.pop(0)
+        if getattr(node, "name", None):
+            out.append(node.name)
+        todo.extend(c for c in getattr(node, "contents", None) or [] if not isinstance(c, str))
+    return out
+
+
+def test_blueprint_titles_name_the_dashboards_units_and_hide_panels_without_data():
+    from server.rerun_log import blueprint
+
+    names = _view_names(blueprint(simulated=True, force=True))
+    assert names[:4] == ["tau_hat (ms)", "k_hat (-)", "d, r, y (mm)", "tracking error y - d (mm)"]
+    assert any(n.startswith("F-y") and "(kN)" in n and "(mm)" in n for n in names)
+    assert not any(n.startswith("F-y") for n in _view_names(blueprint(simulated=True, force=False)))
+    for name in names:
+        assert "(s)" not in name and "(m)" not in name, name   # no SI units beside the dashboard's
+
+
+def test_a_rig_without_force_gets_no_f_y_diagram_and_one_with_force_does(sim3_mcap, tmp_path):
+    """sim3 (first-order plant: F = 0) has no F-y entity; test-a (isolator
+    on the servo-hydraulic rig) has one, in kN against mm."""
+    out = tmp_path / "sim3.rrd"
+    replay(sim3_mcap, speed="max", save=out)
+    entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
+    assert "/xy/r_y/points" in entities and "/xy/F_y/points" not in entities
+    run = Run(build_config("test-a", sets=["duration=0.5"]), out_dir=tmp_path)
+    assert run.execute()["state"] == "completed"
+    out = tmp_path / "test-a.rrd"
+    replay(run.path, speed="max", save=out)
+    chunks = [c for c in RrdReader(out).stream() if c.entity_path == "/xy/F_y/points" and not c.is_static]
+    assert chunks
+    xy = np.concatenate([c.to_record_batch().column("Points2D:positions").flatten().flatten().to_numpy()
+                         for c in chunks]).reshape(-1, 2)
+    rec = load(run.path)
+    every = max(1, round(1.0 / (500 * rec.config["dt"])))
+    np.testing.assert_allclose(xy[:, 0], rec.signals["y"][::every] * 1e3, rtol=1e-6)     # mm
+    np.testing.assert_allclose(xy[:, 1], rec.signals["F"][::every] * 1e-3, rtol=1e-6)    # kN
 
 
 def test_replay_is_a_new_recording_each_time_and_keeps_real_time(sim3_mcap, tmp_path):
@@ -144,7 +188,7 @@ def test_replay_errors_are_sentences(sim3_mcap, tmp_path, capsys):
 def test_live_logger_to_rrd_keeps_one_recording_per_run(tmp_path):
     run = Run(build_config("sim3", sets=["duration=2"]), out_dir=None)
     out = tmp_path / "live.rrd"
-    tap = LiveTap(run.config.dt, 500, realtime=False)
+    tap = LiveTap(run.config.dt, 500)
     logger = LiveLogger(tap, run.id, recording_name("sim3", "2026-12-14T10:00:00+00:00"), save_path=out)
     calls: list[float] = []
 
@@ -172,7 +216,7 @@ def test_a_real_rig_gets_no_true_values(tmp_path):
     rows = np.zeros((100, len(FIELDS)))
     rows[:, COL["t"]] = np.arange(100) * 1e-3
     rows[:, COL["tau_true"]] = rows[:, COL["k_true"]] = np.nan
-    tap = LiveTap(1e-3, 500, realtime=False)
+    tap = LiveTap(1e-3, 500)
     with LiveLogger(tap, "real-rig-run", "test-a 2026-12-14 10:00:00 UTC", simulated=False, save_path=out):
         tap.listener(rows[:60])
         tap.listener(rows[60:])
@@ -199,7 +243,7 @@ def test_finished_live_loggers_free_their_rerun_streams_and_threads():
         rows = np.zeros((2000, len(FIELDS)))
         rows[:, COL["t"]] = np.arange(2000) * 1e-3
         for i in range(20):
-            tap = LiveTap(1e-3, 500, realtime=False)
+            tap = LiveTap(1e-3, 500)
             logger = LiveLogger(tap, f"run-{i}", f"run {i}", viewer.grpc_url, batch_s=0.01)
             tap.listener(rows)
             tap.finish()
@@ -311,7 +355,7 @@ def test_web_viewer_shows_the_live_tau_hat_plot():
                 run = Run(build_config("sim3", sets=["duration=3", "mode=realtime", "max_consecutive_overruns=0",
                                                               "max_overrun_fraction=1"]), out_dir=None)
                 now = datetime.now(timezone.utc).isoformat()
-                tap = LiveTap(run.config.dt, 500, realtime=True)
+                tap = LiveTap(run.config.dt, 500)
                 run.subscribe(tap.listener)
                 logger = LiveLogger(tap, run.id, recording_name("sim3", now), viewer.grpc_url)
                 worker = threading.Thread(target=run.execute, daemon=True)
