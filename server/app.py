@@ -3,7 +3,10 @@
 Routers per resource (``server.routers``: presets and health, runs, the
 live stream, recordings) over the ``Services`` on ``app.state``; every
 request first passes ``server.guard`` (Host, Origin, body size); the
-dashboard (``web/``) as static files at ``/``; errors as JSON
+dashboard (``web/``, with its ES modules and vendored uPlot) as static
+files at ``/``; the API docs at ``/docs`` and ``/redoc`` with their assets
+from the installed fastapi-offline package; each operation's id its
+function's name; errors as JSON
 ``{"detail": ...}``: a sentence, or for 422 one ``{"key", "value",
 "message"}`` entry per bad field (values cut to ``server.errors.ECHO_CHARS``).
 A 405 names every method the path has.
@@ -16,6 +19,8 @@ from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
+from fastapi_offline import FastAPIOffline
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -71,9 +76,12 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
         finally:
             services.close()
 
-    app = FastAPI(title="eadc-lab", version=__version__, lifespan=lifespan,
-                  description="Real-time hybrid simulation with the EKF-based adaptive compensator "
-                  "(EADC): start, watch and stop tests, and review their recordings.")
+    # /docs and /redoc with Swagger UI's and ReDoc's files from the installed
+    # fastapi-offline package: nothing comes from the internet
+    app = FastAPIOffline(title="eadc-lab", version=__version__, lifespan=lifespan,
+                         generate_unique_id_function=operation_id,
+                         description="Real-time hybrid simulation with the EKF-based adaptive compensator "
+                         "(EADC): start, watch and stop tests, and review their recordings.")
     app.state.services = services
     app.add_middleware(Guard, settings=settings)
 
@@ -118,6 +126,12 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     else:
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def operation_id(route: APIRoute) -> str:
+    """The operationId of a route: its function's name (``start_run``,
+    ``replay_recording``), which a generated client names its functions by."""
+    return route.name
 
 
 def _as_sent(schema: dict, settings: Settings) -> dict:

@@ -8,6 +8,7 @@ from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
+from .guard import split_host
 from .services import RecordingService, RunService, Services, ViewerService
 from .settings import Settings
 
@@ -32,6 +33,13 @@ def get_recordings(conn: HTTPConnection) -> RecordingService:
 
 def get_viewer(conn: HTTPConnection) -> ViewerService:
     return conn.app.state.services.viewer
+
+
+def client_host(conn: HTTPConnection) -> str | None:
+    """The name the client reached this server by (its Host header, already
+    checked by ``server.guard``), without the port."""
+    name, _ = split_host(conn.headers.get("host", ""))
+    return name or None
 
 
 def require_token(credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),

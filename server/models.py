@@ -55,8 +55,66 @@ class Event(BaseModel):
 
     t: float = Field(description="run time of the event, s")
     kind: str
+    severity: Literal["info", "warning", "alarm"] = Field(
+        "warning", description="info: as planned; warning: needs the operator's eye; alarm: the test ends "
+        "or ended for a fault (engine.events)")
     message: str
     values: dict[str, Any] = {}
+
+
+class Timing(BaseModel):
+    """Real-time health of a run (``engine.run.Run.status()["timing"]``):
+    empty in fast mode on a simulated rig."""
+
+    model_config = ConfigDict(extra="allow")
+
+    overruns: int | None = Field(None, description="steps that started after their release time")
+    overrun_pct: float | None = Field(None, description="overruns per step so far, %")
+    lateness_p99_us: float | None = Field(None, description="99th percentile of the lateness over the last "
+                                          "second (the whole run in the final metrics), us")
+    lateness_max_us: float | None = Field(None, description="worst lateness of the run, us")
+    stretched_s: float | None = Field(None, description="how much late steps stretched the test, s")
+    max_consecutive_overruns: int | None = Field(None, description="watchdog: overruns in a row that end "
+                                                 "the run (0: off)")
+    max_overrun_fraction: float | None = Field(None, description="watchdog: fraction of late steps in a "
+                                               "window that ends the run")
+    overrun_window_steps: int | None = Field(None, description="watchdog: the window of that fraction, steps")
+    rtt_p50_us: float | None = Field(None, description="network rig: median round trip (last second), us")
+    rtt_p99_us: float | None = Field(None, description="network rig: 99th percentile round trip, us")
+
+
+class SafetyLimits(BaseModel):
+    """The interlock limits of a run with the derived defaults filled in
+    (``engine.safety.limits``); a margin is a peak against one of them."""
+
+    model_config = ConfigDict(extra="allow")
+
+    max_r: float = Field(description="limit on |r|, m")
+    max_y: float = Field(description="limit on |y|, m")
+    max_F: float = Field(description="limit on |F|, N")
+    max_error: float = Field(description="limit on |r_{k-1} - y_k|, m")
+    max_rate: float | None = Field(None, description="limit on |r_k - r_{k-1}| / dt, m/s (null: none)")
+    hold_time: float = Field(description="safe state: hold, s")
+    ramp_time: float = Field(description="safe state: ramp to rest at least, s")
+    rest_position: float = Field(description="safe state: where the ramp ends, m")
+    emergency_ramp_time: float = Field(description="emergency stop without max_rate: its ramp, s")
+    min_stability_margin: float | None = Field(
+        None, description="a stability margin below this ends the run (null: not checked by this engine)")
+
+
+class StopPlan(BaseModel):
+    """What Stop and Emergency stop would do now, from the last command
+    sent (``engine.safety.ramp_steps`` and ``emergency_ramp_steps``)."""
+
+    paced: bool = Field(description="the safe state runs at dt on the wall clock (realtime, or a real rig); "
+                        "otherwise it is computed at once")
+    r_hold: float = Field(description="the command held, m (the last one sent)")
+    hold_s: float = Field(description="Stop: hold the command this long, s")
+    ramp_s: float = Field(description="Stop: then ramp to rest over this long, s")
+    emergency_hold_s: float = Field(description="Emergency stop: one step of hold, s")
+    emergency_ramp_s: float = Field(description="Emergency stop: ramp at max_rate (or over "
+                                    "emergency_ramp_time without one), s")
+    rate_limited: bool = Field(description="the emergency ramp runs at rig.safety.max_rate")
 
 
 class RunStatus(BaseModel):
@@ -83,6 +141,13 @@ class RunStatus(BaseModel):
     recording_id: str | None = Field(None, description="id of the file in /api/recordings")
     mode: str = Field(description="fast or realtime")
     rig: str = Field(description="rig kind")
+    compensator: str = Field(description="compensator kind")
+    timing: Timing = Field(default_factory=Timing)
+    safety: SafetyLimits
+    stop_plan: StopPlan
+    has_force: bool = Field(description="the rig reports a specimen force F (a first-order plant does not)")
+    config: dict[str, Any] | None = Field(
+        None, description="the run's full config (GET and POST answers; not in the stream's status)")
 
 
 class RunRequest(BaseModel):
@@ -145,7 +210,10 @@ class RecordingSummary(BaseModel):
     mode: str | None = None
     dt: float | None = Field(None, description="control period, s")
     rig: str | None = None
+    compensator: str | None = Field(None, description="compensator kind (eadc, none, model-based, ...)")
+    alpha: float | None = Field(None, description="eadc: the alpha of eq. (19)")
     excitation: str | None = None
+    notes: str | None = Field(None, description="the operator's notes (<id>.notes.json beside the file)")
     metrics: dict[str, Any] = {}
     complete: bool = False
     size_bytes: int = 0
@@ -163,13 +231,15 @@ class RecordingDetail(RecordingSummary):
 class ReplayRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    speed: Literal[1, 10, "max"] = Field(1, description="1: real time, 10: ten times faster, max: as fast as possible")
+    speed: float = Field(1.0, gt=0, le=1000, description="times real time: 1 real time, 10 ten times faster")
+    fastest: bool = Field(False, description="as fast as possible (speed is then ignored)")
 
 
 class Replay(BaseModel):
     replay_id: str = Field(description="this server's id of the replay")
     recording_id: str
-    speed: Literal[1, 10, "max"]
+    speed: float = Field(description="times real time")
+    fastest: bool = Field(description="as fast as possible")
     state: Literal["replaying", "done", "failed"]
     rerun_recording_id: str | None = Field(
         None, description="id of the new recording in the Rerun viewer, known once the replay is done")
@@ -178,3 +248,38 @@ class Replay(BaseModel):
 
 class ReplayStarted(Replay):
     viewer: ViewerInfo
+
+
+class SignalEnvelope(BaseModel):
+    """One signal over the buckets: the minimum and maximum of each."""
+
+    min: list[float | None]
+    max: list[float | None]
+
+
+class RecordingSignals(BaseModel):
+    """A recording decimated for plotting: ``buckets`` consecutive runs of
+    ``every`` steps, each with its first time and the minimum and maximum
+    of every signal (so no peak is lost); at most ``points`` values per
+    signal (two a bucket)."""
+
+    id: str
+    points: int = Field(description="the bound asked for: values per signal at most")
+    every: int = Field(description="steps per bucket")
+    n_steps: int
+    dt: float
+    t: list[float] = Field(description="first time of each bucket, s")
+    signals: dict[str, SignalEnvelope] = Field(
+        description="tau_hat (s), k_hat, tau_true, k_true (simulated rigs), d, r, y, error = y - d (m), F (N, "
+        "where the rig reports one)")
+    metrics: dict[str, Any] = Field(description="the run's metrics: delay_ms (J1), nrms_pct (J2), peak_pct (J3)...")
+
+
+class Notes(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    text: str = Field("", max_length=4000, description="the operator's notes on a recording")
+
+
+class NotesSaved(Notes):
+    updated_at: str | None = Field(None, description="ISO 8601, UTC; null: never written")

@@ -340,7 +340,7 @@ def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_
 
         run = srv.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 2}}).json()
         assert srv.wait_for(run["id"])["state"] == "completed"
-        r = srv.http.post(f"/api/recordings/{run['recording_id']}/replay", json={"speed": "max"})
+        r = srv.http.post(f"/api/recordings/{run['recording_id']}/replay", json={"fastest": True})
         assert r.status_code == 202, r.text
         assert r.json()["state"] == "replaying" and r.json()["viewer"]["grpc_url"] == viewer["grpc_url"]
         deadline = time.monotonic() + 30

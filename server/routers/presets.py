@@ -2,12 +2,12 @@
 configured with, and the server itself."""
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Request
 
 from engine import __version__, report
 from engine.config import RunConfig
 
-from ..deps import get_services
+from ..deps import client_host, get_services
 from ..models import Health, Preset, answers
 from ..services import Services
 
@@ -21,17 +21,19 @@ def list_presets(services: Services = Depends(get_services)):
 
 
 @router.get("/config/schema", responses=answers())
-def config_schema() -> dict:
+def get_config_schema() -> dict:
     """JSON schema of the run config (``engine.config.RunConfig``): units,
     ranges and choices of every field."""
     return RunConfig.model_json_schema()
 
 
 @router.get("/health", response_model=Health, tags=["server"], responses=answers())
-async def health(services: Services = Depends(get_services)):
-    """Server version, the rig's current run, the viewer's URLs, whether a token is needed."""
+async def get_health(request: Request, services: Services = Depends(get_services)):
+    """Server version, the rig's current run, the viewer's URLs (by the name
+    the client reached this server by), whether a token is needed."""
     s = services.settings
     return {"status": "ok", "version": __version__, "active_run": services.runs.active_run(),
-            "rig": s.rig, "recordings": str(services.recordings.folder), "viewer": services.viewer.info(),
+            "rig": s.rig, "recordings": str(services.recordings.folder),
+            "viewer": services.viewer.info(client_host(request)),
             "token_required": s.token is not None, "figures": list(report.FIGURES),
             "stream_clients": services.runs.stream_clients, "max_stream_clients": s.max_stream_clients}

@@ -1,18 +1,20 @@
 """/api/recordings: the run files in the recordings folder."""
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Response, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from ..deps import get_recordings, get_viewer, require_token
-from ..models import RecordingDetail, RecordingSummary, ReplayRequest, ReplayStarted, answers
+from ..deps import client_host, get_recordings, get_viewer, require_token
+from ..models import (Notes, NotesSaved, RecordingDetail, RecordingSignals, RecordingSummary, ReplayRequest,
+                      ReplayStarted, answers)
 from ..services import RecordingService, ViewerService
 from ..services.recordings import chunks
 
 router = APIRouter(prefix="/api/recordings", tags=["recordings"])
 _NOT_SERVED = "a recording that is a symbolic link or not a regular file: never served"
 _WRITTEN = "the file of a running run, being written: wait until the run ends"
+_BINARY = {"schema": {"type": "string", "format": "binary"}}
 
 
 @router.get("", response_model=list[RecordingSummary], responses=answers())
@@ -31,8 +33,8 @@ def get_recording(rec_id: str, recordings: RecordingService = Depends(get_record
 
 @router.get("/{rec_id}/mcap", response_class=StreamingResponse, responses={
     **answers(403, 404, 409, _403=_NOT_SERVED, _409=_WRITTEN),
-    200: {"content": {"application/octet-stream": {}}, "description": "the MCAP file"}})
-def download(rec_id: str, recordings: RecordingService = Depends(get_recordings)):
+    200: {"content": {"application/octet-stream": _BINARY}, "description": "the MCAP file"}})
+def download_recording(rec_id: str, recordings: RecordingService = Depends(get_recordings)):
     """The MCAP file itself (readable by the stock mcap tools, Rerun and
     Foxglove).  Refused (409) while its run is writing it: the file is
     complete, with its summary and footer, once the run has ended."""
@@ -43,8 +45,8 @@ def download(rec_id: str, recordings: RecordingService = Depends(get_recordings)
 
 @router.get("/{rec_id}/report/{figure}.png", response_class=Response, responses={
     **answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read"),
-    200: {"content": {"image/png": {}}, "description": "the figure"}})
-async def report_figure(rec_id: str, figure: str, recordings: RecordingService = Depends(get_recordings)):
+    200: {"content": {"image/png": _BINARY}, "description": "the figure"}})
+async def get_report_figure(rec_id: str, figure: str, recordings: RecordingService = Depends(get_recordings)):
     """One of the engine's report figures (see GET /api/health for the names)."""
     png = await run_in_threadpool(recordings.figure, rec_id, figure)
     return Response(png, media_type="image/png")
@@ -54,19 +56,53 @@ async def report_figure(rec_id: str, figure: str, recordings: RecordingService =
              dependencies=[Depends(require_token)],
              responses=answers(401, 403, 404, 409, 413, 422, 503, _503="this server runs no viewer (--no-viewer)",
                                _409=f"{_WRITTEN}; or the file cannot be read"))
-def replay(rec_id: str, body: ReplayRequest | None = None, viewer: ViewerService = Depends(get_viewer)):
-    """Stream the file into the Rerun viewer as a new recording (same blueprint);
+def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None = None,
+                     viewer: ViewerService = Depends(get_viewer)):
+    """Stream the file into the Rerun viewer as a new recording (same blueprint),
+    at ``speed`` times real time or, with ``fastest``, as fast as possible;
     answers at once, the replay goes on in the server (its state is in
     GET /api/recordings/{id}).  The file is only read."""
-    started = viewer.replay(rec_id, (body or ReplayRequest()).speed)
-    return {**started, "viewer": viewer.info()}
+    body = body or ReplayRequest()
+    started = viewer.replay(rec_id, body.speed, body.fastest)
+    return {**started, "viewer": viewer.info(client_host(request))}
+
+
+@router.get("/{rec_id}/signals", response_model=RecordingSignals,
+            responses=answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read"))
+async def get_recording_signals(rec_id: str, points: int = Query(
+        2000, ge=2, le=20000, description="values per signal at most (a minimum and a maximum per bucket)"),
+        recordings: RecordingService = Depends(get_recordings)):
+    """The recording decimated for a plot: per bucket of steps the minimum and
+    maximum of tau_hat, k_hat, d, r, y, y - d, F (and the true values on a
+    simulated rig), never more than ``points`` values a signal; with the
+    run's metrics (J1 delay_ms, J2 nrms_pct, J3 peak_pct).  What the
+    dashboard's compare view overlays."""
+    return await run_in_threadpool(recordings.signals, rec_id, points)
+
+
+@router.get("/{rec_id}/notes", response_model=NotesSaved,
+            responses=answers(403, 404, 409, _403="the notes file is a symbolic link: never read",
+                              _409="the notes file is not notes (it says how to fix it)"))
+def get_recording_notes(rec_id: str, recordings: RecordingService = Depends(get_recordings)):
+    """The operator's notes on a recording (``<id>.notes.json`` beside it)."""
+    return recordings.notes(rec_id)
+
+
+@router.post("/{rec_id}/notes", response_model=NotesSaved, dependencies=[Depends(require_token)],
+            responses=answers(401, 403, 404, 413, 422, 503, 507,
+                              _503="the notes cannot be written (the recording is untouched)",
+                              _507="the disk is full (the recording is untouched)"))
+def save_recording_notes(rec_id: str, body: Notes, recordings: RecordingService = Depends(get_recordings)):
+    """Replace the notes on a recording: written to ``<id>.notes.json`` beside
+    it, whole; the MCAP file is never rewritten.  Deleted with the recording."""
+    return recordings.save_notes(rec_id, body.text)
 
 
 @router.delete("/{rec_id}", status_code=status.HTTP_204_NO_CONTENT, dependencies=[Depends(require_token)],
                responses=answers(401, 403, 404, 409, 413, _409=_WRITTEN))
 def delete_recording(rec_id: str, recordings: RecordingService = Depends(get_recordings),
                      viewer: ViewerService = Depends(get_viewer)):
-    """Delete the file (refused for the file of the running run)."""
+    """Delete the file and its notes (refused for the file of the running run)."""
     recordings.delete(rec_id)
     viewer.forget(rec_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -53,3 +53,16 @@ async def stop_run(run_id: str, runs: RunService = Depends(get_runs)):
     goes on, state ``running``).  Stopping an ended run returns it unchanged."""
     entry = await run_in_threadpool(runs.stop, run_id)
     return runs.status(entry)
+
+
+@router.post("/{run_id}/emergency-stop", response_model=RunStatus, dependencies=[Depends(require_token)],
+             responses=answers(401, 403, 404, 413))
+async def emergency_stop_run(run_id: str, runs: RunService = Depends(get_runs)):
+    """The shortest way to rest that is never a jump: one step of hold, then
+    a ramp at ``rig.safety.max_rate`` (or over
+    ``rig.safety.emergency_ramp_time`` where no rate is set), through a stop
+    code of its own in the loop; it also shortens a Stop's ramp under way
+    (``stop_plan`` in the run's status says how long each takes).  Answers
+    once the run has ended ``stopped``, as Stop does."""
+    entry = await run_in_threadpool(runs.emergency_stop, run_id)
+    return runs.status(entry)

@@ -14,13 +14,15 @@ Messages, JSON, on ``/api/runs/{id}/stream?rate=20[&peaks=true]``::
      "xg_dd": [...], "tau_hat": [...], "k_hat": [...], "tau_true": [...], "k_true": [...],
      "lateness": [...], "rtt": [...], "every": m, "dt": dt,
      "last_step": k, "last_t": t_k, "step_wall": s, "wall": s, "lost": n,
-     "min": {...}, "max": {...}}                      (min and max: with peaks=true)
-    {"type": "status", ...GET /api/runs/{id} without "events"...,
+     "min": {...}, "max": {...}, "peak": {...}}        (min, max, peak: with peaks=true)
+    {"type": "status", ...GET /api/runs/{id} without "events" and "config"...,
      "n_events": n, "new_events": [events since this client's previous status]}
 
 Each sample is the first step of a window of ``every`` steps; ``min`` and
 ``max`` hold each signal's extremes over the window, so no peak is lost
-between samples.  ``step_wall`` is the wall clock (s since the epoch) at
+between samples; ``peak`` the window's maxima of what the interlocks check
+(``server.tap.DERIVED``: abs_r, abs_y, abs_F, abs_error = |r_{k-1} - y_k|,
+rate = |r_k - r_{k-1}| / dt), which the dashboard's margin bars show.  ``step_wall`` is the wall clock (s since the epoch) at
 which the loop ran step ``last_step`` (realtime runs: the paced release
 time plus the step's lateness; fast runs: when the step's block left the
 loop's ring), ``wall`` when the message was made: ``receive time -
@@ -46,7 +48,7 @@ from ..deps import get_runs
 from ..errors import NotFound
 from ..services import RunService
 from ..services.runs import TooManyClients
-from ..tap import SIGNALS, Windows
+from ..tap import COLUMNS, DERIVED, INDEX, Windows
 
 _MAX_PER_MESSAGE = 2000
 _FULL = "too many stream clients"
@@ -62,11 +64,12 @@ def samples_message(w: Windows, expected_k: int, dt: float, peaks: bool) -> dict
     """The ``samples`` message for windows ``w``; ``expected_k``: the step
     this client's next window would start at (-1 before the first)."""
     msg: dict = {"type": "samples"}
-    for i, name in enumerate(SIGNALS):
-        msg[name] = _json_list(w.value[:, i])
+    for name in COLUMNS:
+        msg[name] = _json_list(w.value[:, INDEX[name]])
     if peaks:
-        msg["min"] = {name: _json_list(w.lo[:, i]) for i, name in enumerate(SIGNALS)}
-        msg["max"] = {name: _json_list(w.hi[:, i]) for i, name in enumerate(SIGNALS)}
+        msg["min"] = {name: _json_list(w.lo[:, INDEX[name]]) for name in COLUMNS}
+        msg["max"] = {name: _json_list(w.hi[:, INDEX[name]]) for name in COLUMNS}
+        msg["peak"] = {name: _json_list(w.hi[:, INDEX[name]]) for name in DERIVED}
     msg["every"] = w.every
     msg["dt"] = dt
     msg["last_step"] = int(w.k[-1])
@@ -116,7 +119,7 @@ async def _push(websocket: WebSocket, runs: RunService, entry, rate: float, peak
             cursor, expected = int(w.k[-1]), int(w.k[-1]) + w.every
             if len(w) < _MAX_PER_MESSAGE:
                 break
-        status = runs.status(entry)
+        status = runs.status(entry, config=False)
         events = status.pop("events")
         status = {"type": "status", **status, "n_events": len(events), "new_events": events[n_events:]}
         n_events = len(events)

@@ -13,10 +13,17 @@ that length, so a file that changes on disk never breaks the answer.
 ``check_room`` refuses a start while the folder cannot take a run: 507
 when its free space is below ``Settings.min_free_mb``, 503 when it cannot
 be written at all (a read-only mount, a missing permission).
+
+An operator's notes on a recording live beside it in ``<id>.notes.json``
+(``{"text", "updated_at"}``), written whole to a temporary file and renamed
+over the old one, and deleted with the recording: the MCAP file, the run's
+single source of truth, is never rewritten.  ``signals`` decimates a
+finished file for plotting (``server.envelope``).
 """
 from __future__ import annotations
 
 import errno
+import json
 import logging
 import os
 import re
@@ -24,14 +31,17 @@ import shutil
 import stat
 import tempfile
 import threading
+import warnings
 from collections import OrderedDict
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
 from engine import report
 from engine.jsonable import jsonable
-from engine.recording import RecordingError, summary
+from engine.recording import RecordingError, RecordingWarning, load, summary
 
+from ..envelope import envelope
 from ..errors import Conflict, Forbidden, InsufficientStorage, NotFound, Unavailable
 from ..settings import Settings
 
@@ -40,6 +50,9 @@ log = logging.getLogger("eadc.server")
 _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _CHUNK = 1 << 20
 _MAX_FIGURES = 32    # PNGs kept, about 100 kB each
+_MAX_ENVELOPES = 8   # decimated recordings kept, at most a few hundred kB each
+_MAX_NOTES_BYTES = 64 * 1024
+NOTES_SUFFIX = ".notes.json"
 
 
 class RecordingService:
@@ -53,6 +66,8 @@ class RecordingService:
         self._summaries: dict[Path, tuple[tuple, dict]] = {}
         self._figures: OrderedDict[tuple, bytes] = OrderedDict()
         self._figure_lock = threading.Lock()               # matplotlib is not thread-safe
+        self._envelopes: OrderedDict[tuple, dict] = OrderedDict()
+        self._envelope_lock = threading.Lock()
 
     def start(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -163,9 +178,11 @@ class RecordingService:
         return out
 
     def delete(self, rec_id: str) -> None:
+        """Delete the file and its notes (refused while it is written)."""
         path = self.path(rec_id)
         self._refuse_writing(rec_id, path, "deleted")
         path.unlink()
+        self.notes_path(rec_id).unlink(missing_ok=True)
         self._summaries.pop(path, None)
         with self._figure_lock:
             for key in [k for k in self._figures if k[0] == path]:
@@ -192,6 +209,62 @@ class RecordingService:
                 while len(self._figures) > _MAX_FIGURES:
                     self._figures.popitem(last=False)
         return png
+
+    def signals(self, rec_id: str, points: int) -> dict:
+        """The recording decimated to at most ``points`` values per signal
+        (``server.envelope.envelope``), the last few cached by file and
+        size.  Refused while the file is written; a cut file is served from
+        its complete chunks."""
+        path = self.path(rec_id)
+        self._refuse_writing(rec_id, path, "plotted")
+        st = path.stat()
+        key = (path, st.st_mtime_ns, st.st_size, points)
+        with self._envelope_lock:
+            out = self._envelopes.get(key)
+            if out is None:
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RecordingWarning)   # a cut file: its chunks
+                        rec = load(path)
+                except RecordingError as exc:
+                    raise Conflict(f"recording {rec_id} cannot be read: {exc}") from None
+                out = {"id": rec_id, **envelope(rec, points)}
+                self._envelopes[key] = out
+                while len(self._envelopes) > _MAX_ENVELOPES:
+                    self._envelopes.popitem(last=False)
+            self._envelopes.move_to_end(key)
+        return out
+
+    # --- notes ---------------------------------------------------------------
+    def notes_path(self, rec_id: str) -> Path:
+        return self.folder / f"{rec_id}{NOTES_SUFFIX}"
+
+    def notes(self, rec_id: str) -> dict:
+        """``{"text", "updated_at"}`` of a recording's notes (empty: none
+        written).  A notes file that is a link, too large or not notes is
+        refused, saying how to fix it."""
+        self.path(rec_id)
+        return _read_notes(self.notes_path(rec_id), rec_id)
+
+    def save_notes(self, rec_id: str, text: str) -> dict:
+        """Write the notes whole: a temporary file of the folder renamed over
+        the old notes, so a reader sees the old notes or the new, never half."""
+        self.path(rec_id)
+        out = {"text": text, "updated_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        target = self.notes_path(rec_id)
+        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=".eadc-notes-")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(out, f, ensure_ascii=False)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)        # a link at the target is replaced, never followed
+        except OSError as exc:
+            Path(tmp).unlink(missing_ok=True)
+            cls = InsufficientStorage if exc.errno in (errno.ENOSPC, errno.EDQUOT) else Unavailable
+            raise cls(f"the notes of {rec_id} cannot be written to {target} ({exc.strerror or exc}); "
+                      "the recording itself is untouched") from None
+        return out
 
     def readable(self, rec_id: str, what: str) -> Path:
         """The file of a finished, readable recording, or ``Conflict``."""
@@ -234,6 +307,10 @@ class RecordingService:
         if not detail:
             out.pop("config", None)
             out.pop("info", None)
+        try:
+            out["notes"] = _read_notes(self.notes_path(s["id"]), s["id"])["text"] or None
+        except (Forbidden, Conflict):
+            out["notes"] = None       # GET .../notes says what is wrong with the file
         if self.writer_of(self.folder / f"{s['id']}.mcap"):
             out["state"] = "running"
         return out
@@ -265,11 +342,36 @@ def _read_summary(path: Path, st: os.stat_result) -> dict:
         "start_time": s.get("start_time"), "state": s["state"], "reason": s.get("reason"),
         "duration_s": s["n_steps"] * dt if dt else None, "n_steps": s["n_steps"],
         "n_events": s["n_events"], "mode": cfg.get("mode"), "dt": dt,
-        "rig": (cfg.get("rig") or {}).get("kind"), "excitation": info.get("excitation"),
+        "rig": (cfg.get("rig") or {}).get("kind"), "compensator": (cfg.get("compensator") or {}).get("kind"),
+        "alpha": (cfg.get("compensator") or {}).get("alpha"), "excitation": info.get("excitation"),
         "metrics": s.get("metrics") or {}, "complete": s["complete"],
         "size_bytes": s["size_bytes"], "recovered_note": s.get("recovered_note"),
         "config": cfg, "info": info, "_start_ns": s.get("start_ns") or 0,
     }
+
+
+def _read_notes(path: Path, rec_id: str) -> dict:
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return {"text": "", "updated_at": None}
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise Forbidden(f"the notes of {rec_id} ({path.name}) are a symbolic link, never read: replace "
+                            "it with a regular file, or save new notes") from None
+        raise Conflict(f"the notes of {rec_id} cannot be read ({exc.strerror})") from None
+    with os.fdopen(fd, "rb") as f:
+        data = f.read(_MAX_NOTES_BYTES + 1)
+    try:
+        if len(data) > _MAX_NOTES_BYTES:
+            raise ValueError(f"larger than {_MAX_NOTES_BYTES} bytes")
+        notes = json.loads(data)
+        if not isinstance(notes, dict) or not isinstance(notes.get("text"), str):
+            raise ValueError('not {"text": "...", "updated_at": "..."}')
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise Conflict(f"the notes file {path.name} of {rec_id} is not notes ({exc}): fix it, delete it, or "
+                       "save new notes over it") from None
+    return {"text": notes["text"], "updated_at": notes.get("updated_at")}
 
 
 def chunks(f: BinaryIO, size: int) -> Iterator[bytes]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import errno
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
+from engine import safety
 from engine.config import ConfigError, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
@@ -28,6 +30,7 @@ from engine.run import FINAL_STATES, Run
 
 from ..errors import (Conflict, InsufficientStorage, InvalidConfig, NotFound, Unavailable, field_errors,
                       refusal)
+from ..rerun_log import reports_force
 from ..settings import Settings
 from ..tap import LiveTap
 from .recordings import RecordingService
@@ -46,6 +49,30 @@ def safe_state_s(cfg: RunConfig) -> float:
     if cfg.mode != "realtime" or safety is None:
         return 0.0
     return safety.hold_time + safety.ramp_time
+
+
+def stop_plan(cfg: RunConfig, r_hold: float | None) -> dict:
+    """What Stop and Emergency stop would do from the command ``r_hold``
+    (m; None: at rest): the exact hold and ramp of ``engine.safety``, and
+    whether they run on the wall clock (a realtime run, or a rig that may be
+    real: the loop paces its safe state at dt) or are computed at once."""
+    par = safety.make_par(cfg.rig, cfg.dt)
+    r = float(r_hold) if r_hold is not None and math.isfinite(r_hold) else par[safety.REST]
+    dt = cfg.dt
+    return {
+        "paced": cfg.mode == "realtime" or cfg.rig.kind not in SIMULATED_RIGS, "r_hold": r,
+        "hold_s": par[safety.HOLD_STEPS] * dt, "ramp_s": float(safety.ramp_steps(par, r, dt)) * dt,
+        "emergency_hold_s": dt, "emergency_ramp_s": float(safety.emergency_ramp_steps(par, r, dt)) * dt,
+        "rate_limited": math.isfinite(par[safety.MAX_RATE]),
+    }
+
+
+def safety_limits(cfg: RunConfig) -> dict:
+    """``engine.safety.limits`` and the stability margin's limit where the
+    engine has one (a slot until it does)."""
+    out = safety.limits(cfg.rig, cfg.dt)
+    out["min_stability_margin"] = getattr(cfg.rig.safety, "min_stability_margin", None)
+    return out
 
 
 class TooManyClients(Exception):
@@ -150,7 +177,7 @@ class RunService:
             run = Run(cfg, out_dir=self.recordings.folder, data_dirs=self.settings.data_dirs)
             if busy is not None:
                 busy.tap = None          # only the newest run keeps its tap
-            entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate, cfg.mode == "realtime"))
+            entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate))
             run.subscribe(entry.tap.listener)
             self.recordings.begin_writing(run.path, run.id)
             self._active = entry
@@ -190,7 +217,9 @@ class RunService:
         if not (entry.done.is_set() and run.state == "created"):
             # moving (or slow to build): into the viewer; the tap holds the whole run, so a late start loses nothing
             if tap is not None:
-                self.viewer.follow(run.id, run.config.preset, run.config.rig.kind in SIMULATED_RIGS, tap)
+                rig = run.config.rig
+                self.viewer.follow(run.id, run.config.preset, rig.kind in SIMULATED_RIGS,
+                                   reports_force(rig.model_dump(mode="json")), tap)
             return
         with self._lock:
             self._runs.pop(run.id, None)
@@ -214,11 +243,14 @@ class RunService:
     def runs(self) -> list[RunEntry]:
         return list(reversed(self._runs.values()))
 
-    def status(self, entry: RunEntry) -> dict:
-        """``Run.status()`` with where its file is in this API.  The run is
-        reported in a final state only once ``execute()`` has returned, i.e.
-        once its recording is closed and can be downloaded whole."""
+    def status(self, entry: RunEntry, config: bool = True) -> dict:
+        """``Run.status()`` with where its file is in this API, its interlock
+        limits and what a stop would do now (and its config, unless
+        ``config`` is False: the stream's status).  The run is reported in a
+        final state only once ``execute()`` has returned, i.e. once its
+        recording is closed and can be downloaded whole."""
         run = entry.run
+        cfg = run.config
         s = run.status()
         if s["state"] in FINAL_STATES and not entry.done.is_set():
             s["state"] = "running"
@@ -231,8 +263,14 @@ class RunService:
             s["state"] = "failed"
         path = run.path
         s["recording_id"] = path.stem if path is not None and path.is_file() else None
-        s["mode"] = run.config.mode
-        s["rig"] = run.config.rig.kind
+        s["mode"] = cfg.mode
+        s["rig"] = cfg.rig.kind
+        s["compensator"] = cfg.compensator.kind
+        s["safety"] = safety_limits(cfg)
+        s["stop_plan"] = stop_plan(cfg, s["latest"].get("r"))
+        s["has_force"] = reports_force(cfg.rig.model_dump(mode="json"))
+        if config:
+            s["config"] = cfg.model_dump(mode="json")
         return jsonable(s)
 
     def stop(self, run_id: str, max_wait: float = 30.0) -> RunEntry:
@@ -244,6 +282,18 @@ class RunService:
             entry.run.stop("stopped by the operator")
             # the safe state plus the end of the run (metrics, closing the file), which a loaded machine slows
             entry.done.wait(min(max_wait, safe_state_s(entry.run.config) + 10.0))
+        return entry
+
+    def emergency_stop(self, run_id: str, max_wait: float = 30.0) -> RunEntry:
+        """The shortest way to rest that is never a jump (``Run.emergency_stop``:
+        one step of hold, then a ramp at rig.safety.max_rate, or over
+        emergency_ramp_time without one); shortens a stop under way.  Waits
+        as ``stop`` does.  Idempotent."""
+        entry = self.entry(run_id)
+        if not entry.done.is_set():
+            entry.run.emergency_stop("emergency stop by the operator")
+            plan = stop_plan(entry.run.config, entry.run.status()["latest"].get("r"))
+            entry.done.wait(min(max_wait, plan["emergency_hold_s"] + plan["emergency_ramp_s"] + 10.0))
         return entry
 
     def active_run(self) -> str | None:

@@ -13,6 +13,7 @@ import secrets
 import threading
 from collections import OrderedDict
 from datetime import datetime, timezone
+from urllib.parse import quote
 
 from ..errors import Unavailable
 from ..rerun_log import LiveLogger, recording_name, replay
@@ -54,22 +55,35 @@ class ViewerService:
             finally:
                 self.viewer = None
 
-    def info(self) -> dict | None:
+    def info(self, host: str | None = None) -> dict | None:
+        """The viewer's URLs (None: no viewer).  ``host``: the name the
+        client reached this server by (its Host header, which the guard has
+        checked against the names this server answers to): the viewer
+        listens on the same address as the API, so a browser on another
+        machine reaches it by the same name, and so must the gRPC address
+        inside the web viewer's ``?url=``.  None: the server's own view
+        (``Viewer.grpc_url``, a loopback name for 0.0.0.0)."""
         v = self.viewer
         if v is None:
             return None
-        return {"web_url": v.web_url, "grpc_url": v.grpc_url,
+        grpc_url, web_url = v.grpc_url, v.web_url
+        if host:
+            name = f"[{host}]" if ":" in host else host
+            grpc_url = f"rerun+http://{name}:{self.settings.grpc_port}/proxy"
+            web_url = f"http://{name}:{self.settings.web_port}/?url={quote(grpc_url, safe='')}"
+        return {"web_url": web_url, "grpc_url": grpc_url,
                 "web_port": self.settings.web_port, "grpc_port": self.settings.grpc_port}
 
     # --- live ----------------------------------------------------------------
-    def follow(self, run_id: str, preset: str | None, simulated: bool, tap: LiveTap) -> None:
+    def follow(self, run_id: str, preset: str | None, simulated: bool, force: bool, tap: LiveTap) -> None:
         """Log a live run into the viewer from its tap (no viewer: nothing;
-        a logger that cannot start: a warning, the run goes on)."""
+        a logger that cannot start: a warning, the run goes on).  ``force``:
+        the rig reports a specimen force (else no F-y panel)."""
         if self.viewer is None:
             return
         name = recording_name(preset, datetime.now(timezone.utc).isoformat())
         try:
-            logger = LiveLogger(tap, run_id, name, self.viewer.grpc_url, simulated=simulated)
+            logger = LiveLogger(tap, run_id, name, self.viewer.grpc_url, simulated=simulated, force=force)
         except Exception as exc:
             log.warning("run %s: no live Rerun view (%s)", run_id, exc)
             return
@@ -82,21 +96,24 @@ class ViewerService:
             return sum(not x.done for x in self._loggers)
 
     # --- replays -------------------------------------------------------------
-    def replay(self, rec_id: str, speed) -> dict:
+    def replay(self, rec_id: str, speed: float = 1.0, fastest: bool = False) -> dict:
         """Stream a recording into the viewer as a new Rerun recording, in a
-        thread of its own; the file is only read.  Returns the replay's entry."""
+        thread of its own, at ``speed`` times real time (or as fast as
+        possible: ``fastest``); the file is only read.  Returns the replay's
+        entry."""
         if self.viewer is None:
             path = self.recordings.path(rec_id)
             raise Unavailable("the Rerun viewer is not running on this server (started with --no-viewer): "
                               f"replay from the command line with `eadc replay {path}` instead")
         path = self.recordings.readable(rec_id, "replayed")
         entry = {"replay_id": f"{rec_id}-replay-{secrets.token_hex(3)}", "recording_id": rec_id,
-                 "speed": speed, "state": "replaying", "rerun_recording_id": None, "error": None}
+                 "speed": float(speed), "fastest": fastest, "state": "replaying", "rerun_recording_id": None,
+                 "error": None}
         grpc_url = self.viewer.grpc_url
 
         def work():
             try:
-                entry["rerun_recording_id"] = str(replay(path, speed, connect=grpc_url))
+                entry["rerun_recording_id"] = str(replay(path, "max" if fastest else speed, connect=grpc_url))
                 entry["state"] = "done"
             except Exception as exc:
                 entry["state"], entry["error"] = "failed", f"{type(exc).__name__}: {exc}"
