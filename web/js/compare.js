@@ -1,0 +1,80 @@
+/* The compare view: two or more recordings overlaid (tau_hat, the tracking
+ * error y - d) with their J1-J3 side by side.  Each recording comes from
+ * GET /api/recordings/{id}/signals?points=N: per bucket the minimum and
+ * maximum of each signal, drawn as a line through both (an envelope that
+ * keeps every peak), at most N values a signal whatever the run's length. */
+import uPlot from "../vendor/uplot/uPlot.esm.js";
+import {api, reportError} from "./api.js";
+import {$, el, fmtFixed, fmtTime} from "./format.js";
+import {fitWidth, PALETTE, timePlot} from "./plots.js";
+
+const POINTS = 1200;
+let plots = [];
+
+export function initCompare() {
+  $("compare-close").addEventListener("click", () => { $("compare").hidden = true; });
+  window.addEventListener("resize", () => fitWidth(plots));
+}
+
+function label(rec) {
+  return `${rec.preset || "custom"} ${fmtTime(rec.start_time).slice(5)}`;
+}
+
+/* [x, y] of a signal's envelope: min then max of each bucket, half a bucket apart. */
+function envelope(body, name, scale) {
+  const env = body.signals[name];
+  const x = [], y = [];
+  if (!env) return [x, y];
+  const half = body.every * body.dt / 2;
+  body.t.forEach((t, i) => {
+    x.push(t, t + half);
+    y.push(env.min[i] == null ? null : env.min[i] * scale, env.max[i] == null ? null : env.max[i] * scale);
+  });
+  return [x, y];
+}
+
+export async function openCompare(recs) {
+  const view = $("compare");
+  view.hidden = false;
+  $("compare-status").textContent = `loading ${recs.length} recordings…`;
+  let bodies;
+  try {
+    bodies = await Promise.all(recs.map(r => api("GET", `/api/recordings/${encodeURIComponent(r.id)}/signals?points=${POINTS}`)));
+  } catch (err) {
+    $("compare-status").textContent = err.message;
+    reportError(err, "Compare");
+    return;
+  }
+  $("compare-status").textContent = `${recs.length} recordings, at most ${POINTS} values a signal each `
+    + "(minimum and maximum per bucket: no peak is lost)";
+  for (const p of plots) p.destroy();
+  const series = recs.map((r, i) => ({label: label(r), stroke: PALETTE[i % PALETTE.length], spanGaps: true, width: 1.3,
+                                      value: (u, v) => v == null ? "–" : v.toFixed(3)}));
+  const make = (id, title, unit, name, scale) => {
+    const data = uPlot.join(bodies.map(b => envelope(b, name, scale)));
+    const plot = timePlot($(id), {title, axes: [{label: unit}], series, sync: "compare"});
+    plot.setData(data);
+    $(id).dataset.series = String(bodies.filter(b => b.signals[name]).length);
+    $(id).dataset.points = String(Math.max(...bodies.map(b => b.signals[name] ? 2 * b.t.length : 0)));
+    return plot;
+  };
+  $("compare-tau").replaceChildren();
+  $("compare-error").replaceChildren();
+  plots = [make("compare-tau", "τ̂ (ms)", "ms", "tau_hat", 1e3),
+           make("compare-error", "tracking error y − d (mm)", "mm", "error", 1e3)];
+  fitWidth(plots);
+  $("compare-body").replaceChildren(...recs.map((r, i) => {
+    const m = bodies[i].metrics || {};
+    const swatch = el("i", {cls: "sw-box"});
+    swatch.style.background = PALETTE[i % PALETTE.length];
+    return el("tr", {testid: "compare-row", "data-id": r.id},
+      el("td", {}, swatch, label(r)), el("td", {text: r.mode || "–"}), el("td", {text: r.rig || "–"}),
+      el("td", {text: r.compensator === "eadc" && r.alpha != null ? `eadc α ${r.alpha}` : r.compensator || "–"}),
+      el("td", {cls: "r", text: fmtFixed(m.delay_ms, 2), testid: "compare-j1"}),
+      el("td", {cls: "r", text: fmtFixed(m.nrms_pct, 2), testid: "compare-j2"}),
+      el("td", {cls: "r", text: fmtFixed(m.peak_pct, 2), testid: "compare-j3"}),
+      el("td", {cls: "r", text: m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–"}),
+      el("td", {cls: "r", text: fmtFixed(m.k_hat, 4)}));
+  }));
+  view.scrollIntoView({behavior: "smooth", block: "start"});
+}

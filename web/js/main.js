@@ -1,0 +1,149 @@
+/* eadc-lab operator console: ES modules, no build step, nothing from the
+ * internet (uPlot is vendored in web/vendor/uplot).
+ *
+ *   api.js         the REST API, its errors in words, the token, the banner
+ *   form.js        the test setup form, built from the run config's schema
+ *   run.js         Start / Stop / Emergency stop, following the rig's run
+ *   stream.js      the live WebSocket stream and the run's samples
+ *   plots.js       uPlot time plots: live history, pause, zoom, cursor, window
+ *   health.js      real-time health, interlock margins, alarm log, stop plan
+ *   recordings.js  the recordings table: filters, notes, actions
+ *   compare.js     recordings overlaid, with J1-J3 side by side
+ *   report.js      the engine's report figures
+ *   format.js      numbers, units and elements
+ *
+ * Tabs: each is a button in nav.tabs and a section[data-tab-panel] (a
+ * Campaigns tab is one more of each). */
+import {api, hideBanner, reportError, saveToken, showBanner, showTokenBox} from "./api.js";
+import {initCompare, openCompare} from "./compare.js";
+import {$} from "./format.js";
+import {buildForm, currentPreset, fillForm, onFormChange} from "./form.js";
+import {buildMargins} from "./health.js";
+import {LivePlots} from "./plots.js";
+import {initRecordings, refreshRecordings} from "./recordings.js";
+import {followActive, initRun, updateButtons} from "./run.js";
+import {app, isActive} from "./state.js";
+
+const POLL_MS = 3000;              // health and recordings, while no run is live
+let pollTimer = null;
+let healthDown = false;
+
+/* --- tabs ------------------------------------------------------------------ */
+function showTab(name) {
+  for (const b of document.querySelectorAll("nav.tabs [data-tab]")) {
+    b.setAttribute("aria-selected", String(b.dataset.tab === name));
+  }
+  for (const p of document.querySelectorAll("[data-tab-panel]")) p.hidden = p.dataset.tabPanel !== name;
+  document.body.dataset.tab = name;
+  window.dispatchEvent(new Event("resize"));     // plots drawn while hidden take their width now
+}
+
+/* --- health, viewer ---------------------------------------------------------- */
+async function checkHealth() {
+  try {
+    const h = await api("GET", "/api/health");
+    app.health = h;
+    $("server-status").textContent = `server ${h.version} · ${h.rig ? "rig " + h.rig : "simulated rigs"}`;
+    $("server-status").className = "server-status ok";
+    $("recordings-folder").textContent = h.recordings || "";
+    renderViewerLink(h.viewer);
+    if (h.token_required) showTokenBox(false);
+    if (healthDown && $("banner").classList.contains("network")) hideBanner();
+    healthDown = false;
+    // a run on the rig (started from here before a reload, or by another client)
+    if (h.active_run && (!app.run || app.run.id !== h.active_run || !isActive())) await followActive(true);
+  } catch (err) {
+    healthDown = true;
+    $("server-status").textContent = "server unreachable";
+    $("server-status").className = "server-status down";
+    if (err.status === 0) showBanner(err.message, "error network");
+  }
+}
+
+/* The viewer's URLs are built by the server from the name this page reached
+ * it by, so the link works from any machine of the lab. */
+function renderViewerLink(viewer) {
+  const link = $("viewer-link");
+  if (viewer && viewer.web_url) {
+    link.href = viewer.web_url;
+    link.textContent = "Open Rerun viewer ↗";
+    link.classList.remove("off");
+    link.title = `${viewer.web_url}\nnative viewer: rerun ${viewer.grpc_url}`;
+    link.removeAttribute("aria-disabled");
+    $("viewer-embed").hidden = false;
+  } else {
+    link.removeAttribute("href");
+    link.textContent = "Rerun viewer off";
+    link.classList.add("off");
+    link.title = "this server runs without the Rerun viewer (eadc serve --no-viewer)";
+    link.setAttribute("aria-disabled", "true");
+    $("viewer-embed").hidden = true;
+    $("viewer-panel").hidden = true;
+  }
+}
+
+function toggleViewer(show) {
+  const panel = $("viewer-panel");
+  const url = app.health && app.health.viewer && app.health.viewer.web_url;
+  if (show && url) {
+    if ($("viewer-frame").src !== url) $("viewer-frame").src = url;
+    panel.hidden = false;
+    $("viewer-embed").textContent = "Hide viewer";
+    panel.scrollIntoView({behavior: "smooth", block: "start"});
+  } else {
+    panel.hidden = true;
+    $("viewer-embed").textContent = "Show viewer here";
+  }
+}
+
+function poll() {
+  clearTimeout(pollTimer);
+  pollTimer = setTimeout(async () => {
+    if (!isActive()) {
+      await checkHealth();
+      if (!isActive()) await refreshRecordings();
+    }
+    poll();
+  }, POLL_MS);
+}
+
+/* --- start-up ------------------------------------------------------------------ */
+async function init() {
+  for (const b of document.querySelectorAll("nav.tabs [data-tab]")) b.addEventListener("click", () => showTab(b.dataset.tab));
+  $("reset").addEventListener("click", () => { fillForm(currentPreset()); updateButtons(); });
+  $("preset").addEventListener("change", () => { fillForm(currentPreset()); updateButtons(); });
+  $("banner-close").addEventListener("click", hideBanner);
+  $("token-box").addEventListener("submit", saveToken);
+  $("viewer-embed").addEventListener("click", () => toggleViewer($("viewer-panel").hidden));
+  $("viewer-hide").addEventListener("click", () => toggleViewer(false));
+  $("report-close").addEventListener("click", () => $("report").close());
+  $("report").addEventListener("click", ev => { if (ev.target === $("report")) $("report").close(); });
+  buildMargins();
+  initRun(new LivePlots(), refreshRecordings);
+  initRecordings(recs => { showTab("recordings"); openCompare(recs); });
+  initCompare();
+  onFormChange(updateButtons);
+  showTab("test");
+
+  try {
+    const [schema, presets] = await Promise.all([api("GET", "/api/config/schema"), api("GET", "/api/presets")]);
+    app.schema = schema;
+    app.presets = presets;
+  } catch (err) {
+    reportError(err, "Loading the presets and the config schema");
+    return;
+  }
+  buildForm();
+  const select = $("preset");
+  select.replaceChildren(...app.presets.map(p => new Option(p.name, p.name)));
+  const wanted = new URLSearchParams(location.search).get("preset");
+  if (wanted && app.presets.some(p => p.name === wanted)) select.value = wanted;
+  fillForm(currentPreset());
+  updateButtons();
+  await checkHealth();
+  await refreshRecordings();
+  document.body.dataset.ready = "true";
+  poll();
+}
+
+document.addEventListener("DOMContentLoaded", init);

@@ -1,0 +1,18 @@
+/* The page's state, shared by its modules (one object, no framework). */
+export const ACTIVE_STATES = new Set(["created", "running"]);
+
+export const app = {
+  health: null,        // GET /api/health
+  presets: [],
+  schema: null,        // the run config's JSON schema
+  run: null,           // the followed run's last status
+  runConfig: null,     // its config (GET /api/runs/{id})
+  events: [],
+  posting: false,
+  stopping: null,      // id of the run a Stop or Emergency stop was sent to, until it ends
+  freshRecording: null,
+};
+
+export function isActive() {
+  return Boolean(app.run && ACTIVE_STATES.has(app.run.state));
+}
