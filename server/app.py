@@ -29,6 +29,7 @@ from starlette.routing import compile_path
 from engine import __version__
 from engine.jsonable import jsonable
 
+from .docs import STATIC, add_docs
 from .errors import InvalidConfig, ServiceError, echo
 from .guard import Guard
 from .routers import presets, recordings, runs, stream
@@ -76,9 +77,10 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
         finally:
             services.close()
 
-    # /docs and /redoc with Swagger UI's and ReDoc's files from the installed
-    # fastapi-offline package: nothing comes from the internet
-    app = FastAPIOffline(title="eadc-lab", version=__version__, lifespan=lifespan,
+    # Swagger UI's and ReDoc's files from the installed fastapi-offline
+    # package, for the pages of server.docs: nothing comes from the internet
+    app = FastAPIOffline(docs_url=None, redoc_url=None, static_url=STATIC,
+                         title="eadc-lab", version=__version__, lifespan=lifespan,
                          generate_unique_id_function=operation_id,
                          description="Real-time hybrid simulation with the EKF-based adaptive compensator "
                          "(EADC): start, watch and stop tests, and review their recordings.")
@@ -109,6 +111,7 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
             headers["Allow"] = ", ".join(allowed_methods(app, request.url.path))
         return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
 
+    add_docs(app)
     app.include_router(presets.router)
     app.include_router(runs.router)
     app.include_router(stream.router)

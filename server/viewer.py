@@ -4,7 +4,12 @@ In rerun-sdk 0.41 ``rr.serve_grpc`` and ``rr.serve_web_viewer`` bind to
 0.0.0.0 and take no bind address, so the server runs the ``rerun`` binary
 bundled in rerun-sdk as a supervised child instead::
 
-    rerun --serve-web --bind HOST --port GRPC --web-viewer-port WEB
+    rerun --serve-web --bind HOST --port GRPC --web-viewer-port WEB [--cors-allow-origin ORIGIN ...]
+
+The gRPC server answers cross-origin requests (the web viewer's page is on
+another port) only from pages of localhost and 127.0.0.1: a browser on
+another machine of the lab, which opens the web viewer by the server's
+name, needs that origin allowed (``cors_origins``).
 
 The child gets its own process group (session); ``stop()`` (and ``atexit``)
 ends the whole group, so no viewer process outlives the server.  Loggers
@@ -121,8 +126,9 @@ class Viewer:
 
     def __init__(self, host: str = "127.0.0.1", grpc_port: int = 9876, web_port: int = 9090, *,
                  executable: str | None = None, startup_timeout: float = 20.0,
-                 server_memory_limit: str = "1GiB"):
+                 server_memory_limit: str = "1GiB", cors_origins: tuple[str, ...] = ()):
         self.host = host
+        self.cors_origins = tuple(cors_origins)
         self.grpc_port = int(grpc_port)
         self.web_port = int(web_port)
         self.executable = executable
@@ -187,6 +193,8 @@ class Viewer:
             cmd = [self.executable or rerun_executable(), "--serve-web", "--bind", self.host,
                    "--port", str(self.grpc_port), "--web-viewer-port", str(self.web_port),
                    "--server-memory-limit", self.server_memory_limit]
+            for origin in self.cors_origins:
+                cmd += ["--cors-allow-origin", origin]
             self._log = tempfile.TemporaryFile(prefix="eadc-rerun-", suffix=".log")
             self._proc = subprocess.Popen(
                 _die_with_parent() + cmd, stdin=subprocess.DEVNULL, stdout=self._log,

@@ -1,5 +1,6 @@
 """The dashboard (web/) in Debian's Chromium, driven by playwright, against a
-real ``python -m server.cli serve`` on a free loopback port (issue 3, item 6).
+real ``python -m server.cli serve`` on a free loopback port (issue 3, item 6;
+the operator console of issue 10 in tests/test_console.py).
 
 Nothing is mocked: the page talks to the real API and WebSocket stream, runs
 are real engine runs written to a temporary recordings folder, the report
@@ -8,93 +9,9 @@ figures are the engine's PNGs.  Screenshots land in tests/artifacts/.
 from __future__ import annotations
 
 import re
-import time
-from pathlib import Path
 
-import pytest
-
-CHROMIUM = Path("/usr/bin/chromium")
-if not CHROMIUM.exists():
-    pytest.skip("Debian's chromium is not installed at /usr/bin/chromium (apt-get install chromium; "
-                "never `playwright install`)", allow_module_level=True)
-
-from playwright.sync_api import Page, expect, sync_playwright  # noqa: E402
-
-import serving  # noqa: E402
-from serving import REPO  # noqa: E402
-ARTIFACTS = REPO / "tests" / "artifacts"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-VIEWPORT = {"width": 1440, "height": 1000}
-
-
-class Server(serving.Server):
-    """The dashboard's server, with what its tests ask of it."""
-
-    def runs(self) -> list[dict]:
-        return self.http.get("/api/runs").json()
-
-    def recordings_ids(self) -> list[str]:
-        return [r["id"] for r in self.http.get("/api/recordings").json()]
-
-    def wait_until_idle(self, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self.http.get("/api/health").json()["active_run"] and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
-    yield srv
-    srv.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture
-def page(browser):
-    """A fresh page; any JavaScript error on it fails the test."""
-    context = browser.new_context(viewport=VIEWPORT)
-    pg = context.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    yield pg
-    context.close()
-    assert not errors, f"JavaScript errors on the page: {errors}"
-
-
-def open_dashboard(page: Page, server: Server, preset: str = "sim3") -> None:
-    page.goto(server.url + "/")
-    page.wait_for_selector("body[data-ready=true]", timeout=15_000)
-    page.select_option("[data-testid=preset]", preset)
-    expect(page.get_by_test_id("preset-description")).not_to_be_empty()
-
-
-def field(page: Page, key: str):
-    return page.get_by_test_id(f"field-{key}")
-
-
-def field_error(page: Page, key: str):
-    return page.get_by_test_id(f"error-{key}")
-
-
-def blue_pixels(page: Page, canvas_id: str) -> int:
-    """Pixels of the plot's first series colour (#1f77b4) on a canvas."""
-    return page.evaluate("""(id) => {
-        const c = document.getElementById(id);
-        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-        let n = 0;
-        for (let i = 0; i < d.length; i += 4)
-            if (d[i + 3] > 0 && d[i + 2] > 120 && d[i + 2] - d[i] > 80 && d[i + 1] > 70 && d[i + 1] < 160) n++;
-        return n;
-    }""", canvas_id)
+from browser import (ARTIFACTS, Page, Server, blue_pixels, browser, expect, field, field_error,  # noqa: F401
+                     no_watchdog, open_dashboard, page, server)
 
 
 def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server):
@@ -109,6 +26,7 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
 
     field(page, "duration").fill("3")
     field(page, "mode").select_option("realtime")
+    no_watchdog(page)
     expect(page.get_by_test_id("overrides")).to_contain_text("duration = 3")
     # every value the progress label takes, to see it climb rather than jump
     page.evaluate("""() => {
@@ -140,17 +58,19 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
     expect(page.get_by_test_id("run-metrics")).to_contain_text("NRMS")
     expect(page.get_by_test_id("progress-times")).to_contain_text("simulated 3.00 / 3.00 s")
     assert blue_pixels(page, "plot-tau") > 100, "the tau_hat plot is empty"
-    assert blue_pixels(page, "plot-dy") > 100, "the d/y plot is empty"
+    assert blue_pixels(page, "plot-dry") > 100, "the d/r/y plot is empty"
 
     run_id = page.get_by_test_id("run-id").get_attribute("data-run-id")
     rec_id = page.get_by_test_id("run-id").get_attribute("data-recording-id")
     assert rec_id and rec_id not in before
+    page.get_by_test_id("tab-recordings").click()
     rows = page.get_by_test_id("recording-row")
     newest = rows.first
     expect(newest).to_have_attribute("data-id", rec_id, timeout=10_000)
     expect(newest).to_contain_text("sim3")
     expect(newest.get_by_test_id("recording-state")).to_have_text("completed")
-    expect(newest.locator("td").nth(3)).to_have_text("3.00")       # duration, s
+    expect(newest.get_by_test_id("recording-duration")).to_have_text("3.00")       # s
+    expect(newest.get_by_test_id("recording-mode")).to_have_text("realtime")
     assert server.http.get(f"/api/runs/{run_id}").json()["state"] == "completed"
     assert newest.get_by_test_id("download").get_attribute("href") == f"/api/recordings/{rec_id}/mcap"
     expect(newest.get_by_test_id("replay")).to_be_disabled()       # --no-viewer: nowhere to replay to
@@ -176,33 +96,36 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
     expect(report).to_be_hidden()
 
 
-def test_alpha_below_one_is_refused_next_to_the_alpha_field(page: Page, server: Server):
-    """compensator.alpha = 0.5: the server's message (eq. 19 needs alpha > 1)
-    appears beside the alpha input, and no run is started."""
+def test_alpha_below_one_is_flagged_next_to_the_alpha_field_and_start_waits(page: Page, server: Server):
+    """compensator.alpha = 0.5: the schema's range (eq. 19 needs alpha > 1)
+    appears beside the alpha input and Start stays disabled, saying which
+    field to fix, so no run is started; a valid alpha enables it again."""
     server.wait_until_idle()
     open_dashboard(page, server, "sim3")
     runs_before, recs_before = len(server.runs()), server.recordings_ids()
+    expect(page.get_by_test_id("start")).to_be_enabled()
 
     field(page, "compensator.alpha").fill("0.5")
-    # the schema already flags it while typing ...
-    expect(field_error(page, "compensator.alpha")).to_contain_text("1 < compensator.alpha")
-    page.get_by_test_id("start").click()
-    # ... and on Start the server's own words replace the hint
     error = field_error(page, "compensator.alpha")
-    expect(error).to_contain_text("greater than 1")
+    expect(error).to_contain_text("1 < compensator.alpha")
     expect(error).to_be_visible()
     row = page.locator(".field[data-key='compensator.alpha']")
     expect(row).to_have_class(re.compile(r"\binvalid\b"))
     assert row.locator("[data-testid='error-compensator.alpha']").count() == 1   # next to the field, in its row
-    expect(page.get_by_test_id("banner")).to_be_hidden()
-    expect(page.get_by_test_id("form-error")).to_be_hidden()
-    expect(page.get_by_test_id("start")).to_be_enabled()
+    start = page.get_by_test_id("start")
+    expect(start).to_be_disabled()
+    expect(start).to_have_attribute("title", re.compile("compensator.alpha"))
+    field(page, "duration").fill("0")
+    expect(start).to_have_attribute("title", re.compile("duration, compensator.alpha"))
+    field(page, "duration").fill("2")
     expect(page.get_by_test_id("run-state")).to_have_text("idle")
     assert len(server.runs()) == runs_before
     assert server.recordings_ids() == recs_before
 
     field(page, "compensator.alpha").fill("20")
     expect(field_error(page, "compensator.alpha")).to_be_hidden()
+    expect(start).to_be_enabled()
+    expect(start).to_have_attribute("title", "")
 
 
 def test_missing_ground_motion_file_is_refused_next_to_the_file_field(page: Page, server: Server):
@@ -231,7 +154,8 @@ def test_busy_rig_is_explained_and_its_run_can_be_stopped_from_the_page(page: Pa
     # other client's run before Start is pressed
     page.clock.install()
     open_dashboard(page, server, "sim3")
-    other = server.http.post("/api/runs", json={"preset": "sim3", "overrides": {"mode": "realtime", "duration": 60}})
+    other = server.http.post("/api/runs", json={"preset": "sim3", "overrides": {
+        "mode": "realtime", "duration": 60, "max_consecutive_overruns": 0, "max_overrun_fraction": 1}})
     assert other.status_code == 201, other.text
     other_id = other.json()["id"]
     try:
@@ -256,13 +180,14 @@ def test_busy_rig_is_explained_and_its_run_can_be_stopped_from_the_page(page: Pa
         server.http.post(f"/api/runs/{other_id}/stop")
 
     rec_id = server.http.get(f"/api/runs/{other_id}").json()["recording_id"]
+    page.get_by_test_id("tab-recordings").click()
     row = page.locator(f"[data-testid=recording-row][data-id='{rec_id}']")
     expect(row.get_by_test_id("recording-state")).to_have_text("stopped", timeout=10_000)
     messages = []
     page.once("dialog", lambda d: (messages.append(d.message), d.accept()))
     row.get_by_test_id("delete").click()
     expect(row).to_have_count(0, timeout=10_000)
-    assert "cannot be undone" in messages[0]
+    assert "cannot be undone" in messages[0] and "notes" in messages[0]
     assert rec_id not in server.recordings_ids()
 
 

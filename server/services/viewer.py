@@ -16,6 +16,7 @@ from datetime import datetime, timezone
 from urllib.parse import quote
 
 from ..errors import Unavailable
+from ..guard import host_names
 from ..rerun_log import LiveLogger, recording_name, replay
 from ..settings import Settings
 from ..tap import LiveTap
@@ -26,6 +27,17 @@ log = logging.getLogger("eadc.server")
 
 _REPLAYS_PER_RECORDING = 10
 _RECORDINGS_WITH_REPLAYS = 100
+
+
+def viewer_origins(settings: Settings) -> tuple[str, ...]:
+    """The origins of the web viewer's page under every name this server
+    answers to (``server.guard.host_names``), which its gRPC server must
+    let read it; ``--allowed-host '*'``: the web viewer's port on any host."""
+    names = host_names(settings)
+    port = settings.web_port
+    if names is None:
+        return (f"http://*:{port}",)
+    return tuple(sorted(f"http://[{n}]:{port}" if ":" in n else f"http://{n}:{port}" for n in names))
 
 
 class ViewerService:
@@ -41,7 +53,8 @@ class ViewerService:
         """Start the viewer child, where ``Settings.viewer`` asks for it.
         Raises ``server.viewer.ViewerError`` (e.g. a taken port)."""
         if self.settings.viewer and self.viewer is None:
-            self.viewer = Viewer(self.settings.host, self.settings.grpc_port, self.settings.web_port).start()
+            self.viewer = Viewer(self.settings.host, self.settings.grpc_port, self.settings.web_port,
+                                 cors_origins=viewer_origins(self.settings)).start()
 
     def close(self) -> None:
         """Send what the live loggers hold, free their streams, stop the viewer."""
