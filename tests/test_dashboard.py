@@ -63,6 +63,7 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
     run_id = page.get_by_test_id("run-id").get_attribute("data-run-id")
     rec_id = page.get_by_test_id("run-id").get_attribute("data-recording-id")
     assert rec_id and rec_id not in before
+    page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
     page.get_by_test_id("tab-recordings").click()
     rows = page.get_by_test_id("recording-row")
     newest = rows.first
@@ -74,7 +75,7 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
     assert server.http.get(f"/api/runs/{run_id}").json()["state"] == "completed"
     assert newest.get_by_test_id("download").get_attribute("href") == f"/api/recordings/{rec_id}/mcap"
     expect(newest.get_by_test_id("replay")).to_be_disabled()       # --no-viewer: nowhere to replay to
-    page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard_recordings.png"), full_page=True)
 
     newest.get_by_test_id("report-open").click()
     report = page.get_by_test_id("report")
