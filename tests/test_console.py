@@ -14,8 +14,6 @@ import warnings
 
 import numpy as np
 import pytest
-from playwright.sync_api import sync_playwright
-
 from browser import (CHROMIUM, CHROMIUM_ARGS, Page, Server, browser, expect, field,  # noqa: F401
                      no_watchdog, open_dashboard, page, server)
 from engine.recording import load
@@ -201,6 +199,8 @@ def test_plots_pause_zoom_cursor_window_and_the_whole_run(page: Page, server: Se
 
     page.get_by_test_id("plot-window").select_option("5")
     wait_state(page, "completed")
+    # the plots redraw a moment after the last samples
+    page.wait_for_function("() => document.querySelector('[data-testid=plots]').dataset.points === '3000'")
     _, t0, t1 = plots_data(page)
     assert t1 - t0 == pytest.approx(5.0) and t1 == pytest.approx(6.0, abs=0.01)
     page.get_by_test_id("plot-window").select_option("all")
@@ -329,7 +329,7 @@ def test_api_docs_and_redoc_work_with_no_internet(browser, server: Server):  # n
 TAU_HAT_RGB = (230, 80, 60)      # the tau_hat line's colour in server.rerun_log
 
 
-def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(tmp_path):
+def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browser, tmp_path):  # noqa: F811
     """The server answers to lab-console.test (--allowed-host), which the
     browser resolves to 127.0.0.1: the dashboard's viewer link and the gRPC
     address inside it carry that name, not 127.0.0.1, and the viewer it opens
@@ -347,40 +347,40 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(tmp_pa
                                                "%2Fproxy")
         assert health["viewer"]["grpc_url"] == f"rerun+http://{name}:{grpc}/proxy"
         assert srv.http.get("/api/health").json()["viewer"]["web_url"].startswith(f"http://127.0.0.1:{web}/")
-        with sync_playwright() as p:
-            b = p.chromium.launch(executable_path=str(CHROMIUM),
-                                  args=[*CHROMIUM_ARGS, f"--host-resolver-rules=MAP {name} 127.0.0.1"])
-            try:
-                pg = b.new_page(viewport={"width": 1440, "height": 900})
-                pg.goto(f"http://{name}:{srv.port}/")
-                pg.wait_for_selector("body[data-ready=true]", timeout=15_000)
-                link = pg.get_by_test_id("viewer-link")
-                expect(link).to_have_text("Open Rerun viewer ↗")
-                assert link.get_attribute("href") == health["viewer"]["web_url"]
-                pg.select_option("[data-testid=preset]", "sim3")
-                field(pg, "duration").fill("3")
-                field(pg, "mode").select_option("realtime")
-                no_watchdog(pg)
-                pg.get_by_test_id("start").click()
-                expect(pg.get_by_test_id("run-state")).to_have_text("completed", timeout=30_000)
-                with pg.context.expect_page() as opened:
-                    link.click()
-                viewer = opened.value
-                viewer.set_viewport_size({"width": 1600, "height": 1000})
-                viewer.wait_for_load_state("domcontentloaded")
-                assert viewer.url.startswith(f"http://{name}:{web}/")
-                deadline = time.monotonic() + 45
-                while True:
-                    img = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB")).astype(int)
-                    top_left = img[: img.shape[0] // 4, : img.shape[1] // 2]
-                    red = int((np.abs(top_left - np.array(TAU_HAT_RGB)).sum(axis=2) < 60).sum())
-                    if red > 200 or time.monotonic() > deadline:
-                        break
-                    time.sleep(1.0)
-                (REPO / "tests" / "artifacts").mkdir(exist_ok=True)
-                viewer.screenshot(path=str(REPO / "tests" / "artifacts" / "console_viewer.png"))
-                assert red > 200, f"the viewer opened from the dashboard draws no tau_hat ({red} pixels)"
-            finally:
-                b.close()
+        # a browser of its own (the same playwright), which resolves the name to this machine
+        b = browser.browser_type.launch(executable_path=str(CHROMIUM),
+                                        args=[*CHROMIUM_ARGS, f"--host-resolver-rules=MAP {name} 127.0.0.1"])
+        try:
+            pg = b.new_page(viewport={"width": 1440, "height": 900})
+            pg.goto(f"http://{name}:{srv.port}/")
+            pg.wait_for_selector("body[data-ready=true]", timeout=15_000)
+            link = pg.get_by_test_id("viewer-link")
+            expect(link).to_have_text("Open Rerun viewer ↗")
+            assert link.get_attribute("href") == health["viewer"]["web_url"]
+            pg.select_option("[data-testid=preset]", "sim3")
+            field(pg, "duration").fill("3")
+            field(pg, "mode").select_option("realtime")
+            no_watchdog(pg)
+            pg.get_by_test_id("start").click()
+            expect(pg.get_by_test_id("run-state")).to_have_text("completed", timeout=30_000)
+            with pg.context.expect_page() as opened:
+                link.click()
+            viewer = opened.value
+            viewer.set_viewport_size({"width": 1600, "height": 1000})
+            viewer.wait_for_load_state("domcontentloaded")
+            assert viewer.url.startswith(f"http://{name}:{web}/")
+            deadline = time.monotonic() + 45
+            while True:
+                img = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB")).astype(int)
+                top_left = img[: img.shape[0] // 4, : img.shape[1] // 2]
+                red = int((np.abs(top_left - np.array(TAU_HAT_RGB)).sum(axis=2) < 60).sum())
+                if red > 200 or time.monotonic() > deadline:
+                    break
+                time.sleep(1.0)
+            (REPO / "tests" / "artifacts").mkdir(exist_ok=True)
+            viewer.screenshot(path=str(REPO / "tests" / "artifacts" / "console_viewer.png"))
+            assert red > 200, f"the viewer opened from the dashboard draws no tau_hat ({red} pixels)"
+        finally:
+            b.close()
     finally:
         srv.close()
