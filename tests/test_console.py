@@ -5,9 +5,11 @@ stop, the form following a run started over REST, the plots' pause, zoom,
 cursor and window, the recordings' filters, notes and compare view, the
 layout from 768 px, the offline API docs and the viewer link by the Host
 the browser used.  Screenshots of the health panel, the alarm log and the
-compare view go to docs/."""
+compare view go to tests/artifacts/, and to docs/ (the README's figures)
+with ``EADC_UPDATE_DOCS=1``."""
 from __future__ import annotations
 
+import os
 import re
 import time
 import warnings
@@ -19,7 +21,7 @@ from browser import (CHROMIUM, CHROMIUM_ARGS, Page, Server, browser, expect, fie
 from engine.recording import load
 from serving import REPO, free_port
 
-DOCS = REPO / "docs"
+ARTIFACTS = REPO / "tests" / "artifacts"
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
 
 
@@ -37,6 +39,14 @@ def interlock_peaks(rec) -> dict:
     peaks = {"abs_r": np.abs(r), "abs_y": np.abs(y), "abs_F": np.abs(F), "abs_error": np.abs(r_prev - y),
              "rate": np.abs(r - r_prev) / dt}
     return {k: float(v.max()) for k, v in peaks.items()}
+
+
+def shot(locator, name: str) -> None:
+    """A screenshot in tests/artifacts, and in docs/ when asked (EADC_UPDATE_DOCS=1)."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    locator.screenshot(path=str(ARTIFACTS / name))
+    if os.environ.get("EADC_UPDATE_DOCS") == "1":
+        (REPO / "docs" / name).write_bytes((ARTIFACTS / name).read_bytes())
 
 
 def margin(page: Page, key: str):
@@ -74,7 +84,7 @@ def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
     expect(margin(page, "abs_r")).to_contain_text("last 1 s", timeout=10_000)
     page.wait_for_function("() => parseInt(document.querySelector('[data-testid=progress-pct]').textContent) >= 60",
                            timeout=20_000)
-    panel.screenshot(path=str(DOCS / "health-panel.png"))
+    shot(panel, "health-panel.png")
     wait_state(page, "completed")
 
     run = server.http.get(f"/api/runs/{page.get_by_test_id('run-id').get_attribute('data-run-id')}").json()
@@ -107,7 +117,7 @@ def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
     expect(page.get_by_test_id("alarm-count")).to_have_text("2 alarms, 1 warning")
     expect(page.get_by_test_id("alarm-log")).to_have_attribute("data-state", "alarm")
     expect(margin(page, "abs_error")).to_have_attribute("data-state", "alarm")
-    page.get_by_test_id("alarm-log").screenshot(path=str(DOCS / "alarm-log.png"))
+    shot(page.get_by_test_id("alarm-log"), "alarm-log.png")
 
 
 def test_the_form_follows_a_run_started_over_rest_and_the_emergency_stop_ends_it(page: Page, server: Server):
@@ -259,7 +269,7 @@ def test_recordings_columns_filters_notes_and_compare(page: Page, server: Server
     for plot in ("compare-tau", "compare-error"):
         expect(page.get_by_test_id(plot)).to_have_attribute("data-series", "2")
         assert int(page.get_by_test_id(plot).get_attribute("data-points")) <= 1200
-    compare.screenshot(path=str(DOCS / "compare.png"))
+    shot(compare, "compare.png")
 
     # a recording still being written offers none of its actions
     live = server.http.post("/api/runs", json={"preset": "sim3", "overrides": {
@@ -377,8 +387,7 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
                 if red > 200 or time.monotonic() > deadline:
                     break
                 time.sleep(1.0)
-            (REPO / "tests" / "artifacts").mkdir(exist_ok=True)
-            viewer.screenshot(path=str(REPO / "tests" / "artifacts" / "console_viewer.png"))
+            shot(viewer, "console_viewer.png")
             assert red > 200, f"the viewer opened from the dashboard draws no tau_hat ({red} pixels)"
         finally:
             b.close()
