@@ -22,8 +22,10 @@ from __future__ import annotations
 import math
 import os
 import secrets
+import signal
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -305,17 +307,13 @@ class Run:
         worker = threading.Thread(target=work, name=f"eadc-loop-{self.id}", daemon=True)
         drained_events = 0
         try:
-            worker.start()
-            while not finished.is_set():
-                try:
+            with self._interrupts():
+                worker.start()
+                while not finished.is_set():
                     finished.wait(0.005)  # the drain period: part of the delay to live viewers
                     drained_events, writer = self._drain(parts, ring, writer, drained_events)
-                except KeyboardInterrupt:
-                    if self._stop[0] != 0:  # a second interrupt: give up the run
-                        raise
-                    self.stop("interrupted by the operator")  # the first goes through the safe state
-            worker.join()
-            drained_events, writer = self._drain(parts, ring, writer, drained_events)
+                worker.join()
+                drained_events, writer = self._drain(parts, ring, writer, drained_events)
             self._t_end = time.monotonic()
             self._finish(parts, ring, writer, worker_error)
         except BaseException as exc:
@@ -333,6 +331,28 @@ class Run:
             self.state, self.reason = "failed", reason
             raise
         return self.status()
+
+    @contextmanager
+    def _interrupts(self):
+        """Ctrl-C while the run drains (the main thread only, as ``eadc run``):
+        the first asks for the safe state; a second gives the run up
+        (KeyboardInterrupt).  A handler rather than catching the exception,
+        which could land between taking rows off the ring and recording them."""
+        if threading.current_thread() is not threading.main_thread() or \
+                signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            yield
+            return
+
+        def interrupted(signum, frame):
+            if self._stop[0] != 0:
+                raise KeyboardInterrupt
+            self.stop("interrupted by the operator")
+
+        signal.signal(signal.SIGINT, interrupted)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def _warm(self, p: _Parts) -> None:
         """Load every kernel the loop calls before the clock starts, so step

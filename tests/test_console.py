@@ -100,7 +100,7 @@ def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
     expect(margin(page, "abs_error")).to_have_attribute("data-state", "warn")
     assert float(margin(page, "abs_error").get_attribute("data-fraction")) == pytest.approx(0.9, abs=1e-4)
     expect(margin(page, "rate")).to_have_attribute("data-state", "ok")
-    expect(margin(page, "stability_margin")).to_contain_text("not computed")
+    expect(margin(page, "stability_margin").locator(".margin-text")).to_have_text("–")  # no substructure: no RTHS loop
     overrun_pct = run["metrics"]["overrun_pct"]
     expect(page.get_by_test_id("health-overruns")).to_contain_text(f"{overrun_pct:.2f} %")
     expect(page.get_by_test_id("alarm-count")).to_have_text("0 alarms, 0 warnings")

@@ -90,7 +90,7 @@ def get_recording_notes(rec_id: str, recordings: RecordingService = Depends(get_
 
 
 @router.post("/{rec_id}/notes", response_model=NotesSaved, dependencies=[Depends(require_token)],
-            responses=answers(401, 403, 404, 413, 422, 503, 507,
+            responses=answers(400, 401, 403, 404, 413, 422, 503, 507,
                               _503="the notes cannot be written (the recording is untouched)",
                               _507="the disk is full (the recording is untouched)"))
 def save_recording_notes(rec_id: str, body: Notes, recordings: RecordingService = Depends(get_recordings)):
