@@ -101,6 +101,15 @@ def _wait_ready(fd, events, deadline):
 
 
 @njit(cache=True, nogil=True)
+def _keep_waiting(fd, events, deadline, poll_mode):
+    """After EAGAIN: False once the deadline has passed.  Polled (1): go
+    round again at once; blocking (0): sleep in poll(2) until ready."""
+    if poll_mode != 0:
+        return monotonic() < deadline
+    return _wait_ready(fd, events, deadline)
+
+
+@njit(cache=True, nogil=True)
 def send_all(fd, address, length, deadline, poll_mode):
     """Send ``length`` bytes from ``address``; returns the bytes sent (all of
     them), or -errno on an error, or the bytes sent so far - 2**40 when the
@@ -116,10 +125,7 @@ def send_all(fd, address, length, deadline, poll_mode):
             continue
         if e != EAGAIN:
             return -e
-        if poll_mode != 0:
-            if monotonic() >= deadline:
-                return sent - TIMED_OUT
-        elif not _wait_ready(fd, POLLOUT, deadline):
+        if not _keep_waiting(fd, POLLOUT, deadline, poll_mode):
             return sent - TIMED_OUT
     return sent
 
@@ -142,10 +148,7 @@ def recv_exact(fd, address, length, deadline, poll_mode):
             continue
         if e != EAGAIN:
             return -e
-        if poll_mode != 0:
-            if monotonic() >= deadline:
-                return got - TIMED_OUT
-        elif not _wait_ready(fd, POLLIN, deadline):
+        if not _keep_waiting(fd, POLLIN, deadline, poll_mode):
             return got - TIMED_OUT
     return got
 

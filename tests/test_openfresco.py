@@ -303,3 +303,33 @@ def test_cli_without_a_server_suggests_the_emulator():
     assert done.returncode == 2
     assert f"127.0.0.1:{port}: connection refused" in done.stderr
     assert f"eadc rig-emulator --port {port}" in done.stderr
+
+
+# ---- polled and blocking receives --------------------------------------------
+
+def test_a_blocking_receive_tracks_and_times_out_like_a_polled_one(emulators, tmp_path):
+    """rig.poll = false: the client sleeps in poll(2) for each reply; the same
+    commands reach the rig, and a stalled rig still ends the run on time."""
+    emu = emulators["sim3"]
+    status = Run(network("sim3", emu.port, "rig.poll=false", "duration=2"), out_dir=tmp_path, run_id="blk").execute()
+    assert status["state"] == "completed"
+    rec = load(tmp_path / "blk.mcap")
+    assert "blocking receive" in rec.info["rig"]
+    np.testing.assert_array_equal(emu.commands(emu.session_end()), rec.signals["r"])
+    cfg, status, rec, commands, elapsed = _aborted(emulators["stall"], tmp_path, "rig.poll=false",
+                                                   "rig.step_timeout=0.3")
+    assert "within rig.step_timeout = 0.3 s after 300 steps" in status["reason"]
+    assert elapsed < 0.3 + 10
+
+
+def test_a_polled_emulator_serves_the_same_session(tmp_path):
+    emu = Emulator(["--preset", "sim3", "--receive", "poll"], tmp_path / "poll.csv")
+    try:
+        emu.port = int(emu.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
+        local = Run(build_config("sim3", sets=["duration=2"]), out_dir=None).execute()
+        remote = Run(network("sim3", emu.port, "duration=2"), out_dir=tmp_path, run_id="p").execute()
+        assert remote["state"] == "completed"
+        assert abs(remote["metrics"]["nrms_pct"] - local["metrics"]["nrms_pct"]) < 0.5
+        np.testing.assert_array_equal(emu.commands(emu.session_end()), load(tmp_path / "p.mcap").signals["r"])
+    finally:
+        emu.stop()
