@@ -33,7 +33,9 @@ class Server:
         self.log = (recordings.parent / f"serve-{self.port}.log").open("w+")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),
-             "--recordings", str(recordings), *([] if viewer else ["--no-viewer"]), *extra],
+             "--recordings", str(recordings), *([] if viewer else ["--no-viewer"]),
+             # campaigns beside the recordings, never in the checkout
+             *([] if "--campaigns" in extra else ["--campaigns", str(recordings.parent / "campaigns")]), *extra],
             cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self.http = httpx.Client(base_url=self.url, timeout=10.0)
         deadline = time.monotonic() + timeout  # a cold numba cache compiles the loop first
