@@ -78,7 +78,7 @@ export const GROUPS = [
 ];
 
 /* --- schema ----------------------------------------------------------------- */
-function schemaOf(key) {
+export function schemaOf(key) {
   const root = app.schema;
   let node = root;
   for (const part of key.split(".")) {
@@ -105,7 +105,7 @@ function resolve(node) {
   return node;
 }
 
-function rangeText(s, name) {
+export function rangeText(s, name) {
   const lo = s.exclusiveMinimum !== undefined ? `${fmtNum(s.exclusiveMinimum)} < `
     : s.minimum !== undefined ? `${fmtNum(s.minimum)} ≤ ` : "";
   const hi = s.exclusiveMaximum !== undefined ? ` < ${fmtNum(s.exclusiveMaximum)}`

@@ -10,11 +10,14 @@
  *   recordings.js  the recordings table: filters, notes, actions
  *   compare.js     recordings overlaid, with J1-J3 side by side
  *   report.js      the engine's report figures
+ *   campaigns.js   the Campaigns tab: spec form, start, progress, report, list
+ *   campaign-spec.js  a campaign spec from the form: count, TOML and JSON text
+ *   markdown.js    a campaign report's Markdown as DOM nodes (no HTML)
  *   format.js      numbers, units and elements
  *
- * Tabs: each is a button in nav.tabs and a section[data-tab-panel] (a
- * Campaigns tab is one more of each). */
+ * Tabs: each is a button in nav.tabs and a section[data-tab-panel]. */
 import {api, hideBanner, reportError, saveToken, showBanner, showTokenBox} from "./api.js";
+import {campaignsReady, initCampaigns, showCampaigns} from "./campaigns.js";
 import {initCompare, openCompare} from "./compare.js";
 import {$} from "./format.js";
 import {buildForm, currentPreset, fillForm, onFormChange} from "./form.js";
@@ -35,6 +38,7 @@ function showTab(name) {
   }
   for (const p of document.querySelectorAll("[data-tab-panel]")) p.hidden = p.dataset.tabPanel !== name;
   document.body.dataset.tab = name;
+  if (name === "campaigns") showCampaigns();
   window.dispatchEvent(new Event("resize"));     // plots drawn while hidden take their width now
 }
 
@@ -122,6 +126,7 @@ async function init() {
   initRun(new LivePlots(), refreshRecordings);
   initRecordings(recs => { showTab("recordings"); openCompare(recs); });
   initCompare();
+  initCampaigns();
   onFormChange(updateButtons);
   showTab("test");
 
@@ -141,6 +146,7 @@ async function init() {
   fillForm(currentPreset());
   updateButtons();
   await checkHealth();
+  campaignsReady();
   await refreshRecordings();
   document.body.dataset.ready = "true";
   poll();

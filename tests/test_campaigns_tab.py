@@ -1,0 +1,300 @@
+"""The console's Campaigns tab (issue 11, item 2) in Debian's Chromium
+against a real ``python -m server.cli serve`` with a token and a campaigns
+folder: a campaign written in the form, refused without the token, started
+with it, run on the server's Dask cluster to completed, its report's
+table and figures on the page and its files downloadable; a bad key
+refused beside the form with the key named; a live realtime run refusing
+a campaign (409); the sample-count preview and the spec's TOML and JSON
+text against the engine's own planner; a report's text never taken as
+HTML.  A screenshot of the tab goes to tests/artifacts/, and to docs/ with
+``EADC_UPDATE_DOCS=1``."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tomllib
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from browser import ARTIFACTS, Page, Server, browser, expect, page  # noqa: F401
+from engine.campaign.spec import parse_spec, plan
+from engine.campaign.store import METADATA_KEY
+from serving import REPO
+
+TOKEN = "campaign-secret"
+GRID = [("compensator.alpha", "10, 20"), ("estimator.discretisation", "forward, exact")]
+SET = "duration = 0.5\nmetrics_start = 0.0"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    root = tmp_path_factory.mktemp("campaigns-tab")
+    srv = Server(root / "recordings", "--campaigns", str(root / "campaigns"), "--campaign-workers", "1",
+                 "--token", TOKEN)
+    srv.campaigns = root / "campaigns"
+    srv.auth = {"Authorization": f"Bearer {TOKEN}"}
+    yield srv
+    srv.close()
+
+
+def open_tab(page: Page, server: Server, token: bool = True) -> None:
+    page.goto(server.url + "/")
+    page.wait_for_selector("body[data-ready=true]", timeout=15_000)
+    if token:
+        set_token(page)
+    page.get_by_test_id("tab-campaigns").click()
+    expect(page.get_by_test_id("camp-preset")).to_have_value("sim3")
+
+
+def set_token(page: Page) -> None:
+    page.locator("#token").fill(TOKEN)
+    page.locator("#token-save").click()
+
+
+def fill_spec(page: Page, *, preset="sim3", repeats=1, workers="1", set_lines=SET, grid=GRID, random=None):
+    """The form as an operator fills it; ``random``: (n, seed, [(key, dist, lo, hi)])."""
+    page.get_by_test_id("camp-preset").select_option(preset)
+    page.get_by_test_id("camp-repeats").fill(str(repeats))
+    page.get_by_test_id("camp-workers").fill(workers)
+    page.get_by_test_id("camp-set").fill(set_lines)
+    rows = page.get_by_test_id("camp-grid-row")
+    for i, (key, values) in enumerate(grid):
+        if i >= rows.count():
+            page.get_by_test_id("camp-add-grid").click()
+        rows.nth(i).get_by_test_id("camp-grid-key").fill(key)
+        rows.nth(i).get_by_test_id("camp-grid-values").fill(values)
+    if random:
+        n, seed, keys = random
+        for key, dist, lo, hi in keys:
+            page.get_by_test_id("camp-add-random").click()
+            row = page.get_by_test_id("camp-random-row").last
+            row.get_by_test_id("camp-random-key").fill(key)
+            row.get_by_test_id("camp-random-dist").select_option(dist)
+            row.get_by_test_id("camp-random-lo").fill(lo)
+            row.get_by_test_id("camp-random-hi").fill(hi)
+        page.get_by_test_id("camp-random-n").fill(str(n))
+        page.get_by_test_id("camp-random-seed").fill(str(seed))
+
+
+def spec_texts(page: Page) -> tuple[dict, dict]:
+    """The spec as the page shows it: the TOML (parsed) and the JSON body."""
+    fmt = page.get_by_test_id("camp-text-format")
+    fmt.select_option("toml")
+    toml = tomllib.loads(page.get_by_test_id("camp-spec-text").inner_text())
+    fmt.select_option("json")
+    body = json.loads(page.get_by_test_id("camp-spec-text").inner_text())
+    fmt.select_option("toml")
+    return toml, body
+
+
+def shown_count(page: Page) -> int:
+    return int(page.get_by_test_id("camp-sample-count").get_attribute("data-samples"))
+
+
+def campaign_ids(server: Server) -> set[str]:
+    return {c["id"] for c in server.http.get("/api/campaigns").json()}
+
+
+def shot(locator, name: str) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    locator.screenshot(path=str(ARTIFACTS / name))
+    if os.environ.get("EADC_UPDATE_DOCS") == "1":
+        (REPO / "docs" / name).write_bytes((ARTIFACTS / name).read_bytes())
+
+
+def test_a_campaign_launched_from_the_tab_completes_and_shows_its_report(page: Page, server: Server):
+    """sim3, 0.5 s, alpha [10, 20] x discretisation [forward, exact], 1
+    repeat, 1 worker: 4 samples.  Without the token the start is a 401
+    said beside the form (nothing starts); with it the campaign runs to
+    completed, 4 of 4, the progress climbing; the report's points table
+    holds the results file's J2 of each point, its figures load, and the
+    download links answer with the results and the report."""
+    open_tab(page, server, token=False)
+    fill_spec(page)
+    expect(page.get_by_test_id("camp-sample-count")).to_have_text("4")
+    before = campaign_ids(server)
+
+    page.get_by_test_id("camp-start").click()
+    refusal = page.get_by_test_id("camp-refusal")
+    expect(refusal).to_have_attribute("data-status", "401")
+    expect(refusal).to_contain_text("API token")
+    expect(page.get_by_test_id("token-box")).to_be_visible()
+    assert campaign_ids(server) == before, "a refused campaign started"
+
+    set_token(page)
+    page.evaluate("""() => {
+        window.seenDone = [];
+        const bar = document.querySelector('[data-testid=camp-progress]');
+        new MutationObserver(() => window.seenDone.push(Number(bar.dataset.done)))
+            .observe(bar, {attributes: true, attributeFilter: ['data-done']});
+    }""")
+    toml, body = spec_texts(page)
+    page.get_by_test_id("camp-start").click()
+    expect(refusal).to_be_hidden()
+    expect(page.get_by_test_id("camp-state")).to_have_text("completed", timeout=180_000)
+    cid = page.get_by_test_id("camp-live").get_attribute("data-campaign-id")
+    assert cid and cid not in before
+
+    status = server.http.get(f"/api/campaigns/{cid}").json()
+    assert status["summary"]["samples"] == 4 and status["summary"]["failed"] == 0, status
+    assert status["spec"]["grid"] == body["spec"]["grid"] == toml["grid"]
+    expect(page.get_by_test_id("camp-progress-text")).to_have_text("4 / 4")
+    expect(page.get_by_test_id("camp-progress")).to_have_attribute("aria-valuenow", "100")
+    expect(page.get_by_test_id("camp-counts")).to_contain_text("4 of 4 samples done, 0 failed")
+    seen = page.evaluate("window.seenDone")
+    assert seen == sorted(seen) and seen[-1] == 4, f"the progress went backwards or stopped short: {seen}"
+    expect(page.get_by_test_id("camp-stop")).to_be_disabled()
+
+    # the points table against the results file: each point's J2
+    report = page.get_by_test_id("camp-report-body")
+    expect(report.locator("h2")).to_have_text("Campaign report", timeout=60_000)
+    table = report.locator("table").filter(has=page.locator("th", has_text="J2 median"))
+    headers = table.locator("th").all_inner_texts()
+    assert headers[:2] == ["compensator.alpha", "estimator.discretisation"], headers
+    rows = [r.locator("td").all_inner_texts() for r in table.locator("tbody tr").all()]
+    assert len(rows) == 4, rows
+    results = pq.read_table(server.campaigns / cid / "results.parquet").to_pylist()
+    j2 = {(float(r["compensator.alpha"]), r["estimator.discretisation"]): r["nrms_pct"] for r in results}
+    col = headers.index("J2 median")
+    shown = {(float(r[0]), r[1]): float(r[col]) for r in rows}
+    assert shown.keys() == j2.keys()
+    for point, value in j2.items():
+        assert math.isclose(shown[point], value, rel_tol=5e-3), (point, shown[point], value)
+
+    figures = server.http.get(f"/api/campaigns/{cid}/report").json()["figures"]
+    images = report.locator("img")
+    expect(images).to_have_count(len(figures))
+    assert figures, "the report has no figure"
+    page.wait_for_function("""() => [...document.querySelectorAll('[data-testid=camp-report-body] img')]
+        .every(i => i.complete && i.naturalWidth > 100)""", timeout=30_000)
+    assert sorted(images.evaluate_all("els => els.map(e => e.dataset.figure)")) == sorted(figures)
+
+    parquet = server.http.get(page.get_by_test_id("camp-download-results").get_attribute("href"))
+    assert parquet.status_code == 200 and parquet.content[:4] == b"PAR1"
+    md = server.http.get(page.get_by_test_id("camp-download-report").get_attribute("href"))
+    assert md.status_code == 200 and md.text.startswith("# Campaign report")
+    assert f"POST /api/campaigns ({cid})" in md.text
+
+    row = page.locator(f"[data-testid=camp-list-row][data-id='{cid}']")
+    expect(row).to_have_attribute("data-state", "completed")
+    expect(row).to_contain_text("4 / 4")
+    page.set_viewport_size({"width": 1440, "height": 1400})
+    shot(page.locator("[data-tab-panel=campaigns]"), "campaigns.png")
+
+
+def test_a_bad_key_is_refused_beside_the_form_naming_the_key(page: Page, server: Server):
+    """An alpha of 0.5 in the grid, then a misspelled [set] key: each is a
+    422 shown beside the form with the key it names, that key's row marked;
+    no campaign is created."""
+    open_tab(page, server)
+    before = campaign_ids(server)
+    fill_spec(page, grid=[("compensator.alpha", "0.5, 20")])
+    page.get_by_test_id("camp-start").click()
+    refusal = page.get_by_test_id("camp-refusal")
+    expect(refusal).to_have_attribute("data-status", "422")
+    expect(refusal.get_by_test_id("camp-refusal-key")).to_have_text("compensator.alpha")
+    expect(refusal).to_contain_text("1 < compensator.alpha")
+    row = page.get_by_test_id("camp-grid-row").first
+    expect(row).to_have_class("spec-row grid-row invalid")
+    expect(row.get_by_test_id("camp-row-error")).to_contain_text("compensator.alpha = 0.5")
+
+    fill_spec(page, set_lines=SET + "\ncompensator.alfa = 10", grid=[("compensator.alpha", "10, 20")])
+    page.get_by_test_id("camp-start").click()
+    expect(refusal.get_by_test_id("camp-refusal-key")).to_have_text("compensator.alfa")
+    expect(refusal).to_contain_text("unknown key")
+    expect(page.get_by_test_id("camp-set-error")).to_contain_text("compensator.alfa")
+    assert campaign_ids(server) == before, "a refused campaign left a folder"
+
+
+def test_a_live_realtime_run_refuses_the_campaign_with_409(page: Page, server: Server):
+    open_tab(page, server)
+    fill_spec(page)
+    run = server.http.post("/api/runs", headers=server.auth, json={"preset": "sim3", "overrides": {
+        "mode": "realtime", "duration": 30, "max_consecutive_overruns": 0, "max_overrun_fraction": 1}})
+    assert run.status_code == 201, run.text
+    try:
+        page.get_by_test_id("camp-start").click()
+        refusal = page.get_by_test_id("camp-refusal")
+        expect(refusal).to_have_attribute("data-status", "409")
+        expect(refusal).to_contain_text("a realtime run is live")
+    finally:
+        server.http.post(f"/api/runs/{run.json()['id']}/stop", headers=server.auth)
+    expect(page.get_by_test_id("camp-state")).to_have_text("idle")
+
+
+@pytest.mark.parametrize("form", [
+    dict(grid=GRID),
+    dict(repeats=3, grid=[("preset", "sim1, sim3"), ("estimator.Q_scale", "0.01, 1, 100")]),
+    dict(repeats=2, grid=[("compensator.alpha", "10, 20")],
+         random=(3, 7, [("estimator.R", "log_uniform", "1e-12", "1e-8"), ("rig.tau", "uniform", "0.01", "0.05")])),
+    dict(grid=[("estimator.P0", "[1e-6, 1e-4, 1e-2], [1e-6, 1e-3, 1e-1]")], set_lines="duration = 1"),
+    dict(grid=[], random=(5, 1, [("rig.k", "uniform", "0.9", "1.1")])),
+], ids=["grid", "preset-grid-and-scale", "grid-times-random", "tuple-lists", "random-only"])
+def test_the_sample_count_and_the_spec_text_are_the_engines(page: Page, server: Server, form):
+    """The count the page previews is the number of samples
+    engine.campaign.spec.plan makes of the TOML the page shows; the TOML
+    and the JSON body are the same spec."""
+    open_tab(page, server)
+    fill_spec(page, **form)
+    toml, body = spec_texts(page)
+    assert toml == body["spec"]
+    assert body.get("workers") == 1
+    expected = len(plan(parse_spec(toml)))
+    assert shown_count(page) == expected
+    expect(page.get_by_test_id("camp-start")).to_be_enabled()
+
+
+def test_a_form_that_is_not_a_spec_says_where_and_cannot_start(page: Page, server: Server):
+    open_tab(page, server)
+    fill_spec(page, grid=[("compensator.alpha", "10 20")], set_lines="duration 0.5")
+    row = page.get_by_test_id("camp-grid-row").first
+    expect(row.get_by_test_id("camp-row-error")).to_contain_text("10 20 is not a value")
+    expect(page.get_by_test_id("camp-set-error")).to_contain_text("[set] line 1")
+    expect(page.get_by_test_id("camp-sample-count")).to_have_text("–")
+    expect(page.get_by_test_id("camp-start")).to_be_disabled()
+    row.get_by_test_id("camp-grid-values").fill("10, 20")
+    page.get_by_test_id("camp-set").fill("duration = 0.5")
+    expect(page.get_by_test_id("camp-sample-count")).to_have_text("2")
+    expect(page.get_by_test_id("camp-start")).to_be_enabled()
+
+
+HOSTILE = '<img src=x onerror="window.__xss = 1"><b id="injected">bold</b>'
+
+
+def test_a_report_is_text_never_html(page: Page, server: Server):
+    """A campaign of an earlier server (a folder with a results file) whose
+    spec path and a key's value hold HTML: listed, its report opens, and
+    that HTML is shown as text; the only images are the report's figures."""
+    table = pq.read_table(REPO / "docs" / "campaigns" / "qr" / "results.parquet")
+    every = table.to_pylist()
+    first_seed = min(r["seed"] for r in every)
+    rows = [r for r in every if r["preset"] == "sim3" and r["estimator.Q_scale"] in (1.0, 100.0)
+            and r["estimator.R"] in (1e-10, 1e-8) and r["seed"] == first_seed]
+    assert len(rows) == 4
+    meta = json.loads(table.schema.metadata[METADATA_KEY])
+    meta["spec"] = HOSTILE
+    small = pa.Table.from_pylist([{**r, "preset": HOSTILE} for r in rows], schema=table.schema)
+    small = small.replace_schema_metadata({METADATA_KEY: json.dumps(meta).encode()})
+    cid = "20200101-000000-hostile-0000"
+    folder = server.campaigns / cid
+    folder.mkdir(parents=True)
+    try:
+        pq.write_table(small, folder / "results.parquet")
+        open_tab(page, server)
+        row = page.locator(f"[data-testid=camp-list-row][data-id='{cid}']")
+        expect(row).to_have_attribute("data-state", "completed")
+        row.get_by_test_id("camp-open").click()
+        report = page.get_by_test_id("camp-report-body")
+        expect(report.locator("h2")).to_have_text("Campaign report", timeout=60_000)
+        expect(report.locator("code", has_text=HOSTILE).first).to_be_visible()
+        expect(report.locator("td", has_text=HOSTILE).first).to_be_attached()
+        expect(page.locator("#injected")).to_have_count(0)
+        figures = server.http.get(f"/api/campaigns/{cid}/report").json()["figures"]
+        srcs = report.locator("img").evaluate_all("els => els.map(e => e.getAttribute('src'))")
+        assert sorted(srcs) == sorted(f"/api/campaigns/{cid}/files/{name}" for name in figures)
+        assert page.evaluate("window.__xss") is None
+    finally:
+        shutil.rmtree(folder)
