@@ -185,6 +185,41 @@ def test_a_campaign_launched_from_the_tab_completes_and_shows_its_report(page: P
     shot(page.locator("[data-tab-panel=campaigns]"), "campaigns.png")
 
 
+def test_a_campaign_is_followed_after_a_reload_and_stopped_with_its_samples_kept(page: Page, server: Server):
+    """1000 samples: the progress climbs; a reload of the page follows the
+    running campaign again; Start is disabled while it runs; Stop ends it
+    stopped, with fewer samples than planned, and the report counts the
+    samples that ran."""
+    open_tab(page, server)
+    fill_spec(page, repeats=250)
+    expect(page.get_by_test_id("camp-sample-count")).to_have_text("1,000")
+    page.get_by_test_id("camp-start").click()
+    expect(page.get_by_test_id("camp-state")).to_have_text("running", timeout=30_000)
+    cid = page.get_by_test_id("camp-live").get_attribute("data-campaign-id")
+    page.wait_for_function("() => Number(document.querySelector('[data-testid=camp-progress]').dataset.done) > 0",
+                           timeout=60_000)
+    page.reload()
+    page.wait_for_selector("body[data-ready=true]", timeout=15_000)
+    page.get_by_test_id("tab-campaigns").click()
+    expect(page.get_by_test_id("camp-live")).to_have_attribute("data-campaign-id", cid)
+    expect(page.get_by_test_id("camp-state")).to_have_text("running")
+    expect(page.get_by_test_id("camp-start")).to_be_disabled()
+    bar = page.get_by_test_id("camp-progress")
+    assert bar.get_attribute("data-total") == "1000"
+    page.get_by_test_id("camp-stop").click()
+    expect(page.get_by_test_id("camp-state")).to_have_text("stopped", timeout=60_000)
+    expect(page.get_by_test_id("camp-reason")).to_contain_text("stopped by the operator")
+    done = int(bar.get_attribute("data-done"))
+    assert 0 < done < 1000, done
+    status = server.http.get(f"/api/campaigns/{cid}").json()
+    assert status["state"] == "stopped" and status["done"] == done
+    rows = pq.read_table(server.campaigns / cid / "results.parquet").num_rows
+    assert rows == done
+    expect(page.get_by_test_id("camp-report-body").locator("p").first).to_contain_text(f"{done} samples at",
+                                                                                        timeout=60_000)
+    expect(page.get_by_test_id("camp-start")).to_be_enabled()
+
+
 def test_a_bad_key_is_refused_beside_the_form_naming_the_key(page: Page, server: Server):
     """An alpha of 0.5 in the grid, then a misspelled [set] key: each is a
     422 shown beside the form with the key it names, that key's row marked;
@@ -298,3 +333,18 @@ def test_a_report_is_text_never_html(page: Page, server: Server):
         assert page.evaluate("window.__xss") is None
     finally:
         shutil.rmtree(folder)
+
+    # every kind of block and inline of the renderer, each holding the HTML
+    every = page.evaluate(r"""async (h) => {
+        const {renderMarkdown} = await import('/js/markdown.js');
+        const md = [`# ${h}`, '', `${h} \`code\` ${h} **${h}**`, '', `- ${h} \`x\``, '',
+                    '| a | b |', '|---|---|', `| ${h} | \`${h}\` |`, '',
+                    `![${h}](evil.png) [${h}](javascript:alert(1))`, '', '```', h, '```'].join('\n');
+        const div = document.createElement('div');
+        div.append(renderMarkdown(md, {figureUrl: () => null}));
+        return {elements: div.querySelectorAll('b, img, a').length, text: div.textContent,
+                blocks: [...div.children].map(c => c.tagName)};
+    }""", HOSTILE)
+    assert every["blocks"] == ["H1", "P", "UL", "DIV", "P", "PRE"], every["blocks"]
+    assert every["elements"] == 0 and every["text"].count(HOSTILE) == 10, every
+    assert page.evaluate("window.__xss") is None

@@ -296,7 +296,7 @@ def test_the_layout_fits_from_768_px_to_wide_screens(browser, server: Server, wi
     try:
         pg = context.new_page()
         open_dashboard(pg, server, "case1")
-        for tab in ("test", "recordings"):
+        for tab in ("test", "recordings", "campaigns"):
             pg.get_by_test_id(f"tab-{tab}").click()
             overflow = pg.evaluate("document.scrollingElement.scrollWidth")
             assert overflow <= width, f"{tab} tab at {width} px: the page is {overflow} px wide"
