@@ -282,6 +282,29 @@ def test_the_sample_count_and_the_spec_text_are_the_engines(page: Page, server: 
     expect(page.get_by_test_id("camp-start")).to_be_enabled()
 
 
+def test_a_campaign_rehearsed_on_a_recording_of_the_server(page: Page, server: Server):
+    """A test-c recording of this server offered to rehearse on: the JSON
+    names it by id (the API's rule), the TOML by its path (the command
+    line's), and the campaign runs on the rig identified from it."""
+    run = server.http.post("/api/runs", headers=server.auth,
+                           json={"preset": "test-c", "overrides": {"duration": 3}}).json()
+    rec_id = server.wait_for(run["id"])["recording_id"]
+    open_tab(page, server)
+    fill_spec(page, grid=[("compensator.alpha", "10, 20")])
+    expect(page.locator(f"#camp-rehearse option[value='{rec_id}']")).to_contain_text("test-c")
+    page.get_by_test_id("camp-rehearse").select_option(rec_id)
+    toml, body = spec_texts(page)
+    assert body["spec"]["rehearse"] == rec_id
+    assert toml["rehearse"] == str(server.recordings.resolve() / f"{rec_id}.mcap")
+    assert len(plan(parse_spec(toml))) == shown_count(page) == 2
+    page.get_by_test_id("camp-start").click()
+    expect(page.get_by_test_id("camp-state")).to_have_text("completed", timeout=180_000)
+    cid = page.get_by_test_id("camp-live").get_attribute("data-campaign-id")
+    identified = json.loads((server.campaigns / cid / "identified.json").read_text())
+    assert identified["recording"].endswith(f"{rec_id}.mcap")
+    expect(page.get_by_test_id("camp-counts")).to_contain_text("2 of 2 samples done, 0 failed")
+
+
 def test_a_form_that_is_not_a_spec_says_where_and_cannot_start(page: Page, server: Server):
     open_tab(page, server)
     fill_spec(page, grid=[("compensator.alpha", "10 20")], set_lines="duration 0.5")
