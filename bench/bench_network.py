@@ -20,7 +20,10 @@ each next to a reference measured in the same run.  A benchmark, not a test.
    * shared: the client polls for its replies (the default ``rig.poll``), the
      emulator sleeps in poll(2), the OS places every thread;
    * pinned: the loop's thread alone on CPU 0 (``loop_cpu = 0``), the
-     emulator polling on CPU 1 (``taskset``), the drain thread moved to CPU 1.
+     emulator polling on CPU 1 (``taskset``), the drain thread moved to CPU 1;
+   * pin-rt: as pinned, the emulator asleep in poll(2) at real-time priority
+     (``chrt -f 50``), so it preempts the drain thread the moment a message
+     comes (as root only).
 
    Also shown: the worst lateness, how far the schedule stretched (late steps
    re-anchor it) and the smallest gap between two step starts (never below
@@ -55,12 +58,14 @@ RTT_GOAL_US = 50.0
 class Emulator:
     """``eadc rig-emulator`` serving sim3's rig at dt, optionally on one CPU."""
 
-    def __init__(self, dt: float, receive: str = "block", cpu: int | None = None):
+    def __init__(self, dt: float, receive: str = "block", cpu: int | None = None, rt: bool = False):
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         cmd = [sys.executable, "-m", "engine.cli", "rig-emulator", "--port", "0", "--preset", "sim3",
                "--set", f"dt={dt}", "--receive", receive]
         if cpu is not None:
             cmd = ["taskset", "-c", str(cpu), *cmd]
+        if rt:   # real-time priority (SCHED_FIFO): it preempts the drain thread the moment a message comes
+            cmd = ["chrt", "-f", "50", *cmd]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
         m = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
@@ -122,28 +127,40 @@ def round_trips(n: int) -> None:
               f"{'met' if p99 <= RTT_GOAL_US else 'missed'}")
 
 
+LAYOUTS = {
+    # name: (emulator receive, emulator CPU, emulator SCHED_FIFO, the loop's CPU)
+    "shared": ("block", None, False, None),
+    "pinned": ("poll", 1, False, 0),
+    "pin-rt": ("block", 1, True, 0),
+}
+
+
 def realtime(rates: list[float], seconds: float, out: Path) -> None:
     print(f"\n2. realtime over the network rig, {seconds:g} s per rate (sim3, recorded, watchdog off); "
-          f"holds: overruns <= bare + {EXCESS:g} pp")
+          f"holds: overruns <= bare + {EXCESS:g} pp; bare pacing measured just before, on the loop's CPU")
+    print("   shared: the OS places every thread, the emulator sleeps for each message; pinned: the loop alone "
+          "on CPU 0,\n   the emulator polling on CPU 1 with the drain; pin-rt: the same with the emulator "
+          "asleep at SCHED_FIFO priority")
     print(f"{'rate':>6} {'layout':>7} {'bare %':>7} {'net %':>7} {'holds':>5} {'late p99':>9} {'late max':>9} "
           f"{'stretch %':>9} {'min gap':>8} {'rtt p50':>8} {'rtt p99':>8}")
     print(f"{'Hz':>6} {'':>7} {'overrun':>7} {'overrun':>7} {'':>5} {'us':>9} {'us':>9} {'':>9} {'/ dt':>8} "
           f"{'us':>8} {'us':>8}")
     every_cpu = os.sched_getaffinity(0)
     pin = shutil.which("taskset") is not None and {0, 1} <= every_cpu
+    rt = pin and shutil.which("chrt") is not None and os.geteuid() == 0
+    layouts = [name for name in LAYOUTS if name == "shared" or (pin and name == "pinned") or (rt and name == "pin-rt")]
     for rate in sorted(rates):
         dt = 1.0 / rate
-        for layout in ("shared", "pinned") if pin else ("shared",):
-            if layout == "pinned":
-                emu = Emulator(dt, receive="poll", cpu=1)
-                os.sched_setaffinity(0, {1})   # this thread drains: off the loop's CPU
-                sets = ["loop_cpu=0"]
-            else:
-                emu = Emulator(dt)
-                sets = []
+        for layout in layouts:
+            receive, emu_cpu, fifo, loop_cpu = LAYOUTS[layout]
+            emu = Emulator(dt, receive=receive, cpu=emu_cpu, rt=fifo)
             try:
+                if loop_cpu is not None:
+                    os.sched_setaffinity(0, {loop_cpu})
                 bare = bare_overrun_pct(dt, seconds)
-                m = run_network(emu.port, dt, seconds, out, *sets)
+                if loop_cpu is not None:
+                    os.sched_setaffinity(0, every_cpu - {loop_cpu})   # this thread drains: off the loop's CPU
+                m = run_network(emu.port, dt, seconds, out, *([f"loop_cpu={loop_cpu}"] if loop_cpu is not None else []))
             finally:
                 emu.stop()
                 os.sched_setaffinity(0, every_cpu)

@@ -38,4 +38,25 @@ def _drop_stale_kernels() -> None:
         pass
 
 
+def _numba_without_scipy_linalg() -> None:
+    """Load numba's array functions with scipy.linalg hidden from them.
+
+    At its first compile numba imports scipy.linalg (0.15-0.3 s) only to
+    learn whether an inner product may call BLAS; no kernel of the engine
+    uses BLAS, and a run should not pay for it at start-up (``eadc run
+    --preset case1`` as a whole process must run at 8x real time).  Later
+    imports of scipy.linalg, and numba kernels that do use BLAS, work as
+    usual: the module is hidden only while numba looks."""
+    import sys
+
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    sys.modules["scipy.linalg.cython_blas"] = None  # an import of it raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        del sys.modules["scipy.linalg.cython_blas"]
+
+
 _drop_stale_kernels()
+_numba_without_scipy_linalg()

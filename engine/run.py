@@ -55,6 +55,9 @@ _SATURATION_NAMES = ((loop.GUARD_RIG_SATURATED, "the rig reported valve saturati
                      (loop.GUARD_SATURATED, "the command was at the stroke"))
 
 
+HEALTH_PERIOD = 0.2  # s of wall time between two updates of the live realtime health
+
+
 def new_run_id(preset: str | None) -> str:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     return f"{stamp}-{preset or 'custom'}-{secrets.token_hex(4)}"  # runs back to back must not meet
@@ -110,6 +113,7 @@ class Run:
         self._latest: dict = {}
         self._timing: dict = {}
         self._late_max = 0.0
+        self._health_at = -math.inf
         self.kept = {name: np.zeros(0) for name in _KEPT}
         self._margin: stability.Margin | None = None   # the latest
         self._margin_min: stability.Margin | None = None
@@ -533,16 +537,22 @@ class Run:
         self._latest = jsonable(latest)  # JSON has no NaN: the safe state's d is None
         self.steps_done = written
         if self.config.mode == "realtime" or not isinstance(p.rig, SimulatedRig):
-            self._timing = self._health(p, block, written)
+            self._late_max = max(self._late_max, float(np.max(block[:, COL["lateness"]])))
+            # the percentiles over the last second are the drain's costliest work:
+            # a few times a second is enough for a console, and keeps the drain
+            # short (it shares a core with the rig's controller, or an emulator)
+            now = time.monotonic()
+            if now - self._health_at >= HEALTH_PERIOD or not self._timing:
+                self._health_at = now
+                self._timing = self._health(p, written)
 
-    def _health(self, p: _Parts, block: np.ndarray, n: int) -> dict:
+    def _health(self, p: _Parts, n: int) -> dict:
         """Realtime health so far: overruns, lateness (p99 over the last
         second, worst of the run), the schedule's stretch, the round trip."""
         cfg, ls = self.config, p.lp.state
         recent = slice(max(0, n - max(1, int(round(1.0 / cfg.dt)))), n)
         out = {}
         if cfg.mode == "realtime":
-            self._late_max = max(self._late_max, float(np.max(block[:, COL["lateness"]])))
             out = {"overruns": int(ls[loop.L_OVERRUNS]), "overrun_pct": 100.0 * ls[loop.L_OVERRUNS] / max(1, n),
                    "lateness_p99_us": float(np.percentile(self.kept["lateness"][recent], 99) * 1e6),
                    "lateness_max_us": self._late_max * 1e6, "stretched_s": float(ls[loop.L_STRETCH]),

@@ -108,3 +108,18 @@ def test_config_file_and_no_record(tmp_path):
     assert result["recording"] is None and result["metrics"]["steps"] == 2500
     assert result["metrics"]["nrms_pct"] < 1.5
     assert not (tmp_path / "recordings").exists()
+
+
+def test_a_case1_run_imports_no_scipy_and_no_plotting():
+    """The fast start: scipy (0.6 s of scipy.signal, 0.15-0.3 s of the
+    scipy.linalg numba would load), matplotlib and filterpy stay off the run
+    path of the RTHS presets."""
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "engine.cli", "run", "--preset", "case1",
+                           "--set", "duration=0.5", "--no-record", "--quiet"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    modules = {line.split("|")[-1].strip() for line in proc.stderr.splitlines() if "|" in line}
+    heavy = {m for m in modules if m.split(".")[0] in ("matplotlib", "filterpy")
+             or m.startswith(("scipy.signal", "scipy.linalg", "scipy.stats"))}
+    assert {"engine.run", "numba", "numpy"} <= modules
+    assert not heavy, sorted(heavy)[:10]   # numba itself imports the bare scipy package: that is light
