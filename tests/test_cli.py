@@ -114,11 +114,11 @@ def test_a_case1_run_imports_no_scipy_and_no_plotting():
     """The fast start: scipy (0.6 s of scipy.signal, 0.15-0.3 s of the
     scipy.linalg numba would load), matplotlib and filterpy stay off the run
     path of the RTHS presets."""
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "engine.cli", "run", "--preset", "case1",
-                           "--set", "duration=0.5", "--no-record", "--quiet"], capture_output=True, text=True,
-                          cwd=ROOT, timeout=300)
+    probe = ("import sys, json, engine.cli; code = engine.cli.main(['run', '--preset', 'case1', '--set', "
+             "'duration=0.5', '--no-record', '--quiet']); print(json.dumps(sorted(sys.modules))); sys.exit(code)")
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    modules = {line.split("|")[-1].strip() for line in proc.stderr.splitlines() if "|" in line}
+    modules = set(json.loads(proc.stdout.splitlines()[-1]))
     heavy = {m for m in modules if m.split(".")[0] in ("matplotlib", "filterpy")
              or m.startswith(("scipy.signal", "scipy.linalg", "scipy.stats"))}
     assert {"engine.run", "numba", "numpy"} <= modules
