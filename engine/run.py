@@ -631,6 +631,8 @@ class Run:
             self.metrics["stability_margin"] = jsonable(self._margin_min.margin)
         self.metrics["wall_s"] = (self._t_end or time.monotonic()) - self._t_start
         self.metrics.update(self._timing_metrics(parts, n))
+        if self._timing and n > 0:  # the live health is throttled: its last word is the whole run's
+            self._timing = self._health(parts, n)
         if state == "completed" and self.metrics.get("overruns"):
             reason = self._late_summary()
         if self._write_error is not None and state != "failed":  # the closing events met a full disk

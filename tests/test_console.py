@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import re
+import threading
 import time
 import warnings
 
@@ -157,6 +158,38 @@ def test_the_form_follows_a_run_started_over_rest_and_the_emergency_stop_ends_it
     done = server.http.get(f"/api/runs/{other_id}").json()
     assert done["reason"] == "emergency stop by the operator"
     assert done["metrics"]["safe_state_steps"] < 0.5 / 1e-3         # far shorter than Stop's 2.5 s
+
+
+def test_a_console_opened_on_a_run_with_events_lists_each_event_once(page: Page, server: Server):
+    """The page takes a run's events from GET (all of them), then from its
+    stream (each socket's new ones): opened while a stopped run holds its
+    command, the safe-state warning appears once, as often as the server
+    has it."""
+    server.wait_until_idle()
+    other = server.http.post("/api/runs", json={"preset": "test-a", "overrides": {
+        "mode": "realtime", "duration": 60, "rig": {"safety": {"hold_time": 20}}, **NO_WATCHDOG}})
+    assert other.status_code == 201, other.text
+    other_id = other.json()["id"]
+    # POST stop answers once the run has ended: 20 s of hold from now
+    stopper = threading.Thread(target=server.http.post, args=(f"/api/runs/{other_id}/stop",), daemon=True)
+    try:
+        stopper.start()
+        deadline = time.monotonic() + 10
+        while not any(e["kind"] == "safe-state" for e in server.http.get(f"/api/runs/{other_id}").json()["events"]):
+            assert time.monotonic() < deadline, "the stop never reached the loop"
+            time.sleep(0.05)
+        page.goto(server.url + "/")
+        expect(page.get_by_test_id("run-id")).to_have_attribute("data-run-id", other_id, timeout=10_000)
+        expect(page.get_by_test_id("alarm-item")).to_have_count(1)
+        page.wait_for_timeout(1000)       # a few stream statuses later: still once
+        events = server.http.get(f"/api/runs/{other_id}").json()["events"]
+        expect(page.get_by_test_id("alarm-item")).to_have_count(1)
+        expect(page.get_by_test_id("alarm-count")).to_have_text("0 alarms, 1 warning")
+        expect(page.locator("#events-count")).to_have_text(str(len(events)))
+    finally:
+        server.http.post(f"/api/runs/{other_id}/emergency-stop")
+        stopper.join(timeout=30)
+        server.wait_until_idle()
 
 
 def plots_data(page: Page) -> tuple[int, float, float]:

@@ -139,7 +139,13 @@ function updateRun(status, allEvents) {
   app.run = {...(same ? prev : {}), ...status};
   if (status.config) app.runConfig = status.config;
   if (allEvents && Array.isArray(status.events)) app.events = status.events.slice();
-  else if (Array.isArray(status.new_events)) app.events.push(...status.new_events);
+  else if (Array.isArray(status.new_events)) {
+    // new_events are events[n_events - new_events.length : n_events]: placed by
+    // index, a stream opened after a full GET (or reopened) repeats nothing
+    const start = (status.n_events ?? app.events.length + status.new_events.length) - status.new_events.length;
+    if (app.events.length > start) app.events.length = Math.max(0, start);
+    app.events.push(...status.new_events);
+  }
   if (status.recording_id) app.freshRecording = status.recording_id;
   renderRun();
   updateButtons();
