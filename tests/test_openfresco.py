@@ -3,6 +3,7 @@ a real process on a free loopback port: OpenFresco's generic TCP protocol end
 to end, the same tracking as the in-process rig, and every injected fault
 ending the run aborted with its reason, on time, with a readable recording;
 peers that are not OpenFresco servers get a clear error and nothing hangs."""
+import contextlib
 import http.server
 import os
 import re
@@ -97,10 +98,10 @@ class Emulator:
                 self.proc.wait(5)
 
 
-@pytest.fixture(scope="module")
-def emulators(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("emulators")
-    running = {name: Emulator(args, folder / f"{name}.csv") for name, args in EMULATORS.items()}
+@contextlib.contextmanager
+def started(specs: dict, folder: Path):
+    """Emulators by name (their CLI arguments), all listening; stopped after."""
+    running = {name: Emulator(args, folder / f"{name}.csv") for name, args in specs.items()}
     try:
         for e in running.values():
             e.port = int(e.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
@@ -108,6 +109,12 @@ def emulators(tmp_path_factory):
     finally:
         for e in running.values():
             e.stop()
+
+
+@pytest.fixture(scope="module")
+def emulators(tmp_path_factory):
+    with started(EMULATORS, tmp_path_factory.mktemp("emulators")) as running:
+        yield running
 
 
 def network(preset: str, port: int, *sets: str):

@@ -20,7 +20,7 @@ from engine.recording import load
 from engine.run import Run
 from engine.telemetry import COL
 
-from test_openfresco import Emulator
+from test_openfresco import started
 from test_safety import SHORT_SAFE_STATE, PythonRig, _safe_state, assert_hold_then_ramp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,17 +30,10 @@ PATHS = ["simulated", "network", "python"]
 @pytest.fixture(scope="module")
 def emulators(tmp_path_factory):
     """sim3's rig over OpenFresco TCP at dt = 1 ms and 2 ms; one with every reply 3 ms late."""
-    folder = tmp_path_factory.mktemp("emulators")
-    running = {"1ms": Emulator(["--preset", "sim3"], folder / "1ms.csv"),
-               "2ms": Emulator(["--preset", "sim3", "--set", "dt=0.002"], folder / "2ms.csv"),
-               "late": Emulator(["--preset", "sim3", "--set", "dt=0.002", "--latency-ms", "3"], folder / "late.csv")}
-    try:
-        for e in running.values():
-            e.port = int(e.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
+    specs = {"1ms": ["--preset", "sim3"], "2ms": ["--preset", "sim3", "--set", "dt=0.002"],
+             "late": ["--preset", "sim3", "--set", "dt=0.002", "--latency-ms", "3"]}
+    with started(specs, tmp_path_factory.mktemp("emulators")) as running:
         yield running
-    finally:
-        for e in running.values():
-            e.stop()
 
 
 def _run(path, emulators, *sets, emulator="1ms", run_id="rt", out=None, **kwargs):
