@@ -69,6 +69,7 @@ import numpy as np
 from numba import njit
 
 from ..config import ConfigError, RigConfig
+from .servo_hydraulic import first_order_equivalent
 
 # ---- state block -----------------------------------------------------------
 X, V, FORCE, VALVE, VALVE_RATE = range(5)
@@ -178,9 +179,7 @@ def response(p, omega):
 def equivalent_at(p, frequency):
     """(tau in s, k) of the first-order lag with G's phase and magnitude at ``frequency`` Hz."""
     omega = 2.0 * math.pi * frequency
-    g = response(p, omega)
-    tau = math.tan(-math.atan2(g.imag, g.real)) / omega
-    return tau, abs(g) * math.sqrt(1.0 + (omega * tau) ** 2)
+    return first_order_equivalent(response(p, omega), omega)
 
 
 @njit(cache=True, nogil=True)

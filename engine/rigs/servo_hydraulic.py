@@ -315,12 +315,19 @@ def closed_loop_response(p, omega):
 
 
 @njit(cache=True, nogil=True)
+def first_order_equivalent(g, omega):
+    """(tau in s, k) of the first-order lag k / (tau s + 1) with the phase and
+    magnitude of the response ``g`` at ``omega`` rad/s (the paper's actuator
+    model, eq. (1), fitted at one frequency)."""
+    tau = math.tan(-math.atan2(g.imag, g.real)) / omega
+    return tau, abs(g) * math.sqrt(1.0 + (omega * tau) ** 2)
+
+
+@njit(cache=True, nogil=True)
 def equivalent_at(p, frequency):
     """(tau in s, k) of the first-order lag matching ``closed_loop_response`` at ``frequency`` Hz."""
     omega = 2.0 * math.pi * frequency
-    g = closed_loop_response(p, omega)
-    tau = math.tan(-math.atan2(g.imag, g.real)) / omega
-    return tau, abs(g) * math.sqrt(1.0 + (omega * tau) ** 2)
+    return first_order_equivalent(closed_loop_response(p, omega), omega)
 
 
 @njit(cache=True, nogil=True)
