@@ -104,6 +104,10 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    "(default 256)")
     p.add_argument("--max-body-kb", type=_count, default=256, metavar="KB",
                    help="largest request body in KiB (default 256, about 100 times a full config; raise it for large mdof matrices); larger ones get 413")
+    p.add_argument("--max-read-mb", type=_positive, default=1024.0, metavar="MB",
+                   help="largest recording the server decodes for the compare view, report figures and "
+                   "replays, in MB of decoded steps (default 1024, about 6 million steps of an RTHS run); larger ones "
+                   "get 409 and are read with `eadc report` / `eadc replay` instead")
     p.add_argument("--web-dir", metavar="DIR", help="serve the dashboard from here (default: web/ of the install)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
                    help="server log level (default warning)")
@@ -161,7 +165,8 @@ def settings_from_args(args) -> tuple[Settings, bool]:
                     grpc_port=args.grpc_port, web_port=args.web_port, viewer=not args.no_viewer,
                     token=token, display_rate=args.display_rate, web_dir=args.web_dir,
                     allowed_hosts=tuple(args.allowed_host), max_stream_clients=args.max_stream_clients,
-                    min_free_mb=args.min_free_mb, max_body_kb=args.max_body_kb), generated
+                    min_free_mb=args.min_free_mb, max_body_kb=args.max_body_kb,
+                    max_read_mb=args.max_read_mb), generated
 
 
 def cmd_serve(args) -> int:

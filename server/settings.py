@@ -46,6 +46,9 @@ class Settings(BaseModel):
     min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
                                "folder has less free space than this, MB")
     max_body_kb: int = Field(256, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
+    max_read_mb: float = Field(1024.0, gt=0, le=1 << 20, description="largest recording the server decodes "
+                               "for the compare view, report figures and replays, MB of decoded steps "
+                               "(409 above; downloads are not limited)")
 
 
 def is_loopback(host: str) -> bool:

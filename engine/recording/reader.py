@@ -359,7 +359,8 @@ def summary(path) -> dict:
     Returns a dict with ``path``, ``run_id``, ``preset``, ``start_time``,
     ``start_ns``, ``info``, ``config``, ``substructure``, ``timing``,
     ``state``, ``reason``, ``metrics``, ``n_steps``, ``n_events``,
-    ``complete``, ``size_bytes``, ``recovered_note`` and ``write_error``.  A complete file is
+    ``complete``, ``size_bytes``, ``recovered_note``, ``write_error`` and
+    ``signal_bytes`` (the memory :func:`load` would take for the steps).  A complete file is
     read through its summary section (a few small reads); a cut file through
     its record headers, ``state`` ``"incomplete"``.
 
@@ -398,6 +399,8 @@ def _summary_dict(path: Path, size: int, run: _RunMeta, run_end: dict[str, str] 
         "compensator": run.compensator, "state": state, "reason": reason, "metrics": metrics, "n_steps": n_steps,
         "n_events": n_events, "complete": complete, "size_bytes": size,
         "recovered_note": note, "write_error": (run_end or {}).get("write_error") or None,
+        # what load() would hold in memory: every field of every step as float64
+        "signal_bytes": n_steps * sum(len(ch.fields) for ch in run.layout.channels) * 8,
     }
 
 

@@ -44,7 +44,7 @@ def download_recording(rec_id: str, recordings: RecordingService = Depends(get_r
 
 
 @router.get("/{rec_id}/report/{figure}.png", response_class=Response, responses={
-    **answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read"),
+    **answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read; or it is larger than --max-read-mb"),
     200: {"content": {"image/png": _BINARY}, "description": "the figure"}})
 async def get_report_figure(rec_id: str, figure: str, recordings: RecordingService = Depends(get_recordings)):
     """One of the engine's report figures (see GET /api/health for the names)."""
@@ -55,7 +55,7 @@ async def get_report_figure(rec_id: str, figure: str, recordings: RecordingServi
 @router.post("/{rec_id}/replay", status_code=status.HTTP_202_ACCEPTED, response_model=ReplayStarted,
              dependencies=[Depends(require_token)],
              responses=answers(400, 401, 403, 404, 409, 413, 422, 503, _503="this server runs no viewer (--no-viewer)",
-                               _409=f"{_WRITTEN}; or the file cannot be read"))
+                               _409=f"{_WRITTEN}; or the file cannot be read; or it is larger than --max-read-mb"))
 def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None = None,
                      viewer: ViewerService = Depends(get_viewer)):
     """Stream the file into the Rerun viewer as a new recording (same blueprint),
@@ -68,7 +68,7 @@ def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None =
 
 
 @router.get("/{rec_id}/signals", response_model=RecordingSignals,
-            responses=answers(403, 404, 409, 422, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read",
+            responses=answers(403, 404, 409, 422, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read; or it is larger than --max-read-mb",
                               _422="points out of range (2-20000)"))
 async def get_recording_signals(rec_id: str, points: int = Query(
         2000, ge=2, le=20000, description="values per signal at most (a minimum and a maximum per bucket)"),

@@ -153,9 +153,9 @@ class CampaignService:
         if not isinstance(rec_id, str):
             raise InvalidConfig([{"key": "spec.rehearse", "value": rec_id,
                                   "message": "allowed: the id of a recording (GET /api/recordings)"}])
-        try:
-            return self.recordings.path(rec_id)
-        except NotFound as exc:
+        try:   # identifying the rig decodes every step: the server's --max-read-mb holds
+            return self.recordings.readable(rec_id, "rehearsed")
+        except (NotFound, Conflict) as exc:
             raise InvalidConfig([{"key": "spec.rehearse", "value": rec_id, "message": str(exc)}]) from None
 
     def _work(self, entry: CampaignEntry, spec, workers: int | None) -> None:
