@@ -7,8 +7,8 @@
    ExtendedKalmanFilter (the reference backend);
 2. case1 (10 s at dt = 0.1 ms, 100,000 steps): wall time and ratio to real
    time, with the full MCAP recording and with no recording;
-3. ``eadc run --preset case1`` as a whole process (warm numba caches, full
-   recording): wall time and ratio to real time (goal: 8x, 1.25 s for the
+3. ``eadc run --preset case1`` as a whole process (warm numba and bytecode
+   caches, full recording): wall time and ratio to real time (goal: 8x, 1.25 s for the
    10 s), next to the interpreter's own start and the import of the run path
    measured in the same run;
 4. realtime mode at 1 kHz and 10 kHz: overrun fraction and p99 lateness of the
@@ -102,8 +102,16 @@ def _wall(cmd: list[str], cwd: str) -> float:
 
 
 def bench_process(repeats: int) -> list[tuple[str, float]]:
-    """Whole processes, alternated; medians.  The first case1 run warms the caches."""
+    """Whole processes, alternated; medians.  The first case1 run warms numba's
+    caches; Python's bytecode cache of the project is written first, as any
+    first import writes it (on a machine with PYTHONDONTWRITEBYTECODE set,
+    as this VM, each start would otherwise compile the project's modules
+    from source: about 0.2 s more)."""
     py = sys.executable
+    import compileall
+
+    for package in ("engine", "server"):
+        compileall.compile_dir(str(ROOT / package), quiet=1)
     with tempfile.TemporaryDirectory() as tmp:
         case1 = [py, "-m", "engine.cli", "run", "--preset", "case1", "--out", tmp, "--quiet"]
         _wall(case1, tmp)
