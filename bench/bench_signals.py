@@ -1,8 +1,9 @@
 """Cost of the compare view's endpoint, GET /api/recordings/{id}/signals:
-``server.envelope.envelope`` (per-bucket min and max of every signal)
-against reading the file with ``engine.recording.load``, which it needs
-first, measured in the same process on the same case1 recording (medians of
-a few repeats); and the size of the JSON answer.  A benchmark, not a test.
+``server.envelope.envelope`` (per-bucket min and max of every signal, the
+file read chunk by chunk) against reading the whole file with
+``engine.recording.load``, measured in the same process on the same case1
+recording (medians of a few repeats): time, peak memory (tracemalloc) and
+the size of the JSON answer.  A benchmark, not a test.
 
     python bench/bench_signals.py [--preset case1] [--repeats 5]
 """
@@ -14,6 +15,7 @@ import statistics
 import sys
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -33,6 +35,15 @@ def median_s(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def peak_mb(fn) -> float:
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="case1")
@@ -41,17 +52,19 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         run = Run(build_config(args.preset), out_dir=tmp)
         assert run.execute()["state"] == "completed"
-        rec = load(run.path)
+        n_steps = load(run.path).n_steps
         size = run.path.stat().st_size
         t_load = median_s(lambda: load(run.path), args.repeats)
-        print(f"{args.preset}: {rec.n_steps} steps, {size / 1e6:.1f} MB file")
-        print(f"{'what':<28} {'time, ms':>9} {'x load':>7} {'answer, kB':>11}")
-        print(f"{'load (the reference)':<28} {t_load * 1e3:9.1f} {1.0:7.2f} {'':>11}")
+        m_load = peak_mb(lambda: load(run.path))
+        print(f"{args.preset}: {n_steps} steps, {size / 1e6:.1f} MB file")
+        print(f"{'what':<28} {'time, ms':>9} {'x load':>7} {'peak MB':>8} {'x load':>7} {'answer, kB':>11}")
+        print(f"{'load (the reference)':<28} {t_load * 1e3:9.1f} {1.0:7.2f} {m_load:8.1f} {1.0:7.2f} {'':>11}")
         for points in (1200, 2000, 20000):
-            t_env = median_s(lambda: envelope(rec, points), args.repeats)
-            body = json.dumps({"id": run.id, **envelope(rec, points)}).encode()
+            t_env = median_s(lambda: envelope(run.path, points), args.repeats)
+            m_env = peak_mb(lambda: envelope(run.path, points))
+            body = json.dumps({"id": run.id, **envelope(run.path, points)}).encode()
             print(f"{f'envelope, points={points}':<28} {t_env * 1e3:9.1f} {t_env / t_load:7.2f} "
-                  f"{len(body) / 1e3:11.0f}")
+                  f"{m_env:8.1f} {m_env / m_load:7.2f} {len(body) / 1e3:11.0f}")
     return 0
 
 

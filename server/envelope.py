@@ -4,7 +4,9 @@ lost, and never more values per signal than asked for.
 
 The compare view of the dashboard overlays recordings of any length with
 it: a 10 s case1 run (100,000 steps) and a 3 s sim3 run (3,000) alike come
-as at most ``points`` values per signal.
+as at most ``points`` values per signal.  The file is read chunk by chunk
+(``engine.recording.load(path, steps=...)``), so the memory taken is the
+buckets' and one chunk's, however long the run was.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import math
 
 import numpy as np
 
-from engine.recording import Recording
+from engine.recording import load, summary
 
 from .rerun_log import reports_force
 
@@ -20,8 +22,9 @@ from .rerun_log import reports_force
 SIGNALS = ("tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F")
 
 
-def envelope(rec: Recording, points: int) -> dict:
-    """``rec`` in ``points // 2`` buckets (or fewer: one per step at most).
+def envelope(path, points: int) -> dict:
+    """The recording at ``path`` in ``points // 2`` buckets (or fewer: one
+    per step at most).
 
     Returns ``points``, ``every`` (steps a bucket), ``n_steps``, ``dt``,
     ``t`` (first time of each bucket, s), ``signals`` (name -> ``{"min":
@@ -31,26 +34,48 @@ def envelope(rec: Recording, points: int) -> dict:
     reports no force are left out."""
     if points < 2:
         raise ValueError(f"points = {points}: at least 2 (a minimum and a maximum)")
-    n = rec.n_steps
+    # the bucket width needs the length first: the summary has it without decoding
+    n = summary(path)["n_steps"]
     every = max(1, math.ceil(n / (points // 2)))
     buckets = math.ceil(n / every)
-    columns = dict(rec.signals)
-    if "y" in columns and "d" in columns:
-        columns["error"] = columns["y"] - columns["d"]
+    lo = {name: np.full(buckets, np.nan) for name in SIGNALS}
+    hi = {name: np.full(buckets, np.nan) for name in SIGNALS}
+    t = np.full(buckets, np.nan)
+    seen: set[str] = set()
+
+    def take(first: int, columns: dict) -> None:
+        m = min(len(columns["t"]), buckets * every - first)   # never past the summary's length
+        if m <= 0:
+            return
+        k = np.arange(first, first + m)
+        b = k // every
+        starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
+        ub = b[starts]
+        cols = {name: x[:m] for name, x in columns.items()}
+        if "y" in cols and "d" in cols:
+            cols["error"] = cols["y"] - cols["d"]
+        for name in SIGNALS:
+            x = cols.get(name)
+            if x is None:
+                continue
+            seen.add(name)
+            # a bucket can span two chunks: fold this chunk's part into it
+            lo[name][ub] = np.fmin(lo[name][ub], np.fmin.reduceat(x, starts))
+            hi[name][ub] = np.fmax(hi[name][ub], np.fmax.reduceat(x, starts))
+        heads = k % every == 0
+        t[k[heads] // every] = cols["t"][heads]
+
+    rec = load(path, steps=take)
+    n_read = min(rec.n_steps, n)                 # a damaged last chunk: what could be read
+    used = math.ceil(n_read / every)
     if not reports_force(rec.config.get("rig") or {}):
-        columns.pop("F", None)
+        seen.discard("F")
     out = {}
     for name in SIGNALS:
-        x = columns.get(name)
-        if x is None or not np.isfinite(x).any():
-            continue
-        padded = np.full(buckets * every, np.nan)
-        padded[:n] = x
-        grid = padded.reshape(buckets, every)
-        out[name] = {"min": _json(np.fmin.reduce(grid, axis=1)), "max": _json(np.fmax.reduce(grid, axis=1))}
-    t = np.asarray(rec.signals.get("t", np.zeros(0)))[::every]
-    return {"points": points, "every": every, "n_steps": n, "dt": rec.config.get("dt"),
-            "t": t.tolist(), "signals": out, "metrics": rec.metrics}
+        if name in seen and np.isfinite(hi[name][:used]).any():
+            out[name] = {"min": _json(lo[name][:used]), "max": _json(hi[name][:used])}
+    return {"points": points, "every": every, "n_steps": n_read, "dt": rec.config.get("dt"),
+            "t": t[:used].tolist(), "signals": out, "metrics": rec.metrics}
 
 
 def _json(values: np.ndarray) -> list:

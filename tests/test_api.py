@@ -329,18 +329,18 @@ def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
 
 
 def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
-    """Plotting, drawing, replaying and rehearsing decode every step in the
-    server's memory: above --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of
-    152 B, decode to 1.52 MB) they are refused with 409, saying how large,
-    the limit and what to use instead; the download and smaller runs go on."""
+    """Drawing, replaying and rehearsing decode every step in the server's
+    memory: above --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of
+    152 B, decode to 1.52 MB) they are refused, saying how large, the limit
+    and what to use instead; the download, the compare view (read chunk by
+    chunk) and smaller runs go on."""
     srv = Server(tmp_path, "--max-read-mb", "1", "--grpc-port", str(free_port()), "--web-port", str(free_port()),
                  viewer=True)
     try:
         big = srv.http.post("/api/runs", json={"preset": "sim3"}).json()
         assert srv.wait_for(big["id"])["state"] == "completed"
         rec = big["recording_id"]
-        for method, url, kwargs in (("GET", f"/api/recordings/{rec}/signals", {"params": {"points": 100}}),
-                                    ("GET", f"/api/recordings/{rec}/report/tracking.png", {}),
+        for method, url, kwargs in (("GET", f"/api/recordings/{rec}/report/tracking.png", {}),
                                     ("POST", f"/api/recordings/{rec}/replay", {"json": {"fastest": True}})):
             r = srv.http.request(method, url, **kwargs)
             assert r.status_code == 409, (url, r.status_code, r.text)
@@ -348,6 +348,10 @@ def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
             assert "10,000 steps decode to 1.5 MB, above its --max-read-mb 1" in message, message
             assert "eadc report" in message and f"/api/recordings/{rec}/mcap" in message
         assert srv.http.get(f"/api/recordings/{rec}").json()["replays"] == []       # nothing half-started
+        # the compare view reads chunk by chunk: any length is plotted
+        env = srv.http.get(f"/api/recordings/{rec}/signals", params={"points": 100})
+        assert env.status_code == 200, env.text
+        assert env.json()["n_steps"] == 10_000 and len(env.json()["signals"]["y"]["max"]) == 50
         r = srv.http.post("/api/campaigns", json={"spec": {"preset": "case1", "repeats": 1, "rehearse": rec,
                                                            "grid": {"compensator.alpha": [10.0]}}})
         assert r.status_code == 422, r.text                                         # rehearsing decodes it too

@@ -187,9 +187,10 @@ def _decompress(content: bytes) -> bytes:
 class _Decoded:
     """What the chunks of a file held, collected in file order."""
 
-    def __init__(self, layout: StepLayout, first_step: int = 0):
+    def __init__(self, layout: StepLayout, first_step: int = 0, steps=None):
         self.layout = layout
         self.values: list[list[np.ndarray]] = []     # per segment, one (m, nf) per channel
+        self.steps = steps                           # given: segments go to it, none is kept
         self.events: list[dict] = []
         self.first_step = first_step
         self.n_steps = first_step                    # the next step's index
@@ -202,7 +203,7 @@ class _Decoded:
         layout = self.layout
         first_id = layout.channels[0].id
         pos, n = 0, self.n_steps
-        values, events = [], []
+        values, events, firsts = [], [], []
         while pos < len(data):
             if len(data) - pos < 9:
                 raise _ChunkError(f"record at chunk offset {pos} is cut")
@@ -225,6 +226,7 @@ class _Decoded:
                         raise _ChunkError(f"steps at chunk offset {pos} are out of sequence "
                                           f"(a step is missing before step {n})")
                     values.append(vals)
+                    firsts.append(n)
                     n += m
                     pos += m * layout.size
                     continue
@@ -237,10 +239,22 @@ class _Decoded:
                     raise _ChunkError(f"message on unexpected channel {channel} at chunk "
                                       f"offset {pos}")
             pos = end
-        self.values.extend(values)
+        if self.steps is None:
+            self.values.extend(values)
+        else:  # only once the whole chunk decoded: a damaged one gives nothing
+            for first, vals in zip(firsts, values):
+                self.steps(first, self._columns(vals))
         self.events.extend(events)
         self.n_steps = n
         self.chunks += 1
+
+    def _columns(self, vals: list[np.ndarray]) -> dict[str, np.ndarray]:
+        """One segment's steps by field name (views into the chunk's data)."""
+        out = {}
+        for ch, block in zip(self.layout.channels, vals):
+            for j, name in enumerate(ch.fields):
+                out.setdefault(name, block[:, j])
+        return out
 
     def signals(self, path: Path) -> dict[str, np.ndarray]:
         out = {}
@@ -266,9 +280,14 @@ def _open(path) -> tuple[Path, Any]:
         raise RecordingError(f"{path}: is a directory, not a recording") from None
 
 
-def load(path) -> Recording:
+def load(path, steps=None) -> Recording:
     """Read a recording: every step and event, the run's configuration and
     its end state.
+
+    ``steps``, if given, is called as ``steps(first_step, columns)`` for each
+    run of steps as its chunk is decoded (``columns``: field name -> float64
+    array, valid only during the call), and the Recording's ``signals`` are
+    left empty: the memory taken is one chunk's, whatever the file's length.
 
     A cut file (the process was killed, no summary or footer) is read up to
     its last whole chunk, with a ``RecordingWarning`` saying how many steps
@@ -294,7 +313,7 @@ def load(path) -> Recording:
                     name, meta = parse_metadata(content)
                     if name == "run" and run is None:
                         run = _RunMeta(meta, path)
-                        decoded = _Decoded(run.layout)
+                        decoded = _Decoded(run.layout, steps=steps)
                     elif name == "run_end":
                         run_end = meta
                 elif opcode == OP_CHUNK:

@@ -68,7 +68,7 @@ def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None =
 
 
 @router.get("/{rec_id}/signals", response_model=RecordingSignals,
-            responses=answers(403, 404, 409, 422, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read; or it is larger than --max-read-mb",
+            responses=answers(403, 404, 409, 422, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read",
                               _422="points out of range (2-20000)"))
 async def get_recording_signals(rec_id: str, points: int = Query(
         2000, ge=2, le=20000, description="values per signal at most (a minimum and a maximum per bucket)"),

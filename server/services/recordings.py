@@ -39,7 +39,7 @@ from typing import BinaryIO, Iterator
 
 from engine import report
 from engine.jsonable import jsonable
-from engine.recording import RecordingError, RecordingWarning, load, summary
+from engine.recording import RecordingError, RecordingWarning, summary
 
 from ..envelope import envelope
 from ..errors import Conflict, Forbidden, InsufficientStorage, NotFound, Unavailable
@@ -218,7 +218,6 @@ class RecordingService:
         its complete chunks."""
         path = self.path(rec_id)
         self._refuse_writing(rec_id, path, "plotted")
-        self._refuse_too_large(rec_id, path, "plotted")
         st = path.stat()
         key = (path, st.st_mtime_ns, st.st_size, points)
         with self._envelope_lock:
@@ -227,10 +226,9 @@ class RecordingService:
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", RecordingWarning)   # a cut file: its chunks
-                        rec = load(path)
+                        out = {"id": rec_id, **envelope(path, points)}   # chunk by chunk: any length
                 except RecordingError as exc:
                     raise Conflict(f"recording {rec_id} cannot be read: {exc}") from None
-                out = {"id": rec_id, **envelope(rec, points)}
                 self._envelopes[key] = out
                 while len(self._envelopes) > _MAX_ENVELOPES:
                     self._envelopes.popitem(last=False)
