@@ -329,26 +329,29 @@ def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
 
 
 def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
-    """Drawing, replaying and rehearsing decode every step in the server's
+    """A report figure and a rehearsal decode every step in the server's
     memory: above --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of
     152 B, decode to 1.52 MB) they are refused, saying how large, the limit
-    and what to use instead; the download, the compare view (read chunk by
-    chunk) and smaller runs go on."""
+    and what to use instead; the download, the compare view and replays
+    (read chunk by chunk) and smaller runs go on."""
     srv = Server(tmp_path, "--max-read-mb", "1", "--grpc-port", str(free_port()), "--web-port", str(free_port()),
                  viewer=True)
     try:
         big = srv.http.post("/api/runs", json={"preset": "sim3"}).json()
         assert srv.wait_for(big["id"])["state"] == "completed"
         rec = big["recording_id"]
-        for method, url, kwargs in (("GET", f"/api/recordings/{rec}/report/tracking.png", {}),
-                                    ("POST", f"/api/recordings/{rec}/replay", {"json": {"fastest": True}})):
-            r = srv.http.request(method, url, **kwargs)
-            assert r.status_code == 409, (url, r.status_code, r.text)
-            message = r.json()["detail"]
-            assert "10,000 steps decode to 1.5 MB, above its --max-read-mb 1" in message, message
-            assert "eadc report" in message and f"/api/recordings/{rec}/mcap" in message
-        assert srv.http.get(f"/api/recordings/{rec}").json()["replays"] == []       # nothing half-started
-        # the compare view reads chunk by chunk: any length is plotted
+        r = srv.http.get(f"/api/recordings/{rec}/report/tracking.png")
+        assert r.status_code == 409, r.text
+        message = r.json()["detail"]
+        assert "10,000 steps decode to 1.5 MB, above its --max-read-mb 1" in message, message
+        assert "eadc report" in message and f"/api/recordings/{rec}/mcap" in message
+        # the compare view and replays read chunk by chunk: any length
+        assert srv.http.post(f"/api/recordings/{rec}/replay", json={"fastest": True}).status_code == 202
+        deadline = time.monotonic() + 30
+        while (replays := srv.http.get(f"/api/recordings/{rec}").json()["replays"])[0]["state"] == "replaying":
+            assert time.monotonic() < deadline, "the replay never ended"
+            time.sleep(0.1)
+        assert replays[0]["state"] == "done", replays
         env = srv.http.get(f"/api/recordings/{rec}/signals", params={"points": 100})
         assert env.status_code == 200, env.text
         assert env.json()["n_steps"] == 10_000 and len(env.json()["signals"]["y"]["max"]) == 50

@@ -158,6 +158,21 @@ def test_a_rig_without_force_gets_no_f_y_diagram_and_one_with_force_does(sim3_mc
     np.testing.assert_allclose(xy[:, 1], rec.signals["F"][::every] * 1e-3, rtol=1e-6)    # kN
 
 
+def test_a_replay_of_many_chunks_shows_every_step_the_live_view_showed(tmp_path):
+    """Replay reads chunk by chunk and keeps steps 0, m, 2m, ... wherever a
+    chunk starts: case1 for 5 s (50,000 steps in several chunks) at the
+    live view's 500 Hz is every 20th step of the file, none twice."""
+    run = Run(build_config("case1", sets=["duration=5"]), out_dir=tmp_path)
+    assert run.execute()["state"] == "completed"
+    out = tmp_path / "case1.rrd"
+    replay(run.path, speed="max", save=out)
+    rec = load(run.path)
+    every = round(1.0 / (500 * rec.config["dt"]))
+    assert every == 20
+    values = rrd_series(out, "/tau/tau_hat")[1]
+    np.testing.assert_allclose(values, rec.signals["tau_hat"][::every] * 1e3, rtol=1e-6)      # ms
+
+
 def test_replay_is_a_new_recording_each_time_and_keeps_real_time(sim3_mcap, tmp_path):
     before = fingerprint(sim3_mcap)
     t0 = time.monotonic()

@@ -55,7 +55,7 @@ async def get_report_figure(rec_id: str, figure: str, recordings: RecordingServi
 @router.post("/{rec_id}/replay", status_code=status.HTTP_202_ACCEPTED, response_model=ReplayStarted,
              dependencies=[Depends(require_token)],
              responses=answers(400, 401, 403, 404, 409, 413, 422, 503, _503="this server runs no viewer (--no-viewer)",
-                               _409=f"{_WRITTEN}; or the file cannot be read; or it is larger than --max-read-mb"))
+                               _409=f"{_WRITTEN}; or the file cannot be read"))
 def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None = None,
                      viewer: ViewerService = Depends(get_viewer)):
     """Stream the file into the Rerun viewer as a new recording (same blueprint),

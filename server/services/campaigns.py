@@ -153,8 +153,10 @@ class CampaignService:
         if not isinstance(rec_id, str):
             raise InvalidConfig([{"key": "spec.rehearse", "value": rec_id,
                                   "message": "allowed: the id of a recording (GET /api/recordings)"}])
-        try:   # identifying the rig decodes every step: the server's --max-read-mb holds
-            return self.recordings.readable(rec_id, "rehearsed")
+        try:
+            path = self.recordings.readable(rec_id, "rehearsed")
+            self.recordings.refuse_too_large(rec_id, path, "rehearsed")   # identifying the rig decodes it whole
+            return path
         except (NotFound, Conflict) as exc:
             raise InvalidConfig([{"key": "spec.rehearse", "value": rec_id, "message": str(exc)}]) from None
 
