@@ -371,3 +371,27 @@ def test_a_report_is_text_never_html(page: Page, server: Server):
     assert every["blocks"] == ["H1", "P", "UL", "DIV", "P", "PRE"], every["blocks"]
     assert every["elements"] == 0 and every["text"].count(HOSTILE) == 10, every
     assert page.evaluate("window.__xss") is None
+
+
+def test_a_campaign_started_by_another_client_is_listed_and_followed(page: Page, server: Server):
+    """The tab keeps its list fresh while it is open: a campaign POSTed over
+    REST appears in the list and, the page following none, on the progress
+    card, until its report; a tab left stops asking."""
+    open_tab(page, server, token=False)
+    expect(page.get_by_test_id("camp-id")).to_have_text("no campaign yet")
+    spec = {"preset": "sim3", "repeats": 100, "set": {"duration": 0.5, "metrics_start": 0.0},
+            "grid": {"compensator.alpha": [10.0, 20.0]}}
+    r = server.http.post("/api/campaigns", json={"spec": spec}, headers=server.auth)
+    assert r.status_code == 201, r.text
+    cid = r.json()["id"]
+    expect(page.locator(f"[data-testid=camp-list-row][data-id='{cid}']")).to_be_visible(timeout=10_000)
+    expect(page.get_by_test_id("camp-live")).to_have_attribute("data-campaign-id", cid)
+    expect(page.get_by_test_id("camp-state")).to_have_text("completed", timeout=120_000)
+    expect(page.get_by_test_id("camp-report-body").locator("p").first).to_contain_text("200 samples at",
+                                                                                        timeout=60_000)
+    # another tab: the list is no longer asked for
+    page.get_by_test_id("tab-test").click()
+    asked = []
+    page.on("request", lambda req: asked.append(req.url) if req.url.endswith("/api/campaigns") else None)
+    page.wait_for_timeout(4000)
+    assert asked == [], asked

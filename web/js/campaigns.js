@@ -54,10 +54,29 @@ export function campaignsReady() {
   followRunning();
 }
 
-/* The tab is shown: its lists are fetched fresh. */
+/* The tab is shown: its lists are fetched fresh, and the list kept fresh
+ * while the tab stays open (another client may start a campaign: it is
+ * listed, and followed if this page follows none yet). */
+const LIST_MS = 3000;
+let listTimer = null;
+
 export function showCampaigns() {
-  refreshCampaigns();
   refreshRehearsals();
+  clearTimeout(listTimer);
+  const tick = async () => {
+    const panel = document.querySelector("[data-tab-panel=campaigns]");
+    if (!panel || panel.hidden) { listTimer = null; return; }   // the tab was left: stop asking
+    try {
+      const list = await api("GET", "/api/campaigns");
+      renderList(list);
+      const live = list.find(c => c.state === "running");
+      if (live && !followed) follow(live);      // a report being read stays on the page
+    } catch (err) {
+      if (err.status === 0) reportError(err, "Campaigns");
+    }
+    listTimer = setTimeout(tick, LIST_MS);
+  };
+  tick();
 }
 
 /* --- the form --------------------------------------------------------------- */
