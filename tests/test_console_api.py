@@ -15,6 +15,7 @@ import pytest
 
 from engine.recording import load
 from serving import Server
+from test_envelope import assert_envelope
 
 # realtime runs here are about stopping, not the watchdog: a busy machine must not end them
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
@@ -48,15 +49,6 @@ def moving(server: Server, preset: str = "sim3", **overrides) -> dict:
     return run
 
 
-def buckets(x: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
-    n = len(x)
-    m = -(-n // every)
-    grid = np.full(m * every, np.nan)
-    grid[:n] = x
-    grid = grid.reshape(m, every)
-    return np.nanmin(grid, axis=1), np.nanmax(grid, axis=1)
-
-
 @pytest.mark.parametrize("points", [2, 101, 1000, 20000])
 def test_signals_are_bounded_and_keep_every_peak(server, points):
     """sim3, 2000 steps: never more than ``points`` values per signal, each
@@ -69,17 +61,8 @@ def test_signals_are_bounded_and_keep_every_peak(server, points):
     assert r.status_code == 200, r.text
     body = r.json()
     rec = load(server.recordings / f"{rec_id}.mcap")
-    every = body["every"]
-    assert body["n_steps"] == rec.n_steps == 2000 and body["points"] == points
-    assert set(body["signals"]) == {"tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error"}
-    np.testing.assert_array_equal(body["t"], rec.signals["t"][::every])
-    for name, env in body["signals"].items():
-        assert len(env["min"]) + len(env["max"]) <= points, name
-        x = rec.signals["y"] - rec.signals["d"] if name == "error" else rec.signals[name]
-        lo, hi = buckets(x, every)
-        np.testing.assert_array_equal(env["min"], lo, err_msg=name)
-        np.testing.assert_array_equal(env["max"], hi, err_msg=name)
-        assert max(env["max"]) == x.max(), name           # the run's peak survives any decimation
+    assert rec.n_steps == 2000
+    assert_envelope(body, rec, points, {"tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error"})
     assert body["metrics"]["nrms_pct"] == done["metrics"]["nrms_pct"]
 
 

@@ -15,8 +15,6 @@ from engine.recording import RecordingWarning, load
 from engine.run import Run
 from server.envelope import envelope
 
-from test_console_api import buckets
-
 
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
@@ -30,18 +28,36 @@ def case1(tmp_path_factory):
     return path
 
 
-def _assert_envelope_of(path, rec, points):
-    body = envelope(path, points)
+def buckets(x: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max of ``x`` over consecutive buckets of ``every`` steps."""
+    n = len(x)
+    m = -(-n // every)
+    grid = np.full(m * every, np.nan)
+    grid[:n] = x
+    grid = grid.reshape(m, every)
+    return np.nanmin(grid, axis=1), np.nanmax(grid, axis=1)
+
+
+def assert_envelope(body: dict, rec, points: int, names: set[str]) -> None:
+    """``body`` (an envelope) is ``rec``'s steps in buckets: each bucket's
+    min and max, y - d among them, never more than ``points`` values."""
     every = body["every"]
-    assert body["n_steps"] == rec.n_steps and body["metrics"] == rec.metrics
+    assert body["n_steps"] == rec.n_steps and body["points"] == points
+    assert set(body["signals"]) == names
     np.testing.assert_array_equal(body["t"], rec.signals["t"][::every])
-    assert set(body["signals"]) == {"tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F"}
     for name, env in body["signals"].items():
         assert len(env["min"]) + len(env["max"]) <= points, name
         x = rec.signals["y"] - rec.signals["d"] if name == "error" else rec.signals[name]
         lo, hi = buckets(x, every)
         np.testing.assert_array_equal(env["min"], lo, err_msg=name)
         np.testing.assert_array_equal(env["max"], hi, err_msg=name)
+        assert max(env["max"]) == x.max(), name           # the run's peak survives any decimation
+
+
+def _assert_envelope_of(path, rec, points):
+    body = envelope(path, points)
+    assert body["metrics"] == rec.metrics
+    assert_envelope(body, rec, points, {"tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F"})
 
 
 @pytest.mark.parametrize("points", [2, 202, 2000, 20000])
