@@ -59,13 +59,15 @@ export function campaignsReady() {
  * listed, and followed if this page follows none yet). */
 const LIST_MS = 3000;
 let listTimer = null;
+let listLoop = 0;            // one loop at a time: a tick of an older one ends it
 
 export function showCampaigns() {
   refreshRehearsals();
   clearTimeout(listTimer);
+  const loop = ++listLoop;
   const tick = async () => {
     const panel = document.querySelector("[data-tab-panel=campaigns]");
-    if (!panel || panel.hidden) { listTimer = null; return; }   // the tab was left: stop asking
+    if (loop !== listLoop || !panel || panel.hidden) return;   // replaced, or the tab was left: stop asking
     try {
       const list = await api("GET", "/api/campaigns");
       renderList(list);
@@ -74,7 +76,7 @@ export function showCampaigns() {
     } catch (err) {
       if (err.status === 0) reportError(err, "Campaigns");
     }
-    listTimer = setTimeout(tick, LIST_MS);
+    if (loop === listLoop) listTimer = setTimeout(tick, LIST_MS);
   };
   tick();
 }
