@@ -181,6 +181,25 @@ def test_too_many_late_steps_in_a_window_end_the_run(emulators, tmp_path):
     assert event["values"]["fraction"] >= 0.4  # every other step late, and some more on a busy machine
 
 
+@pytest.mark.parametrize("preset", ["test-a", "benchmark"])
+def test_every_simulated_rig_is_paced_by_the_same_schedule(preset):
+    """The servo-hydraulic rig (test-a) and the benchmark plant go through
+    the skeleton sim3 does: a stall stretches the test, two steps never
+    start less than dt/2 apart."""
+    cfg = build_config(preset, sets=["mode=realtime", "duration=1", "max_consecutive_overruns=0",
+                                     "max_overrun_fraction=1", *SHORT_SAFE_STATE])
+    run = Run(cfg, out_dir=None, run_id="rt")
+    rows = _rows(run)
+    stoppers = _stall_at(run, 0.4, 0.06)
+    status = run.execute()
+    stoppers[0].wait()
+    assert status["state"] == "completed", status["reason"]
+    gaps = np.diff(np.concatenate(rows)[:, COL["t_wall"]])
+    assert gaps.min() >= cfg.dt / 2, f"two steps started {gaps.min() * 1e6:.0f} us apart"
+    assert gaps.max() >= 0.05
+    assert status["metrics"]["min_step_gap_us"] >= cfg.dt / 2 * 1e6 and status["metrics"]["stretched_s"] >= 0.05
+
+
 def test_a_realtime_run_starts_on_time_from_a_fresh_process(tmp_path):
     # loading the compiled kernels takes a fresh process about a third of a
     # second: it must happen before the clock starts, or step 0 is that late
