@@ -220,7 +220,7 @@ def cmd_rehearse(args) -> int:
 
 
 def cmd_campaign(args) -> int:
-    from .campaign import SpecError, load_spec, run_campaign
+    from .campaign import load_spec, run_campaign
     from .campaign.runner import SchedulerError
     from .campaign.store import ResultsError
     from .identify import IdentificationError
@@ -231,7 +231,7 @@ def cmd_campaign(args) -> int:
         return EXIT_CONFIG
     try:
         spec = load_spec(args.spec)
-    except (SpecError, ConfigError) as exc:
+    except ConfigError as exc:   # a SpecError is one
         _err(str(exc))
         return EXIT_CONFIG
     out_dir = Path(args.out) if args.out else Path("campaigns") / Path(args.spec).stem
@@ -249,7 +249,7 @@ def cmd_campaign(args) -> int:
 
     try:
         summary = run_campaign(spec, out_dir, workers=args.workers, scheduler=args.scheduler, progress=progress)
-    except (SpecError, ConfigError) as exc:
+    except ConfigError as exc:   # a SpecError is one
         _err(str(exc))
         return EXIT_CONFIG
     except (ResultsError, RecordingError, IdentificationError, SchedulerError) as exc:

@@ -17,6 +17,7 @@ import numpy as np
 from engine.recording import load, summary
 
 from .rerun_log import reports_force
+from .tap import json_list
 
 # served signals: telemetry columns, and y - d (the tracking error)
 SIGNALS = ("tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F")
@@ -73,10 +74,6 @@ def envelope(path, points: int) -> dict:
     out = {}
     for name in SIGNALS:
         if name in seen and np.isfinite(hi[name][:used]).any():
-            out[name] = {"min": _json(lo[name][:used]), "max": _json(hi[name][:used])}
+            out[name] = {"min": json_list(lo[name][:used]), "max": json_list(hi[name][:used])}
     return {"points": points, "every": every, "n_steps": n_read, "dt": rec.config.get("dt"),
             "t": t[:used].tolist(), "signals": out, "metrics": rec.metrics}
-
-
-def _json(values: np.ndarray) -> list:
-    return [v if math.isfinite(v) else None for v in values.tolist()]

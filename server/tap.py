@@ -42,6 +42,11 @@ import numpy as np
 
 from engine.telemetry import COL
 
+
+def json_list(values: np.ndarray) -> list:
+    """Values for JSON, which has no NaN or infinity: those become None."""
+    return [v if math.isfinite(v) else None for v in values.tolist()]
+
 # telemetry columns taken as they are (a later engine's stability margin
 # joins them: a value above 1 is stable, its window minimum is its peak)
 COLUMNS = ("t", "d", "r", "y", "F", "xg_dd", "tau_hat", "k_hat", "tau_true", "k_true", "lateness", "rtt") \

@@ -268,9 +268,10 @@ def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
     if identified is not None:
         base = _merge(base, {"rig": identified.rig_overrides()})
     combos = [dict(zip(spec.grid, values)) for values in itertools.product(*spec.grid.values())]
+    draws = _draws(spec)   # seeded: the same points for every grid combination
     samples = []
     for combo in combos:
-        for draw in _draws(spec):
+        for draw in draws:
             point = {**combo, **draw}
             try:
                 cfg = _resolve(spec, point, base)

@@ -61,6 +61,7 @@ import numpy as np
 from numba import njit
 
 from ..config import MAX_MODEL_ORDER, ConfigError, RigConfig
+from .servo_hydraulic import first_order_equivalent
 
 MAX_ORDER = MAX_MODEL_ORDER
 RING_SIZE = 4096
@@ -229,9 +230,6 @@ def truth(s, p, t, dt, f_ref):
     """Equivalent first-order (tau in s, k) of the model at ``f_ref`` Hz (cached)."""
     if p[TRUTH_FREQUENCY] != f_ref:
         omega = 2.0 * math.pi * f_ref
-        g = frequency_response(p, omega)
-        tau = math.tan(-math.atan2(g.imag, g.real)) / omega
-        p[TRUTH_TAU] = tau
-        p[TRUTH_K] = abs(g) * math.sqrt(1.0 + (omega * tau) ** 2)
+        p[TRUTH_TAU], p[TRUTH_K] = first_order_equivalent(frequency_response(p, omega), omega)
         p[TRUTH_FREQUENCY] = f_ref
     return p[TRUTH_TAU], p[TRUTH_K]

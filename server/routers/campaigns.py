@@ -59,7 +59,7 @@ async def start_campaign(body: CampaignRequest, campaigns: CampaignService = Dep
     """Plan and start a campaign (every sample is checked first: a bad one is
     a 422 and nothing runs).  Refused while a realtime run is live: the
     workers would take the loop's core."""
-    unavailable_without_dask()
+    await run_in_threadpool(unavailable_without_dask)   # importing dask takes ~0.3 s: not on the event loop
     entry = await run_in_threadpool(campaigns.start, body.spec, body.workers)
     return entry.status()
 

@@ -38,17 +38,15 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import time
 
-import numpy as np
 from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
 
 from ..deps import get_runs
 from ..errors import NotFound
 from ..services import RunService
 from ..services.runs import TooManyClients
-from ..tap import COLUMNS, DERIVED, INDEX, Windows
+from ..tap import COLUMNS, DERIVED, INDEX, Windows, json_list
 
 _MAX_PER_MESSAGE = 2000
 _FULL = "too many stream clients"
@@ -56,20 +54,16 @@ _FULL = "too many stream clients"
 router = APIRouter(tags=["runs"])
 
 
-def _json_list(values: np.ndarray) -> list:
-    return [v if math.isfinite(v) else None for v in values.tolist()]
-
-
 def samples_message(w: Windows, expected_k: int, dt: float, peaks: bool) -> dict:
     """The ``samples`` message for windows ``w``; ``expected_k``: the step
     this client's next window would start at (-1 before the first)."""
     msg: dict = {"type": "samples"}
     for name in COLUMNS:
-        msg[name] = _json_list(w.value[:, INDEX[name]])
+        msg[name] = json_list(w.value[:, INDEX[name]])
     if peaks:
-        msg["min"] = {name: _json_list(w.lo[:, INDEX[name]]) for name in COLUMNS}
-        msg["max"] = {name: _json_list(w.hi[:, INDEX[name]]) for name in COLUMNS}
-        msg["peak"] = {name: _json_list(w.hi[:, INDEX[name]]) for name in DERIVED}
+        msg["min"] = {name: json_list(w.lo[:, INDEX[name]]) for name in COLUMNS}
+        msg["max"] = {name: json_list(w.hi[:, INDEX[name]]) for name in COLUMNS}
+        msg["peak"] = {name: json_list(w.hi[:, INDEX[name]]) for name in DERIVED}
     msg["every"] = w.every
     msg["dt"] = dt
     msg["last_step"] = int(w.k[-1])

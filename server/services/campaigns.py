@@ -70,6 +70,7 @@ class CampaignService:
         self.folder = Path(settings.campaigns).expanduser().resolve()
         self._lock = threading.Lock()
         self._entries: dict[str, CampaignEntry] = {}
+        self._earlier: dict[Path, tuple[tuple, CampaignEntry]] = {}   # folder -> (its files' stat, entry)
         self._active: CampaignEntry | None = None
         self.realtime_live = lambda: None   # RunService sets it: the id of a live realtime run, or None
 
@@ -193,15 +194,23 @@ class CampaignService:
         return self._from_folder(folder)
 
     def _from_folder(self, folder: Path) -> CampaignEntry:
-        """A campaign of an earlier server: what its results file says."""
+        """A campaign of an earlier server: what its results file says (read
+        again only when the file or its folder changed: the list is polled)."""
         from engine.campaign.store import read_results
 
+        results, where = (folder / RESULTS).stat(), folder.stat()
+        key = (results.st_mtime_ns, results.st_size, where.st_mtime_ns)
+        cached = self._earlier.get(folder)
+        if cached is not None and cached[0] == key:
+            return cached[1]
         rows, meta = read_results(folder / RESULTS)
         failed = sum(1 for r in rows if r.get("state") != "completed")
-        return CampaignEntry(folder.name, folder, {"spec": meta.get("spec")}, state="completed",
-                             done=len(rows), failed=failed, total=len(rows),
-                             started_at=datetime.fromtimestamp(folder.stat().st_mtime, timezone.utc)
-                             .isoformat(timespec="seconds"))
+        entry = CampaignEntry(folder.name, folder, {"spec": meta.get("spec")}, state="completed",
+                              done=len(rows), failed=failed, total=len(rows),
+                              started_at=datetime.fromtimestamp(where.st_mtime, timezone.utc)
+                              .isoformat(timespec="seconds"))
+        self._earlier[folder] = (key, entry)
+        return entry
 
     def list(self) -> list[dict]:
         names = set(self._entries)

@@ -26,6 +26,7 @@ from engine import safety
 from engine.config import ConfigError, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
+from engine.rigs.simulated import KIND_CODES
 from engine.run import FINAL_STATES, Run
 
 from ..errors import (Conflict, InsufficientStorage, InvalidConfig, NotFound, Unavailable, field_errors,
@@ -38,7 +39,7 @@ from .viewer import ViewerService
 
 log = logging.getLogger("eadc.server")
 
-SIMULATED_RIGS = ("first-order", "servo-hydraulic", "benchmark", "identified")
+SIMULATED_RIGS = tuple(KIND_CODES)   # the rigs the engine simulates
 STREAM_SHARE_HZ = 20.0   # stream messages per second each client gets with every seat taken
 
 
