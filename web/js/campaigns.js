@@ -14,7 +14,6 @@ import {renderMarkdown} from "./markdown.js";
 import {app} from "./state.js";
 
 const POLL_MS = 500;               // a followed campaign's progress
-const ENDED = new Set(["completed", "stopped", "failed", "unreadable"]);
 
 let followed = null;               // the campaign status shown in the progress card
 let pollTimer = null;
@@ -69,10 +68,7 @@ export function showCampaigns() {
     const panel = document.querySelector("[data-tab-panel=campaigns]");
     if (loop !== listLoop || !panel || panel.hidden) return;   // replaced, or the tab was left: stop asking
     try {
-      const list = await api("GET", "/api/campaigns");
-      renderList(list);
-      const live = list.find(c => c.state === "running");
-      if (live && !followed) follow(live);      // a report being read stays on the page
+      await listAndFollow();
     } catch (err) {
       if (err.status === 0) reportError(err, "Campaigns");
     }
@@ -322,13 +318,19 @@ function markKey(key, message) {
 /* --- following a campaign ------------------------------------------------------- */
 async function followRunning() {
   try {
-    const list = await api("GET", "/api/campaigns");
-    renderList(list);
-    const live = list.find(c => c.state === "running");
-    if (live && !running()) follow(live);
+    await listAndFollow();
   } catch (err) {
     reportError(err, "Campaigns");
   }
+}
+
+/* The list, and a running campaign followed where the page follows none
+ * (a report being read stays on the page). */
+async function listAndFollow() {
+  const list = await api("GET", "/api/campaigns");
+  renderList(list);
+  const live = list.find(c => c.state === "running");
+  if (live && !followed) follow(live);
 }
 
 function follow(status) {

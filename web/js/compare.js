@@ -5,7 +5,7 @@
  * keeps every peak), at most N values a signal whatever the run's length. */
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 import {api, reportError} from "./api.js";
-import {$, el, fmtFixed, fmtTime} from "./format.js";
+import {$, compensatorLabel, el, fmtFixed, fmtTime} from "./format.js";
 import {fitWidth, PALETTE, timePlot} from "./plots.js";
 
 const POINTS = 1200;
@@ -16,12 +16,8 @@ export function initCompare() {
   window.addEventListener("resize", () => fitWidth(plots));
 }
 
-function compensator(rec) {
-  return rec.compensator === "eadc" && rec.alpha != null ? `eadc α ${rec.alpha}` : rec.compensator || "–";
-}
-
 function label(rec) {
-  return `${rec.preset || "custom"} · ${compensator(rec)} · ${rec.mode || ""} · ${fmtTime(rec.start_time).slice(5)}`;
+  return `${rec.preset || "custom"} · ${compensatorLabel(rec)} · ${rec.mode || ""} · ${fmtTime(rec.start_time).slice(5)}`;
 }
 
 /* [x, y] of a signal's envelope: min then max of each bucket, half a bucket apart. */
@@ -73,7 +69,7 @@ export async function openCompare(recs) {
     swatch.style.background = PALETTE[i % PALETTE.length];
     return el("tr", {testid: "compare-row", "data-id": r.id},
       el("td", {}, swatch, label(r)), el("td", {text: r.mode || "–"}), el("td", {text: r.rig || "–"}),
-      el("td", {text: compensator(r)}),
+      el("td", {text: compensatorLabel(r)}),
       el("td", {cls: "r", text: fmtFixed(m.delay_ms, 2), testid: "compare-j1"}),
       el("td", {cls: "r", text: fmtFixed(m.nrms_pct, 2), testid: "compare-j2"}),
       el("td", {cls: "r", text: fmtFixed(m.peak_pct, 2), testid: "compare-j3"}),

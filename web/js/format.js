@@ -57,6 +57,11 @@ export function fmtTime(iso) {
   return `${d.getFullYear()}-${p(d.getMonth() + 1)}-${p(d.getDate())} ${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}`;
 }
 
+/* A recording's compensator, with EADC's alpha. */
+export function compensatorLabel(rec) {
+  return rec.compensator === "eadc" && rec.alpha != null ? `eadc α ${rec.alpha}` : rec.compensator || "–";
+}
+
 export function fmtBytes(n) {
   if (!Number.isFinite(n)) return "?";
   return n >= 1e6 ? `${(n / 1e6).toFixed(1)} MB` : `${Math.max(1, Math.round(n / 1e3))} kB`;

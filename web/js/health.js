@@ -2,6 +2,7 @@
  * interlock margin bars, the alarm log and what Stop and Emergency stop
  * will do.  Colours: ok, warn from 80 % of a limit, alarm at the limit. */
 import {$, el, fmtDuration, fmtFixed, fmtInt, fmtMicros, fmtSig, levelOf} from "./format.js";
+import {ACTIVE_STATES} from "./state.js";
 
 const RECENT_S = 1.0;       // a margin bar's "now": the peak over the last second of the run
 
@@ -93,7 +94,7 @@ export function renderHealth(status, dt) {
       + "follows realtime runs and real rigs." : "No run yet.";
     return;
   }
-  const ended = status.state !== "running" && status.state !== "created";
+  const ended = !ACTIVE_STATES.has(status.state);
   const dtUs = dt ? dt * 1e6 : NaN;
   const fractionLimit = t.max_overrun_fraction;
   const watchdogOn = (t.max_consecutive_overruns || 0) > 0 || (fractionLimit !== undefined && fractionLimit < 1);

@@ -55,7 +55,7 @@ async function checkHealth() {
     if (healthDown && $("banner").classList.contains("network")) hideBanner();
     healthDown = false;
     // a run on the rig (started from here before a reload, or by another client)
-    if (h.active_run && (!app.run || app.run.id !== h.active_run || !isActive())) await followActive(true);
+    if (h.active_run && (!app.run || app.run.id !== h.active_run || !isActive())) await followActive();
   } catch (err) {
     healthDown = true;
     $("server-status").textContent = "server unreachable";

@@ -3,7 +3,7 @@
  * actions (download, replay, report, compare, delete).  A recording still
  * being written (its run is on the rig) offers none of them yet. */
 import {api, reportError, showBanner} from "./api.js";
-import {$, el, fmtBytes, fmtFixed, fmtTime} from "./format.js";
+import {$, compensatorLabel, el, fmtBytes, fmtFixed, fmtTime} from "./format.js";
 import {openReport} from "./report.js";
 import {app} from "./state.js";
 
@@ -101,11 +101,10 @@ function row(rec, canReplay) {
   });
   const badge = el("span", {cls: `badge state-${rec.state}`, text: rec.state, testid: "recording-state"});
   const state = el("td", {title: rec.reason || rec.error || ""}, badge);
-  const compensator = rec.compensator === "eadc" && rec.alpha != null ? `eadc α ${rec.alpha}` : rec.compensator || "–";
   const notes = el("td", {cls: "notes-cell", testid: "recording-notes", title: rec.notes || ""},
                    rec.notes ? el("span", {cls: "note-text", text: rec.notes}) : "");
   tr.append(el("td", {}, pick), cell(fmtTime(rec.start_time), "time", rec.id), cell(rec.preset || "custom"),
-            cell(rec.mode || "–", "", "", ), cell(rec.rig || "–"), cell(compensator), state,
+            cell(rec.mode || "–", "", "", ), cell(rec.rig || "–"), cell(compensatorLabel(rec)), state,
             cell(fmtFixed(rec.duration_s, 2), "r"), cell(fmtFixed(m.nrms_pct, 2), "r"), cell(fmtFixed(m.delay_ms, 1), "r"),
             cell(m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–", "r"), cell(fmtFixed(m.k_hat, 4), "r"), notes);
   tr.children[3].dataset.testid = "recording-mode";

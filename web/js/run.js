@@ -40,7 +40,7 @@ export async function startRun() {
     } else if (err instanceof ApiError && err.status === 409) {
       showBanner(`Not started: ${err.message.replace(/^409 on \S+: /, "")}. `
         + "This page now follows that run: its Stop button ends it.", "error");
-      followActive(true);
+      followActive();
     } else {
       reportError(err, "Start");
     }
@@ -69,13 +69,14 @@ async function stopRun(emergency) {
   }
 }
 
-/* Follow the rig's active run, if there is one and it is not already followed. */
-export async function followActive(force = false) {
+/* Follow the rig's active run, if there is one (the callers know it is
+ * not followed yet). */
+export async function followActive() {
   const active = app.health && app.health.active_run;
-  if (!active || (!force && app.run && app.run.id === active && ws)) return;
+  if (!active) return;
   try {
     const status = await api("GET", `/api/runs/${encodeURIComponent(active)}`);
-    if (force || !app.run || app.run.id !== status.id || !ws) attach(status, false);
+    attach(status, false);
   } catch (err) {
     reportError(err, "Run status");
   }
@@ -138,8 +139,10 @@ function updateRun(status, allEvents) {
   const same = prev && prev.id === status.id;
   app.run = {...(same ? prev : {}), ...status};
   if (status.config) app.runConfig = status.config;
-  if (allEvents && Array.isArray(status.events)) app.events = status.events.slice();
-  else if (Array.isArray(status.new_events)) {
+  const full = allEvents && Array.isArray(status.events);
+  const added = !full && Array.isArray(status.new_events) && status.new_events.length > 0;
+  if (full) app.events = status.events.slice();
+  else if (added) {
     // new_events are events[n_events - new_events.length : n_events]: placed by
     // index, a stream opened after a full GET (or reopened) repeats nothing
     const start = (status.n_events ?? app.events.length + status.new_events.length) - status.new_events.length;
@@ -147,21 +150,25 @@ function updateRun(status, allEvents) {
     app.events.push(...status.new_events);
   }
   if (status.recording_id) app.freshRecording = status.recording_id;
-  renderRun();
+  renderRun(full || added || !same);
   updateButtons();
   if (same && ACTIVE_STATES.has(prev.state) && !ACTIVE_STATES.has(status.state)) onEnded();
 }
 
-function renderRun() {
+/* ``eventsChanged``: the alarm log and the events list are built again only
+ * then (most stream statuses bring no event). */
+function renderRun(eventsChanged = true) {
   const r = app.run;
   renderStopPlan(isActive() ? r : null, currentPreset() && currentPreset().config);
   renderHealth(r, app.runConfig && app.runConfig.dt);
-  renderMargins(r, samples, isActive());
-  renderAlarms(app.events);
+  if (eventsChanged) renderEvents();
   const active = isActive();
   setLocked(active, active && r ? `Showing the config of run ${r.id}${app.mine ? "" : ", started by another client"}; `
     + "it cannot be changed while the run is on the rig." : "");
-  if (!r) return;
+  if (!r) {
+    renderMargins(r, samples, active);   // renderLive draws them once a run is followed
+    return;
+  }
   $("run-id").textContent = `${r.preset || "custom"} · ${r.id}`;
   $("run-id").dataset.runId = r.id;
   $("run-id").dataset.recordingId = r.recording_id || "";
@@ -186,7 +193,10 @@ function renderRun() {
   $("progress-times").textContent = `${simulated} · elapsed ${fmtFixed(r.elapsed_s, 1)} s${speed}`
     + ` · step ${fmtInt(r.steps)} of ${fmtInt(r.n_steps)} · ${r.mode || ""} · ${r.rig || ""} · ${r.compensator || ""}`;
   renderLive();
+}
 
+function renderEvents() {
+  renderAlarms(app.events);
   $("events").replaceChildren(...app.events.map(e => el("li",
     {cls: `event severity-${e.severity || "info"} kind-${String(e.kind).replace(/[^a-z0-9_-]/gi, "")}`},
     el("span", {cls: "event-t", text: `${fmtFixed(e.t, 3)} s`}),
