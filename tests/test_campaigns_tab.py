@@ -319,13 +319,9 @@ def test_a_form_that_is_not_a_spec_says_where_and_cannot_start(page: Page, serve
     expect(page.get_by_test_id("camp-start")).to_be_enabled()
 
 
-HOSTILE = '<img src=x onerror="window.__xss = 1"><b id="injected">bold</b>'
-
-
-def test_a_report_is_text_never_html(page: Page, server: Server):
-    """A campaign of an earlier server (a folder with a results file) whose
-    spec path and a key's value hold HTML: listed, its report opens, and
-    that HTML is shown as text; the only images are the report's figures."""
+def write_finished_campaign(folder, text: str = "sim3") -> None:
+    """A finished campaign's folder (four samples of docs/campaigns/qr),
+    its spec and its preset column set to ``text``."""
     table = pq.read_table(REPO / "docs" / "campaigns" / "qr" / "results.parquet")
     every = table.to_pylist()
     first_seed = min(r["seed"] for r in every)
@@ -333,14 +329,24 @@ def test_a_report_is_text_never_html(page: Page, server: Server):
             and r["estimator.R"] in (1e-10, 1e-8) and r["seed"] == first_seed]
     assert len(rows) == 4
     meta = json.loads(table.schema.metadata[METADATA_KEY])
-    meta["spec"] = HOSTILE
-    small = pa.Table.from_pylist([{**r, "preset": HOSTILE} for r in rows], schema=table.schema)
+    meta["spec"] = text
+    small = pa.Table.from_pylist([{**r, "preset": text} for r in rows], schema=table.schema)
     small = small.replace_schema_metadata({METADATA_KEY: json.dumps(meta).encode()})
+    folder.mkdir(parents=True)
+    pq.write_table(small, folder / "results.parquet")
+
+
+HOSTILE = '<img src=x onerror="window.__xss = 1"><b id="injected">bold</b>'
+
+
+def test_a_report_is_text_never_html(page: Page, server: Server):
+    """A campaign of an earlier server (a folder with a results file) whose
+    spec path and a key's value hold HTML: listed, its report opens, and
+    that HTML is shown as text; the only images are the report's figures."""
     cid = "20200101-000000-hostile-0000"
     folder = server.campaigns / cid
-    folder.mkdir(parents=True)
     try:
-        pq.write_table(small, folder / "results.parquet")
+        write_finished_campaign(folder, text=HOSTILE)
         open_tab(page, server)
         row = page.locator(f"[data-testid=camp-list-row][data-id='{cid}']")
         expect(row).to_have_attribute("data-state", "completed")
@@ -395,3 +401,27 @@ def test_a_campaign_started_by_another_client_is_listed_and_followed(page: Page,
     page.on("request", lambda req: asked.append(req.url) if req.url.endswith("/api/campaigns") else None)
     page.wait_for_timeout(4000)
     assert asked == [], asked
+
+
+def test_a_campaign_that_ends_between_two_lists_is_followed(page: Page, server: Server):
+    """A short campaign can start and end between two of the tab's lists
+    (every 3 s): the page following none, the newest campaign that was not
+    in the last list is followed all the same, to its report. Written here
+    as a finished folder while the tab is open, so that it is never seen
+    running."""
+    before = len(server.http.get("/api/campaigns").json())
+    open_tab(page, server, token=False)
+    expect(page.get_by_test_id("camp-list-count")).to_have_text(str(before))   # the first list is in
+    rows = page.get_by_test_id("camp-list-row")
+    cid = "20991231-235959-sim3-beef"      # the newest name: the list is newest first
+    folder = server.campaigns / cid
+    try:
+        write_finished_campaign(folder)
+        expect(rows).to_have_count(before + 1, timeout=10_000)
+        expect(page.get_by_test_id("camp-live")).to_have_attribute("data-campaign-id", cid)
+        expect(page.get_by_test_id("camp-state")).to_have_text("completed")
+        expect(page.get_by_test_id("camp-counts")).to_contain_text("4 of 4 samples done")
+        expect(page.get_by_test_id("camp-report-body").locator("h2")).to_have_text("Campaign report",
+                                                                                    timeout=60_000)
+    finally:
+        shutil.rmtree(folder)

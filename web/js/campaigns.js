@@ -324,13 +324,21 @@ async function followRunning() {
   }
 }
 
-/* The list, and a running campaign followed where the page follows none
- * (a report being read stays on the page). */
+/* The list, and where the page follows none (a report being read stays on
+ * the page) a running campaign followed, or else the newest one started
+ * since the last list: a short campaign can start and end between two
+ * lists, and its operator still wants its outcome on the card. */
+let listed = null;           // the ids of the last list, null before the first
+
 async function listAndFollow() {
   const list = await api("GET", "/api/campaigns");
   renderList(list);
-  const live = list.find(c => c.state === "running");
-  if (live && !followed) follow(live);
+  if (!followed) {
+    const fresh = listed && list.find(c => !listed.has(c.id));
+    const live = list.find(c => c.state === "running") || fresh;
+    if (live) follow(live);
+  }
+  listed = new Set(list.map(c => c.id));
 }
 
 function follow(status) {
