@@ -3,11 +3,13 @@ checked before anything runs, the campaign runs on a local Dask cluster in
 its own folder, its progress is watched, its report and files served; it is
 refused while a realtime run is live, and a realtime run while it runs;
 the files a spec names follow the server's rules."""
+import shutil
 import time
 
+import httpx
 import pytest
 
-from serving import Server
+from serving import REPO, Server
 
 SMALL = {"preset": "sim3", "repeats": 1, "set": {"duration": 0.5, "metrics_start": 0.0},
          "grid": {"compensator.alpha": [10.0, 20.0], "estimator.discretisation": ["forward", "exact"]}}
@@ -53,6 +55,25 @@ def test_a_campaign_runs_reports_and_serves_its_files(server):
     parquet = server.http.get(f"/api/campaigns/{cid}/files/results.parquet")
     assert parquet.status_code == 200 and parquet.content[:4] == b"PAR1"
     assert server.http.get(f"/api/campaigns/{cid}/files/..%2Fsecret.png").status_code == 404
+
+
+def test_a_campaign_of_an_earlier_server_is_listed_and_a_stop_answers_at_once(server):
+    """A folder with a results file, left by an earlier server: listed as
+    completed, and a stop (an operator's click on an old row) answers with
+    its status instead of waiting out the stop's 30 s for an end that came
+    with its server."""
+    cid = "20200101-000000-sim3-0001"
+    folder = server.root / "campaigns" / cid
+    folder.mkdir(parents=True)
+    try:
+        shutil.copy(REPO / "docs" / "campaigns" / "qr" / "results.parquet", folder / "results.parquet")
+        listed = {c["id"]: c for c in server.http.get("/api/campaigns").json()}
+        assert listed[cid]["state"] == "completed" and listed[cid]["done"] == listed[cid]["total"] > 0
+        stopped = server.http.post(f"/api/campaigns/{cid}/stop", timeout=httpx.Timeout(10.0))
+        assert stopped.status_code == 200, stopped.text
+        assert stopped.json()["state"] == "completed"
+    finally:
+        shutil.rmtree(folder)
 
 
 @pytest.mark.parametrize("spec,key,says", [

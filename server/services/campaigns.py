@@ -209,6 +209,7 @@ class CampaignService:
                               done=len(rows), failed=failed, total=len(rows),
                               started_at=datetime.fromtimestamp(where.st_mtime, timezone.utc)
                               .isoformat(timespec="seconds"))
+        entry.finished.set()        # it ended with its server: a stop has nothing to wait for
         self._earlier[folder] = (key, entry)
         return entry
 
