@@ -17,6 +17,8 @@ import secrets
 import socket
 import sys
 
+from pydantic import ValidationError
+
 from engine import cli as engine_cli
 
 from .settings import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_PORT, DEFAULT_WEB_PORT, Settings, is_loopback
@@ -73,7 +75,7 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    help=f"port of the dashboard and API (default {DEFAULT_PORT})")
     p.add_argument("--campaigns", default="campaigns", metavar="DIR",
                    help="folder of the campaigns started over the API, one folder each (default campaigns)")
-    p.add_argument("--campaign-workers", type=int, default=2, metavar="N",
+    p.add_argument("--campaign-workers", type=_count, default=2, metavar="N",
                    help="worker processes of a campaign's local Dask cluster (default 2)")
     p.add_argument("--recordings", default="recordings", metavar="DIR",
                    help="folder of the run files (default recordings)")
@@ -170,13 +172,23 @@ def settings_from_args(args) -> tuple[Settings, bool]:
                     max_read_mb=args.max_read_mb), generated
 
 
+_FLAGS = {"data_dirs": "--data-dir", "allowed_hosts": "--allowed-host"}   # Settings fields named otherwise
+
+
 def cmd_serve(args) -> int:
     import uvicorn
 
     from .app import create_app
     from .services import Services
 
-    settings, generated = settings_from_args(args)
+    try:
+        settings, generated = settings_from_args(args)
+    except ValidationError as exc:   # a flag out of the bounds argparse does not know
+        for e in exc.errors():
+            field = str(e["loc"][0]) if e["loc"] else "?"
+            flag = _FLAGS.get(field, "--" + field.replace("_", "-"))
+            _err(f"{flag} {e.get('input')!r}: {e['msg'].lower()}")
+        return EXIT_USAGE
     ports = {"--port": settings.port}
     if settings.viewer:
         ports |= {"--grpc-port": settings.grpc_port, "--web-port": settings.web_port}

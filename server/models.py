@@ -245,6 +245,8 @@ class Replay(BaseModel):
     recording_id: str
     speed: float = Field(description="times real time")
     fastest: bool = Field(description="as fast as possible")
+    display_rate: float = Field(description="Hz: the replay shows the steps the live view showed, "
+                                            "at the server's --display-rate")
     state: Literal["replaying", "done", "failed"]
     rerun_recording_id: str | None = Field(
         None, description="id of the new recording in the Rerun viewer, known once the replay is done")

@@ -288,6 +288,18 @@ def test_taken_port_is_named_with_its_flag(tmp_path):
     assert f"port {port}" in p.stderr and "--port" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.parametrize("flags,says", [
+    (["--campaign-workers", "0"], "--campaign-workers: '0': a whole number of 1 or more"),
+    (["--campaign-workers", "65"], "--campaign-workers 65: input should be less than or equal to 64"),
+    (["--display-rate", "2e5"], "--display-rate 200000.0: input should be less than or equal to 100000"),
+])
+def test_a_flag_out_of_range_is_named_without_a_traceback(tmp_path, flags, says):
+    p = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--no-viewer", "--port", str(free_port()),
+                        "--recordings", str(tmp_path), *flags], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert says in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
 def test_token_generated_for_a_non_loopback_host(monkeypatch):
     from server.cli import build_parser, settings_from_args
 
@@ -376,7 +388,7 @@ def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
 
 def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_path):
     grpc, web = free_port(), free_port()
-    srv = Server(tmp_path, "--grpc-port", str(grpc), "--web-port", str(web), viewer=True)
+    srv = Server(tmp_path, "--grpc-port", str(grpc), "--web-port", str(web), "--display-rate", "250", viewer=True)
     try:
         health = srv.http.get("/api/health").json()
         viewer = health["viewer"]
@@ -389,6 +401,7 @@ def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_
         r = srv.http.post(f"/api/recordings/{run['recording_id']}/replay", json={"fastest": True})
         assert r.status_code == 202, r.text
         assert r.json()["state"] == "replaying" and r.json()["viewer"]["grpc_url"] == viewer["grpc_url"]
+        assert r.json()["display_rate"] == 250.0      # the steps the live view showed, not the replay's default
         deadline = time.monotonic() + 30
         while (rep := srv.http.get(f"/api/recordings/{run['recording_id']}").json()["replays"][0])["state"] == "replaying":
             assert time.monotonic() < deadline

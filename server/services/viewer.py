@@ -117,13 +117,14 @@ class ViewerService:
                               f"replay from the command line with `eadc replay {path}` instead")
         path = self.recordings.readable(rec_id, "replayed")
         entry = {"replay_id": f"{rec_id}-replay-{secrets.token_hex(3)}", "recording_id": rec_id,
-                 "speed": float(speed), "fastest": fastest, "state": "replaying", "rerun_recording_id": None,
-                 "error": None}
+                 "speed": float(speed), "fastest": fastest, "display_rate": self.settings.display_rate,
+                 "state": "replaying", "rerun_recording_id": None, "error": None}
         grpc_url = self.viewer.grpc_url
 
         def work():
             try:
-                entry["rerun_recording_id"] = str(replay(path, "max" if fastest else speed, connect=grpc_url))
+                entry["rerun_recording_id"] = str(replay(path, "max" if fastest else speed, connect=grpc_url,
+                                                         rate_hz=entry["display_rate"]))
                 entry["state"] = "done"
             except Exception as exc:
                 entry["state"], entry["error"] = "failed", f"{type(exc).__name__}: {exc}"
