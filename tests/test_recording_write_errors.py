@@ -175,6 +175,15 @@ def test_a_recording_that_cannot_even_start_leaves_no_file(disk):
     with pytest.raises(RecordingWriteError, match="cannot write the recording's header") as err:
         RecordingWriter(path, run_id="r", config={}, info={}, substructure=False, timing=False)
     assert err.value.errno == errno.ENOSPC and not path.exists()
+    assert "recover" not in err.value.message and "removed" in err.value.message   # no file to recover
+
+
+def test_a_recording_in_a_folder_that_does_not_exist_says_so_and_offers_no_recovery(tmp_path):
+    path = tmp_path / "no-such-folder" / "run.mcap"
+    with pytest.raises(RecordingWriteError, match="cannot create the recording") as err:
+        RecordingWriter(path, run_id="r", config={}, info={}, substructure=False, timing=False)
+    assert err.value.errno == errno.ENOENT and err.value.steps_on_disk == 0
+    assert "recover" not in err.value.message and "nothing was written" in err.value.message
 
 
 def test_the_write_error_is_an_oserror_that_survives_pickling(tmp_path):

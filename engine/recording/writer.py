@@ -149,8 +149,10 @@ class RecordingWriter:
         except FileExistsError:
             raise FileExistsError(f"{self.path}: a recording by that name exists already; "
                                   "refusing to overwrite it") from None
-        except OSError as exc:
-            raise self._write_error(exc, "cannot create the recording") from exc
+        except OSError as exc:   # no file at all: nothing kept, nothing to recover
+            raise RecordingWriteError(self.path, exc, 0, f"{self.path}: cannot create the recording "
+                                      f"({exc.strerror or exc}); nothing was written. Record to a folder "
+                                      "that exists, is writable and has free space") from exc
         head = [MAGIC, record(OP_HEADER, pack_string("") + pack_string(f"eadc-lab {__version__}")),
                 *self._schemas, *self._channels]
         head.append(self._metadata("run", run_metadata(run_id, config, info, substructure, timing, self.start_ns,
@@ -162,7 +164,9 @@ class RecordingWriter:
             os.close(self._fd)
             self.path.unlink(missing_ok=True)
             self.closed = True
-            raise self._write_error(exc, "cannot write the recording's header") from exc
+            raise RecordingWriteError(self.path, exc, 0, f"{self.path}: cannot write the recording's header "
+                                      f"({exc.strerror or exc}); the file was removed. Free space on the "
+                                      "disk or record to another folder") from exc
 
     # -- public API
     def write_block(self, rows: np.ndarray) -> None:
