@@ -338,32 +338,19 @@ def load(path, steps=None) -> Recording:
             and not damaged
         signals = decoded.signals(path)
 
-    note = None
-    if complete:
-        state = run_end.get("state", "incomplete")
-        reason = run_end.get("reason") or None
-        note = run_end.get("recovered_note") or None
-    else:
+    state, reason, note, metrics = _end_of(run_end)
+    if not complete:
         why = damaged or (f"{scan.cut_why} (byte {scan.cut_at} of {scan.size})"
                           if scan.cut_at is not None else "it has no summary or footer")
         if run_end is not None:
-            state = run_end.get("state", "incomplete")
-            reason = run_end.get("reason") or None
             note = (f"the file is cut after its end record: {why}; all {decoded.n_steps} "
                     "steps were read")
         else:
-            state, reason = "incomplete", None
             note = (f"the file is cut: {why}; recovered {decoded.n_steps} steps and "
                     f"{len(decoded.events)} events from {decoded.chunks} complete chunks; "
                     "the run has no end record")
         warnings.warn(f"{path}: {note}. `eadc recover {path}` rewrites it as a complete file.",
                       RecordingWarning, stacklevel=2)
-    metrics = {}
-    if run_end is not None:
-        try:
-            metrics = json.loads(run_end.get("metrics", "{}"))
-        except ValueError:
-            metrics = {}
     return Recording(path=path, run_id=run.run_id, info=run.info, config=run.config,
                      signals=signals, events=decoded.events, state=state, reason=reason,
                      metrics=metrics, n_steps=decoded.n_steps, complete=bool(complete),
@@ -398,17 +385,22 @@ def summary(path) -> dict:
     return out
 
 
+def _end_of(run_end: dict[str, str] | None) -> tuple[str, str | None, str | None, dict]:
+    """The state, reason, recovered note and metrics a run_end record holds
+    (None, a run without one: incomplete)."""
+    if run_end is None:
+        return "incomplete", None, None, {}
+    try:
+        metrics = json.loads(run_end.get("metrics", "{}"))
+    except ValueError:
+        metrics = {}
+    return (run_end.get("state", "incomplete"), run_end.get("reason") or None,
+            run_end.get("recovered_note") or None, metrics)
+
+
 def _summary_dict(path: Path, size: int, run: _RunMeta, run_end: dict[str, str] | None,
                   n_steps: int, n_events: int, complete: bool) -> dict:
-    metrics, state, reason, note = {}, "incomplete", None, None
-    if run_end is not None:
-        state = run_end.get("state", "incomplete")
-        reason = run_end.get("reason") or None
-        note = run_end.get("recovered_note") or None
-        try:
-            metrics = json.loads(run_end.get("metrics", "{}"))
-        except ValueError:
-            pass
+    state, reason, note, metrics = _end_of(run_end)
     if not complete and note is None:
         note = f"the file is cut; {n_steps} steps can be recovered"
     return {

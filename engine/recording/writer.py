@@ -137,7 +137,6 @@ class RecordingWriter:
         self._unwritten: _OpenChunk | None = None   # a chunk a write error kept out
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
-        self._counts = {ch.id: 0 for ch in self._layout.channels} | {EVENTS_ID: 0}
         self._time_range: list[int] = []     # [first log_time, last log_time]
         self._data_crc = 0
         self._pos = 0                        # end of the last record written whole
@@ -401,24 +400,26 @@ class RecordingWriter:
         c, self._chunk = self._chunk, None
         if c is None or c.size == 0:
             return
-        blob = self._chunk_records(c, self._pos)
-        try:
-            self._emit(blob)
-        except OSError as exc:
+        exc = self._write_chunk(c)
+        if exc is not None:
             self._unwritten = c   # close tries it once more
             raise self._failed(exc, f"writing a chunk of {c.n_steps} steps") from exc
-        self._commit(c)
 
     def _retry_unwritten(self) -> None:
-        """After a write error (close): the chunk it kept out, rebuilt for
-        where the file now ends, if the disk takes it."""
+        """After a write error (close): the chunk it kept out, if the disk
+        takes it now."""
         c, self._unwritten = self._unwritten, None
-        blob = self._chunk_records(c, self._pos)
+        self._write_chunk(c)
+
+    def _write_chunk(self, c: "_OpenChunk") -> OSError | None:
+        """Write ``c``'s records where the file now ends and count it as on
+        disk; the OSError where the disk refused them (nothing counted)."""
         try:
-            self._emit(blob)
-        except OSError:
-            return
+            self._emit(self._chunk_records(c, self._pos))
+        except OSError as exc:
+            return exc
         self._commit(c)
+        return None
 
     def _chunk_records(self, c: "_OpenChunk", chunk_start: int) -> list[bytes]:
         """The Chunk record of ``c`` and its MessageIndex records, to be
@@ -456,9 +457,6 @@ class RecordingWriter:
     def _commit(self, c: "_OpenChunk") -> None:
         """What the summary says about a chunk, once it is on disk."""
         self._chunk_indexes.append(c.index)
-        for ch in self._layout.channels:
-            self._counts[ch.id] += c.n_steps
-        self._counts[EVENTS_ID] += len(c.events)
         self.steps_on_disk += c.n_steps
         self.events_on_disk += len(c.events)
         if self._time_range:
@@ -471,10 +469,12 @@ class RecordingWriter:
         """Summary section, SummaryOffsets and Footer, to be written at
         ``summary_start``."""
         first, last = self._time_range or [0, 0]
+        # every step publishes one message on each channel
+        counts = {ch.id: self.steps_on_disk for ch in self._layout.channels} | {EVENTS_ID: self.events_on_disk}
         statistics = record(OP_STATISTICS, struct.pack(
-            "<QHIIIIQQ", sum(self._counts.values()), len(self._schemas), len(self._channels), 0,
+            "<QHIIIIQQ", sum(counts.values()), len(self._schemas), len(self._channels), 0,
             len(self._metadata_indexes), len(self._chunk_indexes), first, last)
-            + pack_u16_u64_map(self._counts))
+            + pack_u16_u64_map(counts))
         groups = [(OP_SCHEMA, self._schemas), (OP_CHANNEL, self._channels),
                   (OP_STATISTICS, [statistics]), (OP_CHUNK_INDEX, self._chunk_indexes),
                   (OP_METADATA_INDEX, self._metadata_indexes)]

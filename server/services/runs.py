@@ -43,13 +43,14 @@ SIMULATED_RIGS = tuple(KIND_CODES)   # the rigs the engine simulates
 STREAM_SHARE_HZ = 20.0   # stream messages per second each client gets with every seat taken
 
 
-def safe_state_s(cfg: RunConfig) -> float:
-    """Wall time a stopped run may take to end: its safe state's hold and
-    ramp in realtime (``engine.safety``), next to nothing in fast mode."""
-    safety = getattr(cfg.rig, "safety", None)
-    if cfg.mode != "realtime" or safety is None:
-        return 0.0
-    return safety.hold_time + safety.ramp_time
+def stop_wait_s(run, emergency: bool = False) -> float:
+    """Wall time a stopped run may take to end: its safe state from where
+    its command is now (``stop_plan``, rate-limited ramps included) where
+    it runs on the wall clock, plus the end of the run (metrics, closing
+    the file), which a loaded machine slows."""
+    plan = stop_plan(run.config, run.status()["latest"].get("r"))
+    kind = "emergency_" if emergency else ""
+    return (plan[f"{kind}hold_s"] + plan[f"{kind}ramp_s"] if plan["paced"] else 0.0) + 10.0
 
 
 def stop_plan(cfg: RunConfig, r_hold: float | None) -> dict:
@@ -111,7 +112,7 @@ class RunService:
             active = self._active
         if active is not None and not active.done.is_set():
             active.run.stop("the server is shutting down")
-            timeout = safe_state_s(active.run.config) + 10.0
+            timeout = stop_wait_s(active.run)
             if not active.done.wait(timeout):
                 log.error("run %s did not end within %.0f s of the stop", active.run.id, timeout)
 
@@ -300,8 +301,7 @@ class RunService:
         entry = self.entry(run_id)
         if not entry.done.is_set():
             entry.run.stop("stopped by the operator")
-            # the safe state plus the end of the run (metrics, closing the file), which a loaded machine slows
-            entry.done.wait(min(max_wait, safe_state_s(entry.run.config) + 10.0))
+            entry.done.wait(min(max_wait, stop_wait_s(entry.run)))
         return entry
 
     def emergency_stop(self, run_id: str, max_wait: float = 30.0) -> RunEntry:
@@ -312,8 +312,7 @@ class RunService:
         entry = self.entry(run_id)
         if not entry.done.is_set():
             entry.run.emergency_stop("emergency stop by the operator")
-            plan = stop_plan(entry.run.config, entry.run.status()["latest"].get("r"))
-            entry.done.wait(min(max_wait, plan["emergency_hold_s"] + plan["emergency_ramp_s"] + 10.0))
+            entry.done.wait(min(max_wait, stop_wait_s(entry.run, emergency=True)))
         return entry
 
     def active_run(self) -> str | None:
