@@ -94,8 +94,8 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    help="require 'Authorization: Bearer TOKEN' on POST and DELETE requests (default: "
                    "$EADC_TOKEN if set; else none on a loopback --host, generated and printed on any other)")
     p.add_argument("--display-rate", type=_positive, default=500.0, metavar="HZ",
-                   help="points per simulated second of the live view, the WebSocket stream and Rerun "
-                   "alike (default 500; the recording keeps every step)")
+                   help="points per simulated second of the live view, the WebSocket stream, Rerun and "
+                   "replays into the viewer alike (default 500; the recording keeps every step)")
     p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                    help="a Host name to answer to besides the loopback names (and, on a non-loopback "
                    "--host, this machine's names and addresses); repeatable; '*' for any")
