@@ -206,13 +206,12 @@ class IdentifiedModel(_Section):
     def _proper_and_stable(self):
         import numpy as np
 
+        # finiteness and the lengths' bounds are the fields' own rules
         num, den = np.asarray(self.num, float), np.asarray(self.den, float)
-        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))) or den.size == 0 or den[0] == 0:
-            raise ValueError("rig.model.den must be finite numbers with a non-zero first (highest-power) one")
+        if den[0] == 0:
+            raise ValueError("rig.model.den must have a non-zero first (highest-power) coefficient")
         order = den.size - 1
-        if not 1 <= order <= MAX_MODEL_ORDER:
-            raise ValueError(f"rig.model.den has order {order}: allowed 1..{MAX_MODEL_ORDER}")
-        if not 1 <= num.size <= order:
+        if num.size > order:
             raise ValueError(f"rig.model.num must have 1..{order} coefficients (a strictly proper G(s))")
         poles = np.roots(den)
         if np.any(poles.real >= 0):

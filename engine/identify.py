@@ -78,11 +78,16 @@ class Identified:
             "delay_ms": self.delay_ms, "specimen": self.specimen, "fit": self.fit})
 
 
+def _periodogram(r: np.ndarray) -> np.ndarray:
+    """The Hann-windowed periodogram of r about its mean, bins of rfft."""
+    x = np.asarray(r, float) - np.mean(r)
+    return np.abs(np.fft.rfft(x * np.hanning(x.size))) ** 2
+
+
 def excited_lines(r: np.ndarray) -> float:
     """How many frequencies r carries: the participation ratio of its Hann
     periodogram over that of one pure tone (2 bins)."""
-    x = np.asarray(r, float) - np.mean(r)
-    P = np.abs(np.fft.rfft(x * np.hanning(x.size))) ** 2
+    P = _periodogram(r)
     total = np.sum(P)
     if total == 0:
         return 0.0
@@ -93,9 +98,8 @@ def strongest_frequencies(r: np.ndarray, dt: float, count: int) -> list[float]:
     """The ``count`` strongest spectral peaks of r, Hz, strongest first."""
     from scipy.signal import find_peaks
 
-    x = np.asarray(r, float) - np.mean(r)
-    P = np.abs(np.fft.rfft(x * np.hanning(x.size))) ** 2
-    f = np.fft.rfftfreq(x.size, dt)
+    P = _periodogram(r)
+    f = np.fft.rfftfreq(len(r), dt)
     peaks, _ = find_peaks(np.concatenate(([0.0], P, [0.0])))
     peaks = peaks - 1
     best = peaks[np.argsort(P[peaks])[::-1][:count]]

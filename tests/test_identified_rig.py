@@ -80,5 +80,10 @@ def test_a_bad_model_is_refused_with_the_key():
         build_config("sim3", {"rig": {"kind": "identified", "model": {"num": [1.0], "den": [-0.02, 1.0]}}})
     with pytest.raises(ConfigError, match="strictly proper"):
         build_config("sim3", {"rig": {"kind": "identified", "model": {"num": [1.0, 1.0], "den": [0.02, 1.0]}}})
+    with pytest.raises(ConfigError, match="non-zero first"):
+        build_config("sim3", {"rig": {"kind": "identified", "model": {"num": [1.0], "den": [0.0, 1.0]}}})
+    for den in ([1.0], [float("nan"), 1.0], [1.0] * 10):      # the fields' own rules
+        with pytest.raises(ConfigError, match="rig.model.den"):
+            build_config("sim3", {"rig": {"kind": "identified", "model": {"num": [1.0], "den": den}}})
     with pytest.raises(ConfigError, match="keeps"):
         _rig({"num": [1.0], "den": [0.02, 1.0], "delay": 0.1}, dt=1e-5)
