@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .recording import Recording, load
+from .recording import Recording, load_every, summary
 
 FIGURES = ("estimates", "tracking", "r-y", "d-y", "F-y", "accelerations")
 _MAX_POINTS = 20_000
@@ -44,6 +44,13 @@ def available(rec: Recording) -> tuple[str, ...]:
 def _thin(*arrays):
     step = max(1, len(arrays[0]) // _MAX_POINTS)
     return [a[::step] for a in arrays]
+
+
+def load_for_figures(path: str | Path) -> Recording:
+    """The recording at ``path`` with the steps its figures draw (what
+    ``_thin`` would keep of them all): a figure of a run of any length takes
+    one chunk's memory and _MAX_POINTS steps."""
+    return load_every(path, max(1, summary(path)["n_steps"] // _MAX_POINTS))
 
 
 def _test_steps(rec: Recording) -> int:
@@ -150,17 +157,21 @@ def _xy(title, x_name, x_label, y_name, y_label, scale_x=1e3, scale_y=1e3):
     return draw
 
 
-def _peak(a: np.ndarray) -> str:
-    finite = np.abs(a[np.isfinite(a)])
-    return f"{finite.max():.2f} m/s^2" if len(finite) else "none recorded"
+def _peak(rec: Recording, metric: str, a: np.ndarray) -> str:
+    """The run's peak from its metrics (every step); else of the steps drawn."""
+    value = (rec.metrics or {}).get(metric)
+    if value is None:
+        finite = np.abs(a[np.isfinite(a)])
+        value = finite.max() if len(finite) else None
+    return f"{value:.2f} m/s^2" if value is not None else "none recorded"
 
 
 def _accelerations(fig, rec):
     s = rec.signals
     t, xg, a = _thin(s["t"], s["xg_dd"], s["a_abs"])
     ax = fig.subplots()
-    ax.plot(t, xg, label=f"ground (peak {_peak(s['xg_dd'])})", alpha=0.8)
-    ax.plot(t, a, label=f"base (peak {_peak(s['a_abs'])})", alpha=0.8)
+    ax.plot(t, xg, label=f"ground (peak {_peak(rec, 'pga', s['xg_dd'])})", alpha=0.8)
+    ax.plot(t, a, label=f"base (peak {_peak(rec, 'peak_base_acceleration', s['a_abs'])})", alpha=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("absolute acceleration (m/s^2)")
     ax.grid(True, alpha=0.3)
@@ -205,13 +216,13 @@ def render(rec: Recording, name: str) -> bytes:
 
 def render_figure(path: str | Path, name: str) -> bytes:
     """One figure of the recording at ``path`` as PNG bytes."""
-    return render(load(path), name)
+    return render(load_for_figures(path), name)
 
 
 def write_report(path: str | Path, out: str | Path | None = None) -> list[Path]:
     """Write every figure that applies to ``<out>/<run-id>-<figure>.png``;
     ``out`` defaults to the recording's folder.  Returns the paths."""
-    rec = load(path)
+    rec = load_for_figures(path)
     out_dir = Path(out) if out else Path(path).parent
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []

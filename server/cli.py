@@ -107,9 +107,9 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-body-kb", type=_count, default=256, metavar="KB",
                    help="largest request body in KiB (default 256, about 100 times a full config; raise it for large mdof matrices); larger ones get 413")
     p.add_argument("--max-read-mb", type=_positive, default=1024.0, metavar="MB",
-                   help="largest recording the server decodes whole, for report figures and rehearsals, in "
-                   "MB of decoded steps (default 1024, about 6 million steps of an RTHS run); larger ones "
-                   "are refused and read with `eadc report` / `eadc rehearse` instead (the compare view and "
+                   help="largest recording the server decodes whole, to rehearse on it, in MB of decoded "
+                   "steps (default 1024, about 6 million steps of an RTHS run); larger ones are refused "
+                   "and rehearsed with `eadc rehearse` instead (report figures, the compare view and "
                    "replays read chunk by chunk, downloads stream: none of them is limited)")
     p.add_argument("--web-dir", metavar="DIR", help="serve the dashboard from here (default: web/ of the install)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],

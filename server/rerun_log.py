@@ -374,7 +374,7 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     ReplayError
         Bad speed, both ``connect`` and ``save``, or no viewer at ``connect``.
     """
-    from engine.recording import load, summary
+    from engine.recording import load_every, summary
 
     factor = _speed(speed)
     if connect is not None and save is not None:
@@ -382,19 +382,11 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     if save is None:
         connect = connect or DEFAULT_GRPC_URL
         _check_viewer(connect)
-    every = _every(summary(path)["config"].get("dt"), rate_hz)
-    parts = []
-
-    def keep(first: int, columns: dict) -> None:
-        # steps 0, every, 2 every, ... of the run, wherever a chunk starts:
-        # only those are held, so a replay of any length takes little memory
-        take = slice((-first) % every, len(columns["t"]), every)
-        m = len(range(*take.indices(len(columns["t"]))))
-        parts.append(np.column_stack([np.asarray(columns[name][take], dtype=float) if name in columns
-                                      else np.full(m, np.nan) for name in _NAMES]))
-
-    rec = load(path, steps=keep)
-    rows = np.concatenate(parts) if parts else np.empty((0, len(_NAMES)))
+    # the steps the live view showed, read chunk by chunk: a replay of any length takes little memory
+    rec = load_every(path, _every(summary(path)["config"].get("dt"), rate_hz))
+    n = len(rec.signals.get("t", ()))
+    rows = np.column_stack([rec.signals.get(name, np.full(n, np.nan)) for name in _NAMES]) if n \
+        else np.empty((0, len(_NAMES)))
     simulated = bool(np.isfinite(rows[:, _I["tau_true"]]).any())
     force = reports_force(rec.config.get("rig") or {})
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")

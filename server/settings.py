@@ -47,8 +47,8 @@ class Settings(BaseModel):
                                "folder has less free space than this, MB")
     max_body_kb: int = Field(256, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
     max_read_mb: float = Field(1024.0, gt=0, le=1 << 20, description="largest recording the server decodes "
-                               "whole, for report figures and rehearsals, MB of decoded steps (refused "
-                               "above; the compare view, replays and downloads are not limited)")
+                               "whole, to rehearse on it, MB of decoded steps (refused above; report "
+                               "figures, the compare view, replays and downloads are not limited)")
 
 
 def is_loopback(host: str) -> bool:

@@ -341,10 +341,10 @@ def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
 
 
 def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
-    """A report figure and a rehearsal decode every step in the server's
-    memory: above --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of
-    152 B, decode to 1.52 MB) they are refused, saying how large, the limit
-    and what to use instead; the download, the compare view and replays
+    """A rehearsal decodes every step in the server's memory: above
+    --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of 152 B, decode to
+    1.52 MB) it is refused, saying how large, the limit and what to use
+    instead; report figures, the download, the compare view and replays
     (read chunk by chunk) and smaller runs go on."""
     srv = Server(tmp_path, "--max-read-mb", "1", "--grpc-port", str(free_port()), "--web-port", str(free_port()),
                  viewer=True)
@@ -352,12 +352,9 @@ def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
         big = srv.http.post("/api/runs", json={"preset": "sim3"}).json()
         assert srv.wait_for(big["id"])["state"] == "completed"
         rec = big["recording_id"]
+        # report figures, the compare view and replays read chunk by chunk: any length
         r = srv.http.get(f"/api/recordings/{rec}/report/tracking.png")
-        assert r.status_code == 409, r.text
-        message = r.json()["detail"]
-        assert "10,000 steps decode to 1.5 MB, above its --max-read-mb 1" in message, message
-        assert "eadc report" in message and f"/api/recordings/{rec}/mcap" in message
-        # the compare view and replays read chunk by chunk: any length
+        assert r.status_code == 200 and r.content.startswith(b"\x89PNG"), r.text
         assert srv.http.post(f"/api/recordings/{rec}/replay", json={"fastest": True}).status_code == 202
         deadline = time.monotonic() + 30
         while (replays := srv.http.get(f"/api/recordings/{rec}").json()["replays"])[0]["state"] == "replaying":
@@ -371,7 +368,9 @@ def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
                                                            "grid": {"compensator.alpha": [10.0]}}})
         assert r.status_code == 422, r.text                                         # rehearsing decodes it too
         entry = r.json()["detail"][0]
-        assert entry["key"] == "spec.rehearse" and "--max-read-mb 1" in entry["message"], entry
+        assert entry["key"] == "spec.rehearse", entry
+        assert "10,000 steps decode to 1.5 MB, above its --max-read-mb 1" in entry["message"], entry
+        assert "eadc rehearse" in entry["message"] and f"/api/recordings/{rec}/mcap" in entry["message"]
         assert srv.http.get("/api/campaigns").json() == []
         download = srv.http.get(f"/api/recordings/{rec}/mcap")
         assert download.status_code == 200 and len(download.content) == (tmp_path / f"{rec}.mcap").stat().st_size

@@ -3,12 +3,13 @@ applies is drawn, and says where and why the run ended and what it cannot
 show, instead of failing (it used to be a 500 from the server)."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from engine import report
 from engine.config import RunConfig
 from engine.presets import build_config
-from engine.recording import RecordingWriter, load
+from engine.recording import RecordingWriter, load, load_every
 from engine.run import Run
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -71,3 +72,24 @@ def test_a_completed_run_shows_its_metrics(tmp_path):
     text = titles(report.draw(load(run.path), "tracking"))
     assert f"NRMS {status['metrics']['nrms_pct']:.2f} %, delay {status['metrics']['delay_ms']:.2f} ms" in text
     assert "step" not in text.split("\n", 1)[0] and "completed" not in text
+
+
+def test_figures_read_every_mth_step_chunk_by_chunk_and_match_those_of_the_whole_file(tmp_path):
+    """A figure draws at most 20,000 points: it reads only the steps it
+    draws (``load_every``), chunk by chunk, so a run of any length takes one
+    chunk's memory; the PNG is the very one drawn from every step."""
+    from mcap.reader import make_reader
+
+    run = Run(build_config("case1", sets=["duration=5"]), out_dir=tmp_path)
+    assert run.execute()["state"] == "completed"
+    with run.path.open("rb") as f:
+        assert len(make_reader(f).get_summary().chunk_indexes) > 1
+    full = load(run.path)
+    for every in (7, 2):   # 7 divides no chunk's length: the steps kept run across chunk starts
+        thin = load_every(run.path, every)
+        assert thin.n_steps == full.n_steps == 50_000 and thin.signals.keys() == full.signals.keys()
+        for name, values in full.signals.items():
+            np.testing.assert_array_equal(thin.signals[name], values[::every], err_msg=name)
+    assert report.load_for_figures(run.path).signals["t"].size == 25_000     # every 2nd of 50,000
+    for name in report.available(full):
+        assert report.render_figure(run.path, name) == report.render(full, name), name

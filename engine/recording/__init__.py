@@ -5,7 +5,7 @@ a run; everyone else goes through :class:`RecordingWriter`, :func:`load`,
 - ``layout``: records, schemas, channels and the fixed byte layout of a step;
 - ``writer``: ``RecordingWriter`` (and ``RecordingWriteError``, what a full
   disk raises);
-- ``reader``: ``load`` and ``summary``;
+- ``reader``: ``load``, ``load_every`` and ``summary``;
 - ``recover``: ``recover``, a cut file rewritten as a complete one.
 
 The layout (channels, fields, units, metadata records) is described in
@@ -13,11 +13,11 @@ The layout (channels, fields, units, metadata records) is described in
 ``engine.telemetry.FIELDS``.
 """
 from .layout import FORMAT_VERSION, STATES, TOPICS, RecordingError, RecordingWarning
-from .reader import Recording, load, summary
+from .reader import Recording, load, load_every, summary
 from .recover import recover
 from .writer import RecordingWriteError, RecordingWriter
 
 __all__ = [
     "RecordingWriter", "RecordingWriteError", "Recording", "RecordingError", "RecordingWarning",
-    "load", "summary", "recover", "TOPICS", "STATES", "FORMAT_VERSION",
+    "load", "load_every", "summary", "recover", "TOPICS", "STATES", "FORMAT_VERSION",
 ]

@@ -32,7 +32,8 @@ class Recording:
     """A run read back from its MCAP file.
 
     ``signals`` maps field names of ``engine.telemetry.FIELDS`` to float64
-    arrays of length ``n_steps``; fields of channels the run did not record
+    arrays of length ``n_steps`` (of every m-th step, from ``load_every``;
+    empty where ``load`` handed the steps to a callback); fields of channels the run did not record
     (substructure, timing) are absent.  ``state`` is the one the writer
     closed with, or ``"incomplete"`` for a cut file.  ``complete`` says the
     file has its end record, summary and footer.  ``recovered_note`` says how
@@ -357,6 +358,25 @@ def load(path, steps=None) -> Recording:
                      recovered_note=note, start_ns=run.start_ns,
                      substructure=run.substructure, timing=run.timing, compensator=run.compensator,
                      write_error=(run_end or {}).get("write_error") or None, format_version=run.version)
+
+
+def load_every(path, every: int) -> Recording:
+    """``load``, with only steps 0, every, 2 every, ... of the run kept in
+    ``signals`` (``n_steps`` still counts them all): the memory taken is one
+    chunk's and the steps kept, whatever the file's length.  A figure or a
+    viewer shows no more than that anyway."""
+    if every < 1:
+        raise ValueError(f"load_every: every must be 1 or more, got {every}")
+    kept: dict[str, list[np.ndarray]] = {}
+
+    def keep(first: int, columns: dict) -> None:
+        take = slice((-first) % every, None, every)   # wherever the chunk starts in the run
+        for name, column in columns.items():
+            kept.setdefault(name, []).append(np.array(column[take], dtype=float))   # columns live only now
+
+    rec = load(path, steps=keep)
+    rec.signals = {name: np.concatenate(parts) for name, parts in kept.items()}
+    return rec
 
 
 def summary(path) -> dict:

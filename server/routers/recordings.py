@@ -44,7 +44,7 @@ def download_recording(rec_id: str, recordings: RecordingService = Depends(get_r
 
 
 @router.get("/{rec_id}/report/{figure}.png", response_class=Response, responses={
-    **answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read; or it is larger than --max-read-mb"),
+    **answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read"),
     200: {"content": {"image/png": _BINARY}, "description": "the figure"}})
 async def get_report_figure(rec_id: str, figure: str, recordings: RecordingService = Depends(get_recordings)):
     """One of the engine's report figures (see GET /api/health for the names)."""

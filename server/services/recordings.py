@@ -194,8 +194,7 @@ class RecordingService:
         path = self.path(rec_id)
         if name not in report.FIGURES:
             raise NotFound(f"no report figure {name[:80]!r}; allowed: {', '.join(report.FIGURES)}")
-        self._refuse_writing(rec_id, path, "drawn")
-        self.refuse_too_large(rec_id, path, "drawn")
+        self._refuse_writing(rec_id, path, "drawn")   # figures read every m-th step: any length
         key = (path, path.stat().st_mtime_ns, name)
         with self._figure_lock:
             png = self._figures.get(key)
@@ -277,18 +276,18 @@ class RecordingService:
         return path
 
     def refuse_too_large(self, rec_id: str, path: Path, what: str) -> None:
-        """Decoding a whole recording (a report figure, a rehearsal) holds
-        every step in memory: a server that runs for weeks refuses one that
-        would take more than ``--max-read-mb`` rather than risk the memory of
-        the runs it serves.  The compare view and replays read chunk by
-        chunk and need no such limit."""
+        """Decoding a whole recording (identifying a rig for a rehearsal)
+        holds every step in memory: a server that runs for weeks refuses one
+        that would take more than ``--max-read-mb`` rather than risk the
+        memory of the runs it serves.  Report figures, the compare view and
+        replays read chunk by chunk and need no such limit."""
         info = self._summary(path)
         need = (info or {}).get("_signal_bytes") or 0
         limit = self.settings.max_read_mb
         if need > limit * 1e6:
             raise Conflict(f"recording {rec_id} cannot be {what} by this server: its {info['n_steps']:,} steps "
                            f"decode to {need / 1e6:,.1f} MB, above its --max-read-mb {limit:g}; download it "
-                           f"(GET /api/recordings/{rec_id}/mcap) and use `eadc report` or `eadc rehearse` on it, "
+                           f"(GET /api/recordings/{rec_id}/mcap) and use `eadc rehearse` on it, "
                            "or restart the server with a larger --max-read-mb")
 
     def _refuse_writing(self, rec_id: str, path: Path, what: str) -> None:
