@@ -1,7 +1,8 @@
 """Cost of the compare view's endpoint, GET /api/recordings/{id}/signals:
 ``server.envelope.envelope`` (per-bucket min and max of every signal, the
-file read chunk by chunk) against reading the whole file with
-``engine.recording.load``, measured in the same process on the same case1
+file read chunk by chunk), and of what a report figure reads
+(``engine.report.load_for_figures``: every m-th step, chunk by chunk),
+against reading the whole file with ``engine.recording.load``, measured in the same process on the same case1
 recording (medians of a few repeats): time, peak memory (tracemalloc) and
 the size of the JSON answer.  A benchmark, not a test.
 
@@ -21,6 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from engine.presets import build_config  # noqa: E402
+from engine.report import load_for_figures  # noqa: E402
 from engine.recording import load  # noqa: E402
 from engine.run import Run  # noqa: E402
 from server.envelope import envelope  # noqa: E402
@@ -65,6 +67,10 @@ def main(argv=None) -> int:
             body = json.dumps({"id": run.id, **envelope(run.path, points)}).encode()
             print(f"{f'envelope, points={points}':<28} {t_env * 1e3:9.1f} {t_env / t_load:7.2f} "
                   f"{m_env:8.1f} {m_env / m_load:7.2f} {len(body) / 1e3:11.0f}")
+        t_fig = median_s(lambda: load_for_figures(run.path), args.repeats)
+        m_fig = peak_mb(lambda: load_for_figures(run.path))
+        print(f"{'load_for_figures (a figure)':<28} {t_fig * 1e3:9.1f} {t_fig / t_load:7.2f} "
+              f"{m_fig:8.1f} {m_fig / m_load:7.2f} {'':>11}")
     return 0
 
 
