@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .recording import Recording, load_every, summary
+from .rigs import reports_force
 
 FIGURES = ("estimates", "tracking", "r-y", "d-y", "F-y", "accelerations")
 _MAX_POINTS = 20_000
@@ -29,7 +30,7 @@ def figures_for(config: dict, substructure: bool) -> tuple[str, ...]:
     the rig measures a specimen force, the accelerations where a
     substructure turns a ground motion into d."""
     names = ["estimates", "tracking", "r-y", "d-y"]
-    if (config.get("rig") or {}).get("kind") != "first-order":
+    if reports_force(config.get("rig") or {}):
         names.append("F-y")
     if substructure:
         names.append("accelerations")

@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from engine.recording import load, summary
+from engine.rigs import reports_force
 
-from .rerun_log import reports_force
 from .tap import json_list
 
 # served signals: telemetry columns, and y - d (the tracking error)

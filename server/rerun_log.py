@@ -19,7 +19,7 @@ naming its unit::
     xy/F_y/points                  (y mm, F kN)
 
 A panel without data is left out: the true values on a real rig, the F-y
-diagram on a rig that reports no force (``reports_force``).
+diagram on a rig that reports no force (``engine.rigs.reports_force``).
 """
 from __future__ import annotations
 
@@ -39,6 +39,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 from rerun_bindings import flush_and_cleanup_orphaned_recordings
+
+from engine.rigs import reports_force
 
 from .tap import LiveTap
 
@@ -77,21 +79,6 @@ _XY = {
     "xy/F_y/points": ("y", MM, "F", KN, (200, 120, 220)),
 }
 _FORCE = ("xy/F_y/points",)
-
-
-def reports_force(rig: dict) -> bool:
-    """Whether a rig (its config section, as JSON) measures a specimen
-    force: a first-order plant has no specimen (F = 0 but for noise), an
-    identified model only where its specimen has a stiffness or a damping;
-    the others (a servo-hydraulic rig's isolator, the benchmark's specimen,
-    a real rig's load cell) do."""
-    kind = rig.get("kind", "first-order")
-    if kind == "first-order":
-        return False
-    if kind == "identified":
-        model = rig.get("model") or {}
-        return bool(model.get("specimen_stiffness") or model.get("specimen_damping"))
-    return True
 
 
 class ReplayError(RuntimeError):

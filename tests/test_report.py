@@ -93,3 +93,13 @@ def test_figures_read_every_mth_step_chunk_by_chunk_and_match_those_of_the_whole
     assert report.load_for_figures(run.path).signals["t"].size == 25_000     # every 2nd of 50,000
     for name in report.available(full):
         assert report.render_figure(run.path, name) == report.render(full, name), name
+
+
+@pytest.mark.parametrize("rig,has_f_y", [
+    ({"kind": "first-order"}, False), ({}, False), ({"kind": "servo-hydraulic"}, True), ({"kind": "benchmark"}, True),
+    ({"kind": "identified", "model": {"num": [1.0], "den": [0.02, 1.0]}}, False),      # F = 0: nothing to draw
+    ({"kind": "identified", "model": {"num": [1.0], "den": [0.02, 1.0], "specimen_stiffness": 1e5}}, True),
+])
+def test_the_force_diagram_is_offered_where_the_rig_measures_a_force(rig, has_f_y):
+    """The same rule as the live view's and the compare view's (engine.rigs.reports_force)."""
+    assert ("F-y" in report.figures_for({"rig": rig}, substructure=False)) == has_f_y

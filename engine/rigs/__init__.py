@@ -81,6 +81,21 @@ class Rig(Protocol):
         ...
 
 
+def reports_force(rig: dict) -> bool:
+    """Whether a rig (its config section, as JSON) measures a specimen
+    force: a first-order plant has no specimen (F = 0 but for noise), an
+    identified model only where its specimen has a stiffness or a damping;
+    the others (a servo-hydraulic rig's isolator, the benchmark's specimen,
+    a real rig's load cell) do."""
+    kind = rig.get("kind", "first-order")
+    if kind == "first-order":
+        return False
+    if kind == "identified":
+        model = rig.get("model") or {}
+        return bool(model.get("specimen_stiffness") or model.get("specimen_damping"))
+    return True
+
+
 def make_rig(cfg: RigConfig, dt: float) -> Rig:
     """The rig a configuration names.
 

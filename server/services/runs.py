@@ -26,12 +26,12 @@ from engine import safety
 from engine.config import ConfigError, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
+from engine.rigs import reports_force
 from engine.rigs.simulated import KIND_CODES
 from engine.run import FINAL_STATES, Run
 
 from ..errors import (Conflict, InsufficientStorage, InvalidConfig, NotFound, Unavailable, field_errors,
                       refusal)
-from ..rerun_log import reports_force
 from ..settings import Settings
 from ..tap import LiveTap
 from .recordings import RecordingService
