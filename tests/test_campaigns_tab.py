@@ -425,3 +425,73 @@ def test_a_campaign_that_ends_between_two_lists_is_followed(page: Page, server: 
                                                                                     timeout=60_000)
     finally:
         shutil.rmtree(folder)
+
+
+NESTED = '''preset = "sim3"
+repeats = 2
+keep_files = true
+
+[set]
+duration = 0.5
+rig.tau = 0.02            # a dotted key: the table rig, as tomllib reads it
+
+[grid]
+"estimator.P0" = [[1e-6, 1e-4, 1e-2], [1e-6, 1e-3, 1e-1]]
+"estimator.discretisation" = ["forward", "exact"]
+
+[random]
+n = 3
+seed = 7
+"estimator.R" = { log_uniform = [1e-12, 1e-8] }
+'''
+
+
+@pytest.mark.parametrize("source", ["docs/campaigns/robustness.toml", "docs/campaigns/qr.toml", "nested", "json"])
+def test_a_spec_loaded_into_the_form_is_the_same_spec(page: Page, server: Server, source, tmp_path):
+    """A spec file opened (or its text pasted, TOML or the JSON body) fills
+    the form; the form then makes the very spec tomllib reads of it, and
+    the sample count engine.campaign.spec.plan makes."""
+    open_tab(page, server)
+    page.get_by_test_id("camp-load").locator("summary").click()
+    if source == "json":
+        tree = tomllib.loads(NESTED)
+        page.get_by_test_id("camp-load-text").fill(json.dumps({"spec": tree, "workers": 2}))
+        page.get_by_test_id("camp-load-apply").click()
+    else:
+        path = REPO / source if source != "nested" else tmp_path / "nested.toml"
+        if source == "nested":
+            path.write_text(NESTED)
+        tree = tomllib.loads(path.read_text())
+        page.get_by_test_id("camp-load-file").set_input_files(str(path))
+    expect(page.get_by_test_id("camp-sample-count")).to_have_text(f"{len(plan(parse_spec(tree))):,}")
+    expect(page.get_by_test_id("camp-load-error")).to_be_hidden()
+    toml, body = spec_texts(page)
+    flat_set = {f"rig.{k}" if k == "tau" else k: v for k, v in (tree.get("set") or {}).get("rig", {}).items()}
+    if flat_set:   # the form writes dotted keys, which the engine reads alike
+        tree["set"] = {**{k: v for k, v in tree["set"].items() if k != "rig"}, **flat_set}
+    assert toml == body["spec"] == tree
+    assert body.get("workers") == (2 if source == "json" else None)
+    expect(page.get_by_test_id("camp-start")).to_be_enabled()
+
+
+def test_a_spec_that_does_not_parse_leaves_the_form_and_says_where(page: Page, server: Server):
+    open_tab(page, server)
+    fill_spec(page, repeats=3)
+    before = spec_texts(page)
+    page.get_by_test_id("camp-load").locator("summary").click()
+    page.get_by_test_id("camp-load-text").fill('preset = "sim3"\n[grid]\n"compensator.alpha" = [10 20]\nrepeats = 2\n')
+    page.get_by_test_id("camp-load-apply").click()
+    expect(page.get_by_test_id("camp-load-error")).to_contain_text("TOML line 3")
+    expect(page.get_by_test_id("camp-load-error")).to_contain_text("the form is unchanged")
+    assert spec_texts(page) == before
+    # it parses, but names what the form cannot take: the rest is loaded, each problem said
+    page.get_by_test_id("camp-load-text").fill(json.dumps(
+        {"preset": "sim9", "repeats": 4, "bogus": 1, "rehearse": "recordings/nope.mcap",
+         "grid": {"compensator.alpha": [10, 20]}}))
+    page.get_by_test_id("camp-load-apply").click()
+    problems = page.get_by_test_id("camp-load-problem")
+    expect(problems).to_have_count(3)
+    expect(problems.nth(0)).to_contain_text("unknown key(s) bogus")
+    expect(problems.nth(1)).to_contain_text("no recording nope on this server")
+    expect(problems.nth(2)).to_contain_text("preset = sim9: not a preset of this server")
+    assert spec_texts(page)[1]["spec"] == {"repeats": 4, "grid": {"compensator.alpha": [10, 20]}}

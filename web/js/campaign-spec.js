@@ -234,3 +234,74 @@ export function configKeys(schema) {
   walk(schema, "", 0);
   return out;
 }
+
+/* --- the other way: a spec's text into the form --------------------------- */
+const TOP_KEYS = ["preset", "config", "repeats", "keep_files", "rehearse", "set", "grid", "random"];
+
+/* A value as the form's fields type it (parseValue reads it back). */
+export function formValue(v) {
+  return typeof v === "string" && BARE_WORD.test(v) ? v : tomlValue(v);
+}
+
+/* Nested tables as dotted keys, as the engine reads them (``_flatten``);
+ * ``isLeaf`` keeps a table whole ({uniform: [lo, hi]}). */
+function flatten(table, isLeaf = () => false, prefix = "") {
+  const out = {};
+  for (const [k, v] of Object.entries(table || {})) {
+    if (v && typeof v === "object" && !Array.isArray(v) && !isLeaf(v)) Object.assign(out, flatten(v, isLeaf, `${prefix}${k}.`));
+    else out[`${prefix}${k}`] = v;
+  }
+  return out;
+}
+
+/* The form's fields (buildSpec's input) from a parsed spec: the TOML of
+ * ``eadc campaign`` or the JSON body of POST /api/campaigns ({spec,
+ * workers}).  ``recordings``: the ids a rehearsal may name.  Returns
+ * {form, problems}; a problem is a sentence naming the key. */
+export function formFromSpec(tree, {recordings = []} = {}) {
+  const problems = [];
+  let workers = "";
+  if (tree && typeof tree.spec === "object" && !Array.isArray(tree.spec)) {
+    workers = tree.workers ?? "";
+    tree = tree.spec;
+  }
+  if (!tree || typeof tree !== "object" || Array.isArray(tree)) {
+    return {form: null, problems: ["a spec is a table: preset, repeats, [set], [grid], [random] (docs/campaigns.md)"]};
+  }
+  const unknown = Object.keys(tree).filter(k => !TOP_KEYS.includes(k));
+  if (unknown.length) problems.push(`unknown key(s) ${unknown.join(", ")}: a spec takes ${TOP_KEYS.join(", ")} `
+                                    + "(run config keys go under [set])");
+  const form = {preset: tree.preset ?? "", config: "", repeats: String(tree.repeats ?? 1), workers: String(workers),
+                keepFiles: tree.keep_files === true, rehearse: "", set: "", grid: [],
+                random: {n: "10", seed: "1", keys: []}};
+  if (tree.config !== undefined) {
+    if (typeof tree.config === "string") form.config = tree.config;
+    else problems.push("config: the form takes a file of the server's data folders; put an inline table's keys under [set]");
+  }
+  if (tree.rehearse !== undefined) {
+    // the command line names a path to the .mcap, the API a recording's id
+    const id = String(tree.rehearse).split(/[\\/]/).pop().replace(/\.mcap$/, "");
+    if (recordings.includes(id)) form.rehearse = id;
+    else problems.push(`rehearse = ${tree.rehearse}: no recording ${id} on this server; pick one under "Rehearse on"`);
+  }
+  form.set = Object.entries(flatten(tree.set)).map(([k, v]) => `${k} = ${formValue(v)}`).join("\n");
+  for (const [key, values] of Object.entries(flatten(tree.grid))) {
+    if (Array.isArray(values)) form.grid.push({key, values: values.map(formValue).join(", ")});
+    else problems.push(`[grid] ${key}: a grid key takes a list of values`);
+  }
+  if (tree.random) {
+    const {n, seed, ...rest} = tree.random;
+    if (n !== undefined) form.random.n = String(n);
+    if (seed !== undefined) form.random.seed = String(seed);
+    const keys = flatten(rest, v => Object.keys(v).some(k => DISTRIBUTIONS.includes(k)));
+    for (const [key, dist] of Object.entries(keys)) {
+      const [name, range] = dist && typeof dist === "object" ? Object.entries(dist)[0] || [] : [];
+      if (DISTRIBUTIONS.includes(name) && Array.isArray(range) && range.length === 2) {
+        form.random.keys.push({key, dist: name, lo: formValue(range[0]), hi: formValue(range[1])});
+      } else {
+        problems.push(`[random] ${key}: write { uniform = [lo, hi] } or { log_uniform = [lo, hi] }`);
+      }
+    }
+  }
+  return {form, problems};
+}

@@ -6,7 +6,8 @@
  * Campaigns are simulation only: the server runs them on a local Dask
  * cluster and refuses one while a realtime run is live. */
 import {api, ApiError, reportError} from "./api.js";
-import {buildSpec, configKeys, countText, DISTRIBUTIONS, requestBody, sampleCount, SCALE_SUFFIX,
+import {parse as parseToml} from "../vendor/smol-toml/index.js";
+import {buildSpec, configKeys, countText, DISTRIBUTIONS, formFromSpec, requestBody, sampleCount, SCALE_SUFFIX,
         specToml} from "./campaign-spec.js";
 import {$, el, fmtTime} from "./format.js";
 import {rangeText, schemaOf} from "./form.js";
@@ -32,6 +33,8 @@ export function initCampaigns() {
   $("camp-add-random").addEventListener("click", () => { addRandomRow(); preview(); });
   $("camp-text-format").addEventListener("change", preview);
   $("camp-copy").addEventListener("click", copySpec);
+  $("camp-load-apply").addEventListener("click", loadSpec);
+  $("camp-load-file").addEventListener("change", openSpecFile);
   for (const id of ["camp-preset", "camp-config", "camp-repeats", "camp-workers", "camp-set", "camp-random-n",
                     "camp-random-seed", "camp-rehearse", "camp-keep-files"]) {
     $(id).addEventListener("input", preview);
@@ -232,6 +235,69 @@ async function copySpec() {
     $("camp-copy").textContent = "Selected: Ctrl+C";
   }
   setTimeout(() => { $("camp-copy").textContent = "Copy"; }, 2000);
+}
+
+/* --- loading a spec's text ---------------------------------------------------- */
+const MAX_SPEC_BYTES = 256 * 1024;   // a spec is a few lines; the server takes no larger body
+
+async function openSpecFile() {
+  const file = $("camp-load-file").files[0];
+  if (!file) return;
+  if (file.size > MAX_SPEC_BYTES) {
+    showLoadProblems([`${file.name} is ${Math.round(file.size / 1024)} KiB: a spec is a few lines (at most 256 KiB)`]);
+    return;
+  }
+  $("camp-load-text").value = await file.text();
+  loadSpec();
+}
+
+/* The pasted text into the form: TOML, or JSON where it starts with "{".
+ * Text that does not parse leaves the form as it was. */
+function loadSpec() {
+  const text = $("camp-load-text").value;
+  let tree;
+  try {
+    tree = /^\s*\{/.test(text) ? JSON.parse(text) : parseToml(text);
+  } catch (err) {
+    const where = err.line ? `TOML line ${err.line}, column ${err.column}: ` : "";
+    showLoadProblems([`${where}${String(err.message).split("\n")[0].replace(/^Invalid TOML document: /, "")}; `
+                      + "the form is unchanged"]);
+    return;
+  }
+  const recordings = [...$("camp-rehearse").options].map(o => o.value).filter(Boolean);
+  const {form, problems} = formFromSpec(tree, {recordings});
+  if (!form) { showLoadProblems(problems); return; }
+  const presets = [...$("camp-preset").options].map(o => o.value);
+  if (!presets.includes(form.preset)) {
+    problems.push(`preset = ${form.preset}: not a preset of this server (allowed ${presets.filter(Boolean).join(", ")})`);
+    form.preset = "";
+  }
+  fillForm(form);
+  preview();
+  showLoadProblems(problems);
+}
+
+function fillForm(form) {
+  $("camp-preset").value = form.preset;
+  $("camp-config").value = form.config;
+  $("camp-repeats").value = form.repeats;
+  $("camp-workers").value = form.workers;
+  $("camp-rehearse").value = form.rehearse;
+  $("camp-keep-files").checked = form.keepFiles;
+  $("camp-set").value = form.set;
+  $("camp-grid").replaceChildren();
+  for (const row of form.grid) addGridRow(row.key, row.values);
+  if (!form.grid.length) addGridRow();
+  $("camp-random").replaceChildren();
+  for (const row of form.random.keys) addRandomRow(row.key, row.dist, row.lo, row.hi);
+  $("camp-random-n").value = form.random.n;
+  $("camp-random-seed").value = form.random.seed;
+}
+
+function showLoadProblems(problems) {
+  const box = $("camp-load-error");
+  box.replaceChildren(...problems.map(p => el("div", {text: p, testid: "camp-load-problem"})));
+  box.hidden = !problems.length;
 }
 
 /* --- starting, refusals ------------------------------------------------------- */
