@@ -524,6 +524,15 @@ def section_of(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | No
     return current if isinstance(current, type) and issubclass(current, BaseModel) else None
 
 
+def validate_config(tree: dict) -> RunConfig:
+    """A config tree as a RunConfig; ``ConfigError`` naming each bad key,
+    its value and what is allowed."""
+    try:
+        return RunConfig.model_validate(tree)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err)) from err
+
+
 def format_validation_error(err: ValidationError) -> str:
     lines = []
     for e in describe_validation_error(err):

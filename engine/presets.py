@@ -10,9 +10,7 @@ import copy
 import json
 from typing import Any
 
-from pydantic import ValidationError
-
-from .config import ConfigError, RunConfig, format_validation_error
+from .config import ConfigError, RunConfig, validate_config
 
 # Sect. 2.3: identification with a 20 Hz band-limited white noise as r
 # (no compensation, r = d), white noise on y, the EKF started at k=0.1, tau=0.01 s.
@@ -147,7 +145,4 @@ def build_config(preset: str | None = None, overrides: dict | None = None,
         set_dotted(tree, key.strip(), parse_value(text.strip()))
     if preset:
         tree["preset"] = preset
-    try:
-        return RunConfig.model_validate(tree)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err)) from err
+    return validate_config(tree)

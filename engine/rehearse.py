@@ -11,9 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import ValidationError
-
-from .config import ConfigError, RunConfig, format_validation_error
+from .config import RunConfig, validate_config
 from .identify import Identified, identify
 
 
@@ -22,10 +20,7 @@ def rehearsal_config(planned: RunConfig, identified: Identified) -> RunConfig:
     tree = planned.model_dump(mode="json")
     tree["rig"].update(identified.rig_overrides())
     tree["mode"] = "fast"
-    try:
-        return RunConfig.model_validate(tree)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err)) from err
+    return validate_config(tree)
 
 
 def rehearse(recording: str | Path, planned: RunConfig, out_dir: str | Path | None = None,
