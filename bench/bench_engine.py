@@ -9,7 +9,8 @@
    time, with the full MCAP recording and with no recording;
 3. ``eadc run --preset case1`` as a whole process (warm numba and bytecode
    caches, full recording): wall time and ratio to real time (goal: 8x, 1.25 s for the
-   10 s), next to the interpreter's own start and the import of the run path
+   10 s), next to the interpreter's own start, numba's floor (a process
+   calling one trivial cached kernel) and the import of the run path,
    measured in the same run;
 4. realtime mode at 1 kHz and 10 kHz: overrun fraction and p99 lateness of the
    loop (case1's rig, NS and EADC, recording on) next to a bare pacing loop
@@ -115,10 +116,19 @@ def bench_process(repeats: int) -> list[tuple[str, float]]:
     with tempfile.TemporaryDirectory() as tmp:
         case1 = [py, "-m", "engine.cli", "run", "--preset", "case1", "--out", tmp, "--quiet"]
         _wall(case1, tmp)
-        walls = {"python -c pass (the interpreter)": [], "python -c 'import engine.run' (the run path)": [],
+        # numba's own floor: any process that calls a cached kernel pays numba's
+        # import and its one-off load of its typing and lowering registries
+        Path(tmp, "trivial_kernel.py").write_text(
+            "import numba\n\n@numba.njit(cache=True)\ndef f(x):\n    return x + 1.0\n")
+        trivial = [py, "-c", "import trivial_kernel; trivial_kernel.f(1.0)"]
+        _wall(trivial, tmp)
+        floor = "one trivial cached numba kernel (numba's floor)"
+        walls = {"python -c pass (the interpreter)": [], floor: [],
+                 "python -c 'import engine.run' (the run path)": [],
                  "eadc run --preset case1, full recording": []}
         for _ in range(repeats):
             walls["python -c pass (the interpreter)"].append(_wall([py, "-c", "pass"], tmp))
+            walls[floor].append(_wall(trivial, tmp))
             walls["python -c 'import engine.run' (the run path)"].append(
                 _wall([py, "-c", "import engine.run, engine.cli"], tmp))
             walls["eadc run --preset case1, full recording"].append(_wall(case1, tmp))
