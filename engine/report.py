@@ -50,7 +50,7 @@ def _thin(*arrays):
 def load_for_figures(path: str | Path) -> Recording:
     """The recording at ``path`` with the steps its figures draw (what
     ``_thin`` would keep of them all): a figure of a run of any length takes
-    one chunk's memory and _MAX_POINTS steps."""
+    one chunk's memory and fewer than 2 _MAX_POINTS steps."""
     return load_every(path, max(1, summary(path)["n_steps"] // _MAX_POINTS))
 
 
