@@ -495,3 +495,16 @@ def test_a_spec_that_does_not_parse_leaves_the_form_and_says_where(page: Page, s
     expect(problems.nth(1)).to_contain_text("no recording nope on this server")
     expect(problems.nth(2)).to_contain_text("preset = sim9: not a preset of this server")
     assert spec_texts(page)[1]["spec"] == {"repeats": 4, "grid": {"compensator.alpha": [10, 20]}}
+
+
+def test_every_value_the_loader_writes_into_the_form_reads_back_the_same(page: Page, server: Server):
+    """formValue is parseValue's inverse: a bare word only where it is not
+    also JSON (the string "true" stays a string)."""
+    open_tab(page, server)
+    values = ["true", "false", "null", "exact", "model-based", "a b", 'quote " in', 1e-12, 0.005, 10, True,
+              [1, 2], [[1e-6, 1e-4], [1e-3, 1e-1]], ["forward", "exact"]]
+    back = page.evaluate("""async (values) => {
+        const {formValue, parseValue} = await import('/js/campaign-spec.js');
+        return values.map(v => parseValue(formValue(v)));
+    }""", values)
+    assert back == values

@@ -238,9 +238,10 @@ export function configKeys(schema) {
 /* --- the other way: a spec's text into the form --------------------------- */
 const TOP_KEYS = ["preset", "config", "repeats", "keep_files", "rehearse", "set", "grid", "random"];
 
-/* A value as the form's fields type it (parseValue reads it back). */
+/* A value as the form's fields type it (parseValue reads it back): a
+ * string as a bare word where that word is not also JSON (true, null). */
 export function formValue(v) {
-  return typeof v === "string" && BARE_WORD.test(v) ? v : tomlValue(v);
+  return typeof v === "string" && BARE_WORD.test(v) && !["true", "false", "null"].includes(v) ? v : tomlValue(v);
 }
 
 /* Nested tables as dotted keys, as the engine reads them (``_flatten``);
