@@ -70,7 +70,8 @@ at the next step; STOP_ABANDON (the owner is gone) ends at once.
 ``stop[1]``: with ``P_MARGIN_GATE`` (fast mode with the stability
 interlock), the loop waits before step ``stop[1]`` until the owner has
 checked the margin on the steps before it and moved it on, so a fast run
-cannot outrun its interlock.
+cannot outrun its interlock; a margin below the limit sets STOP_STABILITY
+and leaves the gate where it is, so the safe state begins at that step.
 """
 from __future__ import annotations
 

@@ -481,7 +481,11 @@ class Run:
                 if result is not None:
                     events += self._stability_events(result, limit)
                     column[m - consumed:] = self._margin_value
-            self._stop[1] = self._next_check  # the loop may run to the next evaluation
+            if self._stop[0] != loop.STOP_STABILITY:
+                # the loop may run to the next evaluation.  A trip leaves the
+                # gate shut: the loop, held before step m, meets the stop
+                # there, whichever of the two flags it happens to read first
+                self._stop[1] = self._next_check
         self._latest["stability_margin"] = jsonable(self._margin_value)
         return events
 

@@ -269,6 +269,21 @@ def _rths_on_benchmark(c, *sets):
     return r, r.execute()
 
 
+def test_the_stability_gate_holds_the_loop_at_the_tripping_estimate_every_time():
+    """The loop, held before step m, read the stop flag and then the gate:
+    when the owner set the stop and opened the gate between those two reads,
+    step m ran and the safe state began one step late (CI saw 2001 for
+    2000; 7 of 500 runs here).  A trip now leaves the gate shut.  300 runs
+    see the old race with a probability of about 99 %."""
+    late = []
+    for _ in range(300):
+        _, guarded = _rths_on_benchmark(1e4, "rig.safety.min_stability_margin=1")
+        first = next(e for e in guarded["events"] if e["kind"] == "stability")
+        if guarded["metrics"]["test_steps"] != round(first["t"] / 1e-3):
+            late.append(guarded["metrics"]["test_steps"])
+    assert late == []
+
+
 def test_margin_predicts_where_a_real_loop_goes_unstable():
     """Below its damping boundary (c about 21 kN s/m) the loop diverges; the
     margin says so from its first estimate, and says stable above it."""
