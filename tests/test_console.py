@@ -21,6 +21,7 @@ from browser import (CHROMIUM, CHROMIUM_ARGS, Page, Server, browser, expect, fie
                      no_watchdog, open_dashboard, page, server)
 from engine.recording import load
 from serving import REPO, free_port
+from viewer_page import wait_for_tau_hat
 
 ARTIFACTS = REPO / "tests" / "artifacts"
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
@@ -369,7 +370,6 @@ def test_api_docs_and_redoc_work_with_no_internet(browser, server: Server):  # n
     assert outside == [], f"the docs tried to reach the internet: {outside}"
 
 
-TAU_HAT_RGB = (230, 80, 60)      # the tau_hat line's colour in server.rerun_log
 
 
 def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browser, tmp_path):  # noqa: F811
@@ -377,9 +377,6 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
     browser resolves to 127.0.0.1: the dashboard's viewer link and the gRPC
     address inside it carry that name, not 127.0.0.1, and the viewer it opens
     draws the run's tau_hat."""
-    from PIL import Image
-    import io
-
     name = "lab-console.test"
     grpc, web = free_port(), free_port()
     srv = Server(tmp_path / "recordings", "--allowed-host", name, "--grpc-port", str(grpc),
@@ -412,16 +409,7 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
             viewer.set_viewport_size({"width": 1600, "height": 1000})
             viewer.wait_for_load_state("domcontentloaded")
             assert viewer.url.startswith(f"http://{name}:{web}/")
-            deadline = time.monotonic() + 45
-            while True:
-                img = np.asarray(Image.open(io.BytesIO(viewer.screenshot())).convert("RGB")).astype(int)
-                top_left = img[: img.shape[0] // 4, : img.shape[1] // 2]
-                red = int((np.abs(top_left - np.array(TAU_HAT_RGB)).sum(axis=2) < 60).sum())
-                if red > 200 or time.monotonic() > deadline:
-                    break
-                time.sleep(1.0)
-            shot(viewer, "console_viewer.png")
-            assert red > 200, f"the viewer opened from the dashboard draws no tau_hat ({red} pixels)"
+            wait_for_tau_hat(viewer, ARTIFACTS / "console_viewer.png")
         finally:
             b.close()
     finally:

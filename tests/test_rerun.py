@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import io
 import os
 import shutil
 import socket
@@ -26,13 +25,13 @@ from engine.telemetry import COL, FIELDS
 from server.rerun_log import APP_ID, LiveLogger, add_replay_parser, recording_name, replay
 from server.tap import LiveTap
 from server.viewer import Viewer, ViewerError
+from viewer_page import TIMEOUT_S, wait_for_tau_hat
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "tests" / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-TAU_HAT_RGB = (230, 80, 60)      # the tau_hat line's colour in server.rerun_log
 
 
 # --- helpers -------------------------------------------------------------------
@@ -391,18 +390,6 @@ def test_viewer_through_the_wrapper_script_ends_its_whole_group():
 
 # --- (c) the web viewer in headless Chromium -------------------------------------
 
-def _tau_pixels(png: bytes) -> tuple[int, float]:
-    """Pixels of the tau_hat colour in the top-left view, and the whole
-    screenshot's pixel standard deviation."""
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    h, w, _ = img.shape
-    top_left = img[: h // 4, : w // 2]
-    near = np.abs(top_left - np.array(TAU_HAT_RGB)).sum(axis=2) < 60
-    return int(near.sum()), float(img.std())
-
-
 def test_web_viewer_shows_the_live_tau_hat_plot():
     if not Path(CHROMIUM).exists():
         pytest.skip(f"{CHROMIUM} is absent (Debian package chromium)")
@@ -418,7 +405,7 @@ def test_web_viewer_shows_the_live_tau_hat_plot():
                 page = browser.new_page(viewport={"width": 1600, "height": 1000})
                 page.goto(viewer.web_url, wait_until="domcontentloaded")
                 assert page.title() == "Rerun Viewer"
-                page.wait_for_selector("canvas", state="attached", timeout=30_000)
+                page.wait_for_selector("canvas", state="attached", timeout=TIMEOUT_S * 1000)
 
                 run = Run(build_config("sim3", sets=["duration=3", "mode=realtime", "max_consecutive_overruns=0",
                                                               "max_overrun_fraction=1"]), out_dir=None)
@@ -433,17 +420,8 @@ def test_web_viewer_shows_the_live_tau_hat_plot():
                 logger.join(30)
                 assert run.state == "completed" and logger.sent == 1500 and logger.error is None
 
-                deadline = time.monotonic() + 40
-                while True:
-                    png = page.screenshot()
-                    red, spread = _tau_pixels(png)
-                    if red > 200 or time.monotonic() > deadline:
-                        break
-                    time.sleep(1.0)
-                shot.write_bytes(png)
+                wait_for_tau_hat(page, shot)
                 assert page.locator("canvas").count() >= 1
-                assert spread > 10, f"the viewer page is blank (pixel std {spread:.1f}); see {shot}"
-                assert red > 200, f"no tau_hat line drawn ({red} pixels of its colour); see {shot}"
             finally:
                 browser.close()
     finally:
