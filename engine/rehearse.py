@@ -24,7 +24,7 @@ def rehearsal_config(planned: RunConfig, identified: Identified) -> RunConfig:
 
 
 def rehearse(recording: str | Path, planned: RunConfig, out_dir: str | Path | None = None,
-             identified: Identified | None = None) -> dict:
+             identified: Identified | None = None, data_dirs=None) -> dict:
     """Identify the rig of ``recording`` and run ``planned`` on it.
 
     Parameters
@@ -37,6 +37,9 @@ def rehearse(recording: str | Path, planned: RunConfig, out_dir: str | Path | No
         Record the rehearsal there; none: no file.
     identified : Identified, optional
         A model identified already (skips the identification).
+    data_dirs : sequence of path-like, optional
+        The only folders the planned ``excitation.file`` may name (a
+        server's ``--data-dir``, as for a run); none: any file.
 
     Returns
     -------
@@ -48,7 +51,7 @@ def rehearse(recording: str | Path, planned: RunConfig, out_dir: str | Path | No
 
     identified = identified or identify(recording)
     cfg = rehearsal_config(planned, identified)
-    run = Run(cfg, out_dir=out_dir, record=out_dir is not None)
+    run = Run(cfg, out_dir=out_dir, record=out_dir is not None, data_dirs=data_dirs)
     status = run.execute()
     return {"run_id": run.id, "recording": status["recording"], "state": status["state"],
             "reason": status["reason"], "metrics": status["metrics"], "identified": identified.as_dict()}

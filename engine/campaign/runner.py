@@ -1,12 +1,17 @@
 """Run a campaign on Dask: an embedded LocalCluster, or a scheduler by address.
 
-``run_campaign`` plans every sample (``spec.plan``; a bad sample refuses
-the campaign before anything runs), skips those whose key already has a row
-in ``DIR/results.parquet`` (a killed campaign, or a grid grown since), sends
-the rest to the workers (``worker.run_sample``), and writes the results file
-as rows come in: every ``flush_seconds`` or ``flush_samples`` rows, and at
-the end, so a kill loses little.  A sample that fails is a row with its
-error; a lost worker too.
+``run_campaign`` plans every sample (``spec.iter_plan``; a bad sample
+refuses the campaign before anything runs), skips those whose key already
+has a row in ``DIR/results.parquet`` (a killed campaign, or a grid grown
+since), sends the rest to the workers (``worker.run_sample``), and writes
+the results file as rows come in: every ``flush_seconds`` or
+``flush_samples`` rows, and at the end, so a kill loses little.  A sample
+that fails is a row with its error; a lost worker too.
+
+Nothing grows with the campaign but its keys: the plan is made again as
+samples are sent (it is seeded, so the same), a few per worker are in
+flight at a time, and the results are streamed to the file
+(``store.ResultsStore``).
 """
 from __future__ import annotations
 
@@ -19,13 +24,15 @@ from typing import Callable
 
 from .. import __version__
 from ..metrics import METRIC_NAMES
-from .spec import CampaignSpec, Sample, plan
+from .spec import CampaignSpec, Sample, iter_plan
 from .store import ResultsStore, param_type
 from .worker import run_sample
 
 RESULTS_FILE = "results.parquet"
 IDENTIFIED_FILE = "identified.json"
 CONNECT_TIMEOUT = 10.0  # s
+IN_FLIGHT_PER_WORKER = 4   # samples sent ahead of each worker thread: it never waits, the client holds few
+FLUSH_COST = 0.05          # at most this share of the wall time goes to rewriting the results file
 
 
 class SchedulerError(OSError):
@@ -65,7 +72,8 @@ def _row(sample: Sample, out: dict, param_keys: list[str]) -> dict:
 
 def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None = None,
                  scheduler: str | None = None, progress: Callable[[int, int, int], None] | None = None,
-                 flush_seconds: float = 2.0, flush_samples: int = 100, identified=None) -> dict:
+                 flush_seconds: float = 2.0, flush_samples: int = 100, identified=None,
+                 data_dirs=None) -> dict:
     """Run the samples of ``spec`` not yet in ``out_dir``; return the summary.
 
     Parameters
@@ -84,6 +92,9 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
         (``total`` counts the samples to run, not those reused).
     identified : engine.identify.Identified, optional
         The rig of ``spec.rehearse``, if the caller identified it already.
+    data_dirs : sequence of path-like, optional
+        The only folders a sample's ``excitation.file`` may name, on every
+        worker (a server's ``--data-dir``); none: any file (the CLI).
 
     Returns
     -------
@@ -107,47 +118,69 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
         from ..identify import identify
 
         identified = identify(spec.rehearse)
-    samples = list({s.key: s for s in plan(spec, identified)}.values())
     keys = spec.param_keys
-    types = {k: param_type([s.point.get(k) for s in samples]) for k in keys}
+    # a column's type from the values the spec can give it (a random key draws floats)
+    types = {k: param_type(list(spec.grid[k]) if k in spec.grid else [0.0]) for k in keys}
     meta = {"param_keys": keys, "grid": list(spec.grid), "random": list(spec.random), "repeats": spec.repeats,
             "version": __version__, "spec": spec.source}
     store = ResultsStore(out_dir / RESULTS_FILE, types, meta)
     done = store.done()
-    todo = [s for s in samples if s.key not in done]
+    wanted: set[str] = set()    # every sample is planned (and checked) before any runs; only keys are kept
+    for s in iter_plan(spec, identified):
+        wanted.add(s.key)
+    n_todo = len(wanted - done)
     if identified is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / IDENTIFIED_FILE).write_text(json.dumps(identified.as_dict(), indent=1))
     keep_dir = str((out_dir / "runs").resolve()) if spec.keep_files else None
+    dirs = None if data_dirs is None else [os.fspath(d) for d in data_dirs]
     ran = failed_now = 0
     if progress:
-        progress(0, 0, len(todo))
-    if todo:
+        progress(0, 0, n_todo)
+    if n_todo:
         from distributed import as_completed
 
+        todo = _todo(spec, identified, done)
         client, cluster = _client(workers, scheduler)
+        futures: dict = {}
         try:
-            futures = {client.submit(run_sample, s.config, keep_dir, key=f"eadc-sample-{s.key}", pure=False): s
-                       for s in todo}
+            window = IN_FLIGHT_PER_WORKER * max(1, sum(client.nthreads().values()) if cluster is None
+                                                else workers or os.cpu_count() or 1)
+            running = as_completed()
+
+            def send() -> None:
+                s = next(todo, None)
+                if s is not None:
+                    f = client.submit(run_sample, s.config, keep_dir, dirs, key=f"eadc-sample-{s.key}", pure=False)
+                    futures[f] = s
+                    running.add(f)
+
+            for _ in range(window):
+                send()
             last = time.monotonic()
             unflushed = 0
-            for future in as_completed(futures):
+            rest = 0.0    # s between two flushes at least: a large file takes longer to rewrite
+            for future in running:
                 sample = futures.pop(future)
                 try:
                     out = future.result()
                 except Exception as exc:  # the worker died under it, or could not import the engine
                     out = {"state": "failed", "reason": f"worker lost or refused the sample: "
                            f"{type(exc).__name__}: {exc}"}
+                send()
                 row = _row(sample, out, keys)
                 store.add(row)
                 ran += 1
                 failed_now += row["state"] != "completed"
                 unflushed += 1
                 if progress:
-                    progress(ran, failed_now, len(todo))
-                if unflushed >= flush_samples or time.monotonic() - last >= flush_seconds:
+                    progress(ran, failed_now, n_todo)
+                since = time.monotonic() - last
+                if (unflushed >= flush_samples or since >= flush_seconds) and since >= rest:
+                    began = time.monotonic()
                     store.flush()
                     last, unflushed = time.monotonic(), 0
+                    rest = (last - began) / FLUSH_COST   # never more than FLUSH_COST of the time on rewriting
         finally:
             store.flush()
             for future in futures:
@@ -157,7 +190,15 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, workers: int | None
                 cluster.close()
     elif not store.path.exists():
         store.flush()
-    wanted = {s.key for s in samples}
-    failed = sum(1 for row in store.rows if row["key"] in wanted and row["state"] != "completed")
-    return {"results": str(store.path), "samples": len(samples), "ran": ran, "reused": len(samples) - len(todo),
-            "failed": failed, "wall_s": time.monotonic() - t0}
+    return {"results": str(store.path), "samples": len(wanted), "ran": ran, "reused": len(wanted) - n_todo,
+            "failed": store.failed(wanted), "wall_s": time.monotonic() - t0}
+
+
+def _todo(spec: CampaignSpec, identified, done: set[str]):
+    """The samples to run, planned again one at a time (the plan is seeded: the
+    same samples), each key once."""
+    seen = set(done)
+    for s in iter_plan(spec, identified):
+        if s.key not in seen:
+            seen.add(s.key)
+            yield s

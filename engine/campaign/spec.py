@@ -248,14 +248,59 @@ def _resolve(spec: CampaignSpec, point: dict, base: dict) -> RunConfig:
     return build_config(preset, tree) if scales else cfg
 
 
+def sample_count(spec: CampaignSpec) -> int:
+    """How many samples ``plan`` makes: grid combinations x random draws x
+    repeats, counted without making any (a bound is checked on it first)."""
+    n = spec.repeats * max(1, spec.random_n if spec.random else 1)
+    for values in spec.grid.values():
+        n *= len(values)
+    return n
+
+
+def longest_duration(spec: CampaignSpec) -> float:
+    """The longest ``duration`` a sample of ``spec`` can have, s, from the
+    spec alone (its grid or random range, ``[set]``, the base config, each
+    preset's own): with ``sample_count`` a bound on the simulated time a
+    campaign costs, known before anything is planned."""
+    if "duration" in spec.random:
+        return spec.random["duration"][2]
+    if "duration" in spec.grid:
+        values = spec.grid["duration"]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            raise SpecError(f"campaign spec: [grid] duration = {values!r}: allowed numbers (simulated seconds)")
+        return float(max(values))
+    base = copy.deepcopy(spec.config)
+    for key, value in spec.set.items():
+        set_dotted(base, key, value)
+    longest = 0.0
+    for preset in spec.grid.get("preset", [spec.preset]):
+        tree = _merge(copy.deepcopy(PRESETS[preset]) if preset in PRESETS else {}, base)
+        value = tree.get("duration", RunConfig.model_fields["duration"].default)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            longest = max(longest, float(value))
+        # else: not a number, which planning refuses with the key's own message
+    return longest
+
+
 def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
-    """Every sample of the campaign, configs resolved and validated.
+    """Every sample of the campaign (``iter_plan``), as a list."""
+    return list(iter_plan(spec, identified))
+
+
+def iter_plan(spec: CampaignSpec, identified=None):
+    """Every sample of the campaign, configs resolved and validated, one at
+    a time: a caller that sends each to a worker holds none of them.
 
     Parameters
     ----------
     spec : CampaignSpec
     identified : engine.identify.Identified, optional
         The rig identified from ``spec.rehearse``: every sample runs on it.
+
+    Yields
+    ------
+    Sample
+        In a fixed order: the same spec plans the same samples.
 
     Raises
     ------
@@ -267,10 +312,9 @@ def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
         set_dotted(base, key, value)
     if identified is not None:
         base = _merge(base, {"rig": identified.rig_overrides()})
-    combos = [dict(zip(spec.grid, values)) for values in itertools.product(*spec.grid.values())]
     draws = _draws(spec)   # seeded: the same points for every grid combination
-    samples = []
-    for combo in combos:
+    for values in itertools.product(*spec.grid.values()):
+        combo = dict(zip(spec.grid, values))
         for draw in draws:
             point = {**combo, **draw}
             try:
@@ -293,5 +337,4 @@ def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
                 except ValidationError as err:
                     raise SpecError(f"campaign sample {json.dumps(point)}: {format_validation_error(err)}") from None
                 seed = tree["rig"]["seed"]
-                samples.append(Sample(key=sample_key(tree, seed), point=point, seed=seed, config=tree))
-    return samples
+                yield Sample(key=sample_key(tree, seed), point=point, seed=seed, config=tree)

@@ -4,6 +4,11 @@ This is the function the workers import (``engine.campaign.worker``), so a
 worker needs eadc-lab installed, the same version as the client; it needs
 no file of the client's (a rehearsal's identified model travels in the
 config).
+
+A server passes its data folders (``eadc serve --data-dir``): the sample's
+``excitation.file`` is then read under the same rule as a REST run's
+(``engine.files.read_user_file``), on every worker, local or remote (a
+remote worker looks the folders up by the same paths on its own machine).
 """
 from __future__ import annotations
 
@@ -12,7 +17,7 @@ import socket
 import time
 
 
-def run_sample(config: dict, keep_dir: str | None = None) -> dict:
+def run_sample(config: dict, keep_dir: str | None = None, data_dirs: list[str] | None = None) -> dict:
     """Run one sample; never raises: a failure is a row with its error.
 
     Parameters
@@ -21,6 +26,9 @@ def run_sample(config: dict, keep_dir: str | None = None) -> dict:
         The resolved run config (``RunConfig.model_dump(mode="json")``).
     keep_dir : str, optional
         Record the run's MCAP file into this folder; none: no file.
+    data_dirs : list of str, optional
+        The only folders ``excitation.file`` may name (a server's); none:
+        any file this process can read (``eadc campaign``).
 
     Returns
     -------
@@ -37,7 +45,7 @@ def run_sample(config: dict, keep_dir: str | None = None) -> dict:
         from ..run import Run
 
         cfg = RunConfig.model_validate(config)
-        status = Run(cfg, out_dir=keep_dir, record=keep_dir is not None).execute()
+        status = Run(cfg, out_dir=keep_dir, record=keep_dir is not None, data_dirs=data_dirs).execute()
         row.update(state=status["state"], reason=status["reason"], metrics=status["metrics"],
                    recording=status["recording"])
     except Exception as exc:  # a sample that fails is a row, never a dead campaign
