@@ -73,14 +73,30 @@ def read_user_file(name: str | os.PathLike, *, key: str, data_dirs: Sequence[str
         except (TypeError, ValueError) as exc:
             raise FileRefused(f"not a usable file name ({exc}): check {key}") from None
         return _read(path, key, max_bytes, hidden=None), path
-    rule = (f"{key} must name a regular file of at most {max_bytes / 2**20:g} MiB inside the server's "
-            f"data folders ({', '.join(os.fspath(d) for d in data_dirs) or 'none configured'}): put the file "
-            "there and give its name relative to the folder (the operator adds folders with "
-            "eadc serve --data-dir DIR)")
+    rule = _rule(key, data_dirs, max_bytes)
     path = _inside(name, data_dirs)
     if path is None:
         raise FileRefused(rule)
     return _read(path, key, max_bytes, hidden=rule), path
+
+
+def confine(name: str | os.PathLike, *, key: str, data_dirs: Sequence[str | os.PathLike],
+            max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The resolved path of ``name`` inside ``data_dirs``, or ``FileRefused``
+    with the one sentence ``read_user_file`` gives for any name outside
+    them (existing or not); nothing is opened.  For a check ahead of the
+    read (a campaign's samples, before they run)."""
+    path = _inside(name, data_dirs)
+    if path is None:
+        raise FileRefused(_rule(key, data_dirs, max_bytes))
+    return path
+
+
+def _rule(key: str, data_dirs, max_bytes: int) -> str:
+    return (f"{key} must name a regular file of at most {max_bytes / 2**20:g} MiB inside the server's "
+            f"data folders ({', '.join(os.fspath(d) for d in data_dirs) or 'none configured'}): put the file "
+            "there and give its name relative to the folder (the operator adds folders with "
+            "eadc serve --data-dir DIR)")
 
 
 def _inside(name, data_dirs) -> str | None:

@@ -32,7 +32,7 @@ from engine.jsonable import jsonable
 from .docs import STATIC, add_docs
 from .errors import InvalidConfig, ServiceError, echo
 from .guard import Guard
-from .routers import campaigns, presets, recordings, runs, stream
+from .routers import campaigns, presets, recordings, replays, runs, stream
 from .services import Services
 from .settings import Settings
 
@@ -83,7 +83,8 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
                          title="eadc-lab", version=__version__, lifespan=lifespan,
                          generate_unique_id_function=operation_id,
                          description="Real-time hybrid simulation with the EKF-based adaptive compensator "
-                         "(EADC): start, watch and stop tests, and review their recordings.")
+                         "(EADC): start, watch and stop tests, and review their recordings.\n\n"
+                         + limits_text(settings))
     app.state.services = services
     app.add_middleware(Guard, settings=settings)
 
@@ -124,6 +125,7 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     app.include_router(runs.router)
     app.include_router(stream.router)
     app.include_router(recordings.router)
+    app.include_router(replays.router)
     app.include_router(campaigns.router)
 
     app.openapi = lambda: app.openapi_schema or _as_sent(FastAPI.openapi(app), settings)
@@ -138,6 +140,21 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     else:
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def limits_text(settings: Settings) -> str:
+    """The bounds of this server, as its ``eadc serve`` flags set them, for
+    the OpenAPI description (each refusal names its flag too)."""
+    hosts = f"network rigs only to {', '.join(settings.rig_hosts)}" if settings.rig_hosts else "no network rigs"
+    return ("Limits of this server (eadc serve flags): "
+            f"request bodies up to {settings.max_body_kb} KiB (--max-body-kb, 413 above); "
+            f"{hosts} (--rig-host, 403 otherwise; a token is required); "
+            f"{settings.max_replays} replays at once (--max-replays, 429 above), "
+            f"none slower than {settings.min_replay_speed:g} x real time (--min-replay-speed, 422); "
+            f"campaigns of at most {settings.max_campaign_samples:,} samples (--max-campaign-samples) and "
+            f"{settings.max_campaign_hours:g} simulated hours (--max-campaign-hours), 422 above; "
+            f"{settings.max_stream_clients} stream clients (--max-stream-clients); "
+            f"runs need {settings.min_free_mb:g} MB free (--min-free-mb, 507).")
 
 
 def operation_id(route: APIRoute) -> str:
@@ -165,6 +182,10 @@ def _as_sent(schema: dict, settings: Settings) -> dict:
                 answers.pop("401", None)
     for name in ("HTTPValidationError", "ValidationError"):
         components.get("schemas", {}).pop(name, None)
+    speed = components.get("schemas", {}).get("ReplayRequest", {}).get("properties", {}).get("speed")
+    if speed is not None:   # the bound this server enforces (--min-replay-speed), not the model's > 0
+        speed.pop("exclusiveMinimum", None)
+        speed["minimum"] = settings.min_replay_speed
     if settings.token is None:
         components.pop("securitySchemes", None)
     return schema

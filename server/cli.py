@@ -21,7 +21,8 @@ from pydantic import ValidationError
 
 from engine import cli as engine_cli
 
-from .settings import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_PORT, DEFAULT_WEB_PORT, Settings, is_loopback
+from .settings import (DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_PORT, DEFAULT_WEB_PORT, Settings, is_loopback,
+                       split_rig_host)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -56,6 +57,14 @@ def _positive(text: str) -> float:
 
 def _nonnegative(text: str) -> float:
     return _number(text, lambda v: v >= 0, "a number of 0 or more, e.g. 256")
+
+
+def _rig_host(text: str) -> str:
+    try:
+        split_rig_host(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text.strip()
 
 
 def _count(text: str) -> int:
@@ -106,6 +115,23 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    "(default 256)")
     p.add_argument("--max-body-kb", type=_count, default=256, metavar="KB",
                    help="largest request body in KiB (default 256, about 100 times a full config; raise it for large mdof matrices); larger ones get 413")
+    p.add_argument("--rig-host", action="append", default=[], metavar="HOST[:PORT]", dest="rig_hosts",
+                   type=_rig_host,
+                   help="an address a network rig (rig.kind = openfresco-tcp) may connect to; repeatable; "
+                   "without a port, any port of HOST; a name is matched as written, not resolved (default: "
+                   "none, every network rig is refused with 403). A network rig also needs --token, even on "
+                   "a loopback --host")
+    p.add_argument("--max-replays", type=_count, default=2, metavar="N",
+                   help="replays into the Rerun viewer at once (default 2); one more gets 429 "
+                   "(stop one with POST /api/replays/{id}/stop)")
+    p.add_argument("--min-replay-speed", type=_positive, default=0.1, metavar="X",
+                   help="slowest replay, times real time (default 0.1); a slower one gets 422")
+    p.add_argument("--max-campaign-samples", type=_count, default=10_000, metavar="N",
+                   help="samples of one campaign, grid x random n x repeats (default 10000); more get 422 "
+                   "before anything is planned")
+    p.add_argument("--max-campaign-hours", type=_positive, default=30.0, metavar="H",
+                   help="simulated time of one campaign, samples x the longest duration a sample can have, "
+                   "in hours (default 30: 10000 samples of 10 s); more gets 422 before anything is planned")
     p.add_argument("--max-read-mb", type=_positive, default=1024.0, metavar="MB",
                    help="largest recording the server decodes whole, to rehearse on it, in MB of decoded "
                    "steps (default 1024, about 6 million steps of an RTHS run); larger ones are refused "
@@ -169,10 +195,13 @@ def settings_from_args(args) -> tuple[Settings, bool]:
                     token=token, display_rate=args.display_rate, web_dir=args.web_dir,
                     allowed_hosts=tuple(args.allowed_host), max_stream_clients=args.max_stream_clients,
                     min_free_mb=args.min_free_mb, max_body_kb=args.max_body_kb,
-                    max_read_mb=args.max_read_mb), generated
+                    max_read_mb=args.max_read_mb, rig_hosts=tuple(args.rig_hosts),
+                    max_replays=args.max_replays, min_replay_speed=args.min_replay_speed,
+                    max_campaign_samples=args.max_campaign_samples,
+                    max_campaign_hours=args.max_campaign_hours), generated
 
 
-_FLAGS = {"data_dirs": "--data-dir", "allowed_hosts": "--allowed-host"}   # Settings fields named otherwise
+_FLAGS = {"data_dirs": "--data-dir", "allowed_hosts": "--allowed-host", "rig_hosts": "--rig-host"}   # Settings fields named otherwise
 
 
 def cmd_serve(args) -> int:
@@ -231,6 +260,9 @@ def cmd_serve(args) -> int:
             print("Rerun viewer:               off (--no-viewer)", flush=True)
         print(f"recordings:                 {services.recordings.folder}", flush=True)
         print(f"ground-motion files from:   {', '.join(map(str, settings.data_dirs))}", flush=True)
+        print(f"network rigs allowed at:    {', '.join(settings.rig_hosts) or 'none (--rig-host HOST[:PORT])'}"
+              + ("" if settings.token or not settings.rig_hosts else "; refused until a --token is given"),
+              flush=True)
         if generated:
             print(f"API token (generated, as --host {settings.host} is not a loopback address): "
                   f"{settings.token}\n  POST and DELETE requests need 'Authorization: Bearer <token>'; "

@@ -32,6 +32,16 @@ class Conflict(ServiceError):
     status_code = 409
 
 
+class TooManyRequests(ServiceError):
+    status_code = 429
+
+
+class BadGateway(ServiceError):
+    """A peer the server connects to for the request (a network rig) failed."""
+
+    status_code = 502
+
+
 class Unavailable(ServiceError):
     status_code = 503
 

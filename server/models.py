@@ -28,6 +28,8 @@ _ANSWERS = {
     400: "the body cannot be read: not UTF-8 text",
     401: "this server has a token (eadc serve --token) and the request's was missing or wrong",
     403: "a cross-site request: its Origin is not this server's",
+    429: "the server runs as many of these at once as it allows (the answer names the eadc serve flag)",
+    502: "the network rig the run connects to failed: refused, timed out, or a bad handshake",
     404: "no such run or recording",
     409: "the state does not allow it now",
     413: "the request body is above the server's limit (eadc serve --max-body-kb)",
@@ -236,7 +238,8 @@ class RecordingDetail(RecordingSummary):
 class ReplayRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    speed: float = Field(1.0, gt=0, le=1000, description="times real time: 1 real time, 10 ten times faster")
+    speed: float = Field(1.0, gt=0, le=1000, description="times real time: 1 real time, 10 ten times faster; "
+                         "at least eadc serve --min-replay-speed (default 0.1)")
     fastest: bool = Field(False, description="as fast as possible (speed is then ignored)")
 
 
@@ -247,7 +250,8 @@ class Replay(BaseModel):
     fastest: bool = Field(description="as fast as possible")
     display_rate: float = Field(description="Hz: the replay shows the steps the live view showed, "
                                             "at the server's --display-rate")
-    state: Literal["replaying", "done", "failed"]
+    state: Literal["replaying", "done", "stopped", "failed"] = Field(
+        description="stopped: by POST /api/replays/{id}/stop, what was sent stays in the viewer")
     rerun_recording_id: str | None = Field(
         None, description="id of the new recording in the Rerun viewer, known once the replay is done")
     error: str | None = None

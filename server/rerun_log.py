@@ -346,13 +346,16 @@ def _check_viewer(url: str) -> None:
 
 
 def replay(path, speed=1, connect: str | None = None, save: str | Path | None = None,
-           rate_hz: float = 500.0, *, window_s: float | None = WINDOW_S, batch_s: float = 0.1) -> str:
+           rate_hz: float = 500.0, *, window_s: float | None = WINDOW_S, batch_s: float = 0.1,
+           stop: threading.Event | None = None) -> str:
     """Stream the recording at ``path`` into Rerun as a new recording.
 
     ``speed``: 1 = real time, 10 = ten times faster, "max" = as fast as
     possible.  ``connect``: a viewer's gRPC URL (default ``DEFAULT_GRPC_URL``);
     ``save``: an .rrd file instead.  The MCAP file is only read.  Returns the
-    new recording id, ``"<run_id>-replay-<stamp>"``.
+    new recording id, ``"<run_id>-replay-<stamp>"``.  ``stop``: once set,
+    the replay ends at its next batch, what was sent kept (the server's
+    ``POST /api/replays/{id}/stop``).
 
     Raises
     ------
@@ -385,17 +388,22 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
         t = rows[:, _I["t"]]
         if math.isinf(factor):
             for i in range(0, len(rows), 50_000):
+                if stop is not None and stop.is_set():
+                    break
                 _send(stream, _columns(rows[i:i + 50_000]), simulated, force)
         elif len(rows):     # every batch_s, what is due by then at ``factor`` x real time
             t0, wall0, done = t[0], time.monotonic(), 0
-            while done < len(rows):
+            while done < len(rows) and not (stop is not None and stop.is_set()):
                 due = t0 + (time.monotonic() - wall0) * factor
                 upto = int(np.searchsorted(t, due, side="right"))
                 if upto > done:
                     _send(stream, _columns(rows[done:upto]), simulated, force)
                     done = upto
                 if done < len(rows):
-                    time.sleep(batch_s)
+                    if stop is not None:
+                        stop.wait(batch_s)
+                    else:
+                        time.sleep(batch_s)
     finally:
         try:
             _close(stream, 30.0)

@@ -8,7 +8,7 @@ import ipaddress
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
@@ -46,9 +46,69 @@ class Settings(BaseModel):
     min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
                                "folder has less free space than this, MB")
     max_body_kb: int = Field(256, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
+    rig_hosts: tuple[str, ...] = Field(
+        (), description="the addresses a network rig (rig.kind = openfresco-tcp) may connect to, each HOST or "
+        "HOST:PORT; none: network rigs are refused (403)")
+    max_replays: int = Field(2, ge=1, le=100, description="replays into the viewer at once (429 above)")
+    min_replay_speed: float = Field(0.1, gt=0, le=1000, description="slowest replay, times real time "
+                                    "(a slower one holds a thread for longer: 422 below)")
+    max_campaign_samples: int = Field(10_000, ge=1, le=10_000_000, description="samples of one campaign "
+                                      "(grid x random n x repeats; 422 above)")
+    max_campaign_hours: float = Field(30.0, gt=0, le=1e6, description="simulated time of one campaign, h: "
+                                      "samples x the longest duration a sample can have (422 above)")
     max_read_mb: float = Field(1024.0, gt=0, le=1 << 20, description="largest recording the server decodes "
                                "whole, to rehearse on it, MB of decoded steps (refused above; report "
                                "figures, the compare view, replays and downloads are not limited)")
+
+    @field_validator("rig_hosts")
+    @classmethod
+    def _rig_hosts(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        for entry in value:
+            split_rig_host(entry)   # ValueError: pydantic names the field and the entry
+        return value
+
+
+def split_rig_host(text: str) -> tuple[str, int | None]:
+    """``HOST``, ``HOST:PORT``, ``[IPV6]:PORT`` or a bare IPv6 address ->
+    (host, port or None); ``ValueError`` saying what is wrong."""
+    text = text.strip()
+    host, port = text, None
+    if text.startswith("["):
+        end = text.find("]")
+        if end < 0 or (text[end + 1:] and not text[end + 1:].startswith(":")):
+            raise ValueError(f"{text!r}: write an IPv6 address as [ADDRESS] or [ADDRESS]:PORT")
+        host, rest = text[1:end], text[end + 2:]
+        port = rest or None
+    elif text.count(":") == 1:
+        host, port = text.split(":")
+    if not host or any(c.isspace() or c in "/[]@" for c in host):
+        raise ValueError(f"{text!r}: not a host name or address (HOST or HOST:PORT, e.g. 192.168.1.20:8090)")
+    if port is not None:
+        if not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ValueError(f"{text!r}: the port must be a number 1-65535")
+        port = int(port)
+    return _normal_host(host), port
+
+
+def _normal_host(host: str) -> str:
+    """One spelling of a host: an IP address in its compressed form, a name in lower case."""
+    host = host.strip().strip("[]")
+    try:
+        return str(ipaddress.ip_address(host))
+    except ValueError:
+        return host.lower().rstrip(".")
+
+
+def rig_host_allowed(allowed: tuple[str, ...], host: str, port: int) -> bool:
+    """Whether ``eadc serve --rig-host`` lets a network rig connect to
+    ``host:port``: an entry with the same host (as written: a name is not
+    resolved) and the same port, or no port."""
+    want = _normal_host(host)
+    for entry in allowed:
+        h, p = split_rig_host(entry)
+        if h == want and p in (None, port):
+            return True
+    return False
 
 
 def is_loopback(host: str) -> bool:

@@ -91,7 +91,22 @@ def show_bytes(data: bytes, limit: int = 48) -> str:
 class OpenFrescoError(ConnectionError):
     """The OpenFresco server cannot be used for a run: it cannot be reached,
     or the peer does not speak the protocol.  Raised before the run starts;
-    the message names host, port and what was received."""
+    the message names host, port and what was received.
+
+    ``what`` says which failure it is (``refused``, ``unresolved``,
+    ``timeout``, ``unreachable``, ``handshake``, ``closed``, ``lost``) and
+    ``public`` says it without anything the peer sent, for an answer to
+    someone who is not at the rig (the server's API)."""
+
+    def __init__(self, message: str, what: str, public: str):
+        super().__init__(message)
+        self.what = what
+        self.public = public
+
+
+def _bad_handshake(where: str, data_size: int) -> str:
+    return (f"bad handshake with the network rig at {where}: the peer does not answer as an OpenFresco generic "
+            f"TCP server (check rig.port, and rig.data_size = {data_size} against the server's)")
 
 
 class OpenFrescoRig:
@@ -158,19 +173,20 @@ class OpenFrescoRig:
         try:
             sock = socket.create_connection((host, port), timeout=connect_timeout)
         except ConnectionRefusedError:
-            raise OpenFrescoError(
-                f"cannot connect to the OpenFresco server at {where}: connection refused (nothing listens "
-                f"there). Start the controller-side program, or for a test without a rig start "
-                f"`eadc rig-emulator --port {port}`") from None
+            message = (f"cannot connect to the OpenFresco server at {where}: connection refused (nothing listens "
+                       f"there). Start the controller-side program, or for a test without a rig start "
+                       f"`eadc rig-emulator --port {port}`")
+            raise OpenFrescoError(message, "refused", message) from None
         except socket.gaierror as exc:
-            raise OpenFrescoError(f"cannot resolve rig.host = {host!r}: {exc.strerror or exc}") from None
+            message = f"cannot resolve rig.host = {host!r}: {exc.strerror or exc}"
+            raise OpenFrescoError(message, "unresolved", message) from None
         except TimeoutError:
-            raise OpenFrescoError(
-                f"cannot connect to the OpenFresco server at {where}: no answer within rig.connect_timeout = "
-                f"{connect_timeout:g} s (is the host reachable and the port right?)") from None
+            message = (f"cannot connect to the OpenFresco server at {where}: no answer within rig.connect_timeout = "
+                       f"{connect_timeout:g} s (is the host reachable and the port right?)")
+            raise OpenFrescoError(message, "timeout", message) from None
         except OSError as exc:
-            raise OpenFrescoError(f"cannot connect to the OpenFresco server at {where}: "
-                                  f"{exc.strerror or exc}") from None
+            message = f"cannot connect to the OpenFresco server at {where}: {exc.strerror or exc}"
+            raise OpenFrescoError(message, "unreachable", message) from None
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             initial = cls._greet(sock, where, data_size, connect_timeout)
@@ -187,7 +203,11 @@ class OpenFrescoRig:
         closed = OpenFrescoError(
             f"the peer at {where} closed the connection after the handshake {sizes} without a reply to "
             f"getDaqResponse: it refused the sizes, it is busy with another client, or it is not an OpenFresco "
-            f"generic TCP server (check rig.data_size = {data_size} against the server's)")
+            f"generic TCP server (check rig.data_size = {data_size} against the server's)", "closed",
+            f"the network rig at {where} closed the connection during the handshake: it refused the sizes, it "
+            f"is busy with another client, or it is not an OpenFresco generic TCP server (check rig.data_size = "
+            f"{data_size} against the server's)")
+        bad = _bad_handshake(where, data_size)
         reply = bytearray()
         try:
             sock.settimeout(timeout)
@@ -201,7 +221,7 @@ class OpenFrescoRig:
                 raise OpenFrescoError(
                     f"the peer at {where} is not an OpenFresco generic TCP server: after the handshake "
                     f"{sizes} it sent {show_bytes(extra)} unasked (an OpenFresco server sends nothing "
-                    "until it gets getDaqResponse); is rig.port right?")
+                    "until it gets getDaqResponse); is rig.port right?", "handshake", bad)
             request = np.zeros(data_size, dtype=DTYPE)
             request[0] = GET_DAQ_RESPONSE
             sock.sendall(request.tobytes())
@@ -222,24 +242,28 @@ class OpenFrescoRig:
                 raise OpenFrescoError(
                     f"the peer at {where} accepted the connection but sent no reply to getDaqResponse within "
                     f"{timeout:g} s (rig.connect_timeout): it is not an OpenFresco generic TCP server, or it "
-                    "is stuck; is rig.port right?") from None
+                    "is stuck; is rig.port right?", "timeout",
+                    f"the network rig at {where} accepted the connection, then timed out: no reply within "
+                    f"{timeout:g} s (rig.connect_timeout); is rig.port that of an OpenFresco generic TCP "
+                    "server?") from None
             raise OpenFrescoError(
                 f"the peer at {where} sent only {len(reply)} of the {need} bytes of a reply within {timeout:g} s: "
                 f"{show_bytes(bytes(reply))}; its data size differs from rig.data_size = {data_size} (it sent "
-                f"{len(reply) / 8:g} doubles so far), or it is not an OpenFresco generic TCP server") from None
+                f"{len(reply) / 8:g} doubles so far), or it is not an OpenFresco generic TCP server",
+                "handshake", bad) from None
         except (ConnectionResetError, BrokenPipeError):
             if not reply:
                 raise closed from None
         except OSError as exc:
-            raise OpenFrescoError(f"the connection to {where} was lost during the handshake "
-                                  f"{sizes}: {exc.strerror or exc}") from None
+            message = f"the connection to {where} was lost during the handshake {sizes}: {exc.strerror or exc}"
+            raise OpenFrescoError(message, "lost", message) from None
         if len(reply) < need:
             if not reply:
                 raise closed
             raise OpenFrescoError(
                 f"the peer at {where} sent {show_bytes(bytes(reply))} and closed the connection; an OpenFresco "
                 f"reply is {need} bytes ({data_size} doubles): it is not an OpenFresco generic TCP server, or "
-                f"its data size differs from rig.data_size = {data_size}")
+                f"its data size differs from rig.data_size = {data_size}", "handshake", bad)
         if select.select([sock], [], [], 0)[0]:
             try:
                 sock.settimeout(0.2)
@@ -250,14 +274,14 @@ class OpenFrescoRig:
                 raise OpenFrescoError(
                     f"the peer at {where} sent more than one reply to one getDaqResponse ({len(extra)} bytes "
                     f"more: {show_bytes(extra)}): it is not an OpenFresco generic TCP server, or its data size "
-                    f"differs from rig.data_size = {data_size}")
+                    f"differs from rig.data_size = {data_size}", "handshake", bad)
         values = np.frombuffer(bytes(reply), dtype=DTYPE)
         y, F = float(values[0]), float(values[1])
         if not (math.isfinite(y) and math.isfinite(F) and abs(y) < MAX_PLAUSIBLE_Y and abs(F) < MAX_PLAUSIBLE_F):
             raise OpenFrescoError(
                 f"the peer at {where} replied to getDaqResponse with y = {y:g}, F = {F:g} "
                 f"({show_bytes(bytes(reply[:16]))}), not a displacement and a force: it is not an OpenFresco "
-                "generic TCP server, or its DAQ sizes differ from [disp 1, force 1]")
+                "generic TCP server, or its DAQ sizes differ from [disp 1, force 1]", "handshake", bad)
         return y, F
 
     # --- the Rig protocol ----------------------------------------------------

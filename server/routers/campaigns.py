@@ -54,11 +54,19 @@ class CampaignReport(BaseModel):
              operation_id="start_campaign", dependencies=[Depends(require_token)],
              responses=answers(400, 401, 403, 409, 413, 422, 503,
                                _409="a realtime run is live, or another campaign runs",
+                               _422="a bad spec or sample; a ground-motion file outside eadc serve --data-dir; "
+                               "more samples than eadc serve --max-campaign-samples (default 10000), or more "
+                               "simulated time (samples x the longest duration) than --max-campaign-hours "
+                               "(default 30)",
                                _503="dask is not installed on this server"))
 async def start_campaign(body: CampaignRequest, campaigns: CampaignService = Depends(get_campaigns)):
     """Plan and start a campaign (every sample is checked first: a bad one is
     a 422 and nothing runs).  Refused while a realtime run is live: the
-    workers would take the loop's core."""
+    workers would take the loop's core.  Bounded before anything is
+    planned: at most eadc serve --max-campaign-samples samples (default
+    10000) and --max-campaign-hours of simulated time (default 30 h,
+    samples x the longest duration a sample can have).  A sample's
+    excitation.file must be in the server's data folders (--data-dir)."""
     await run_in_threadpool(unavailable_without_dask)   # importing dask takes ~0.3 s: not on the event loop
     entry = await run_in_threadpool(campaigns.start, body.spec, body.workers)
     return entry.status()

@@ -54,14 +54,21 @@ async def get_report_figure(rec_id: str, figure: str, recordings: RecordingServi
 
 @router.post("/{rec_id}/replay", status_code=status.HTTP_202_ACCEPTED, response_model=ReplayStarted,
              dependencies=[Depends(require_token)],
-             responses=answers(400, 401, 403, 404, 409, 413, 422, 503, _503="this server runs no viewer (--no-viewer)",
-                               _409=f"{_WRITTEN}; or the file cannot be read"))
+             responses=answers(400, 401, 403, 404, 409, 413, 422, 429, 503,
+                               _503="this server runs no viewer (--no-viewer)",
+                               _409=f"{_WRITTEN}; or the file cannot be read",
+                               _422="speed below eadc serve --min-replay-speed (default 0.1), or out of range",
+                               _429="eadc serve --max-replays replays run already (default 2): stop one with "
+                               "POST /api/replays/{id}/stop"))
 def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None = None,
                      viewer: ViewerService = Depends(get_viewer)):
     """Stream the file into the Rerun viewer as a new recording (same blueprint),
     at ``speed`` times real time or, with ``fastest``, as fast as possible;
     answers at once, the replay goes on in the server (its state is in
-    GET /api/recordings/{id}).  The file is only read."""
+    GET /api/recordings/{id} and GET /api/replays; stop it with
+    POST /api/replays/{id}/stop).  At most eadc serve --max-replays run at
+    once (default 2), none slower than --min-replay-speed (default 0.1).
+    The file is only read."""
     body = body or ReplayRequest()
     started = viewer.replay(rec_id, body.speed, body.fastest)
     return {**started, "viewer": viewer.info(client_host(request))}

@@ -13,8 +13,13 @@ router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=RunStatus,
              dependencies=[Depends(require_token)],
-             responses=answers(400, 401, 403, 409, 413, 422, 503, 507,
+             responses=answers(400, 401, 403, 409, 413, 422, 502, 503, 507,
+                               _403="a cross-site request; or a network rig (rig.kind = openfresco-tcp) to an "
+                               "address not allowed by eadc serve --rig-host (default: none), or on a server "
+                               "without --token",
                                _409="the rig already runs a test (the answer names it and how to stop it)",
+                               _502="the network rig cannot be used: connection refused, timed out, or a bad "
+                               "handshake (what the peer sent is never quoted)",
                                _503="the server is shutting down, or the recordings folder cannot be written",
                                _507="the recordings folder has less free space than eadc serve --min-free-mb"))
 async def start_run(body: RunRequest, runs: RunService = Depends(get_runs)):

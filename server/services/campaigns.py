@@ -108,13 +108,15 @@ class CampaignService:
             spec.config = self._base_config(config)
             spec.preset = spec.preset or spec.config.pop("preset", None)
             spec.config.pop("preset", None)
+        try:
+            self._check_size(spec)
+        except SpecError as exc:
+            raise InvalidConfig([{"key": "spec", "value": None, "message": str(exc)}]) from None
         if rehearse is not None:
             spec.rehearse = self._recording(rehearse)
         try:   # every sample is built and checked before anything runs
-            from engine.campaign.spec import plan
-
             if spec.rehearse is None:
-                plan(spec)
+                self._check_samples(spec)
         except SpecError as exc:
             raise InvalidConfig([{"key": "spec", "value": None, "message": str(exc)}]) from None
         with self._lock:
@@ -132,6 +134,45 @@ class CampaignService:
         threading.Thread(target=self._work, args=(entry, spec, workers), name=f"eadc-campaign-{cid}",
                          daemon=True).start()
         return entry
+
+    def _check_size(self, spec) -> None:
+        """Refuse a campaign above the server's bounds (``--max-campaign-samples``,
+        ``--max-campaign-hours``) from the spec's numbers alone, before any
+        sample is made: planning costs time and memory per sample."""
+        from engine.campaign.spec import longest_duration, sample_count
+
+        n, limit = sample_count(spec), self.settings.max_campaign_samples
+        if n > limit:
+            raise InvalidConfig([{"key": "spec", "value": None, "message":
+                                  f"the campaign has {n:,} samples (grid x random n x repeats), more than the "
+                                  f"{limit:,} this server runs in one campaign: split it into several, or ask "
+                                  "the operator to raise eadc serve --max-campaign-samples"}])
+        longest = longest_duration(spec)
+        hours, most = n * longest / 3600.0, self.settings.max_campaign_hours
+        if hours > most:
+            raise InvalidConfig([{"key": "spec", "value": None, "message":
+                                  f"the campaign simulates up to {hours:,.4g} h ({n:,} samples x {longest:g} s), "
+                                  f"more than the {most:g} h this server runs in one campaign: shorten "
+                                  "duration, use fewer samples, or ask the operator to raise eadc serve "
+                                  "--max-campaign-hours"}])
+
+    def _check_samples(self, spec) -> None:
+        """Plan every sample (``SpecError`` for a bad one) and check the
+        ground-motion files they name against the data folders: refused
+        here, the campaign does not start (the workers refuse them too)."""
+        from engine.campaign.spec import iter_plan
+        from engine.files import FileRefused, confine
+
+        files = set()
+        for sample in iter_plan(spec):
+            name = (sample.config.get("excitation") or {}).get("file")
+            if name is not None and name not in files:
+                files.add(name)
+                try:
+                    confine(name, key="excitation.file", data_dirs=self.settings.data_dirs)
+                except FileRefused as exc:
+                    raise InvalidConfig([{"key": "spec.excitation.file", "value": name,
+                                          "message": str(exc)}]) from None
 
     def _base_config(self, config) -> dict:
         """An inline config table, or a TOML file inside the data folders."""
@@ -171,7 +212,7 @@ class CampaignService:
 
         try:
             entry.summary = run_campaign(spec, entry.folder, workers=workers or self.settings.campaign_workers,
-                                         progress=progress)
+                                         progress=progress, data_dirs=self.settings.data_dirs)
             entry.state = "completed"
         except _Stopped:
             entry.state, entry.reason = "stopped", "stopped by the operator; the samples done are kept"
@@ -196,17 +237,17 @@ class CampaignService:
     def _from_folder(self, folder: Path) -> CampaignEntry:
         """A campaign of an earlier server: what its results file says (read
         again only when the file or its folder changed: the list is polled)."""
-        from engine.campaign.store import read_results
+        from engine.campaign.store import read_states
 
         results, where = (folder / RESULTS).stat(), folder.stat()
         key = (results.st_mtime_ns, results.st_size, where.st_mtime_ns)
         cached = self._earlier.get(folder)
         if cached is not None and cached[0] == key:
             return cached[1]
-        rows, meta = read_results(folder / RESULTS)
-        failed = sum(1 for r in rows if r.get("state") != "completed")
+        states, meta = read_states(folder / RESULTS)   # the state column only: the list is polled
+        failed = sum(1 for state in states if state != "completed")
         entry = CampaignEntry(folder.name, folder, {"spec": meta.get("spec")}, state="completed",
-                              done=len(rows), failed=failed, total=len(rows),
+                              done=len(states), failed=failed, total=len(states),
                               started_at=datetime.fromtimestamp(where.st_mtime, timezone.utc)
                               .isoformat(timespec="seconds"))
         entry.finished.set()        # it ended with its server: a stop has nothing to wait for

@@ -27,12 +27,13 @@ from engine.config import ConfigError, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
 from engine.rigs import reports_force
+from engine.rigs.openfresco import OpenFrescoError
 from engine.rigs.simulated import KIND_CODES
 from engine.run import FINAL_STATES, Run
 
-from ..errors import (Conflict, InsufficientStorage, InvalidConfig, NotFound, Unavailable, field_errors,
-                      refusal)
-from ..settings import Settings
+from ..errors import (BadGateway, Conflict, Forbidden, InsufficientStorage, InvalidConfig, NotFound,
+                      Unavailable, field_errors, refusal)
+from ..settings import Settings, rig_host_allowed
 from ..tap import LiveTap
 from .recordings import RecordingService
 from .viewer import ViewerService
@@ -75,6 +76,15 @@ def safety_limits(cfg: RunConfig) -> dict:
     out = safety.limits(cfg.rig, cfg.dt)
     out["min_stability_margin"] = getattr(cfg.rig.safety, "min_stability_margin", None)
     return out
+
+
+def describe_failure(exc: BaseException | None) -> str:
+    """An error that ended a run, for its answer and its status: a network
+    rig's connection failure as what happened (``OpenFrescoError.public``:
+    refused, timed out, bad handshake), never the bytes its peer sent."""
+    if isinstance(exc, OpenFrescoError):
+        return exc.public
+    return str(exc)
 
 
 class TooManyClients(Exception):
@@ -160,12 +170,33 @@ class RunService:
                  "config": self.build_config(preset=name).model_dump(mode="json")} for name in PRESETS]
 
     # --- runs --------------------------------------------------------------
+    def check_network_rig(self, cfg: RunConfig) -> None:
+        """A network rig connects only to an address of ``eadc serve
+        --rig-host``, and only on a server with a token (the request has
+        shown it: ``require_token``); else ``Forbidden``, before any
+        connection is tried."""
+        rig = cfg.rig
+        if rig.kind in SIMULATED_RIGS:
+            return
+        where = f"[{rig.host}]:{rig.port}" if ":" in rig.host else f"{rig.host}:{rig.port}"
+        if not rig_host_allowed(self.settings.rig_hosts, rig.host, rig.port):
+            allowed = ", ".join(self.settings.rig_hosts) or "none"
+            raise Forbidden(f"rig.host and rig.port = {where}: this server connects a network rig "
+                            f"(rig.kind = {rig.kind}) only to the addresses the operator allowed with eadc serve "
+                            f"--rig-host HOST[:PORT] (allowed now: {allowed}); nothing was connected")
+        if self.settings.token is None:
+            raise Forbidden(f"a network rig (rig.kind = {rig.kind}) moves a real rig: this server has no token, "
+                            "so it starts none; start the server with --token TOKEN (or $EADC_TOKEN) and send "
+                            "'Authorization: Bearer TOKEN'")
+
     def start_run(self, cfg: RunConfig) -> RunEntry:
         """Create the run and start it in a worker thread.  Refused with
-        ``Conflict`` when the rig is busy, ``Unavailable`` while the server
-        shuts down, and as ``RecordingService.check_room`` says when the
-        recordings folder cannot take a run.  Returns at once: see
-        ``wait_started``."""
+        ``Forbidden`` for a network rig the server may not connect
+        (``check_network_rig``), ``Conflict`` when the rig is busy,
+        ``Unavailable`` while the server shuts down, and as
+        ``RecordingService.check_room`` says when the recordings folder
+        cannot take a run.  Returns at once: see ``wait_started``."""
+        self.check_network_rig(cfg)
         with self._lock:
             busy = self._active
             if busy is not None and not busy.done.is_set():
@@ -245,14 +276,16 @@ class RunService:
         with self._lock:
             self._runs.pop(run.id, None)
         exc = entry.error
-        if isinstance(exc, OSError):
+        if isinstance(exc, OpenFrescoError):   # the network rig's peer: what happened, never what it sent
+            raise BadGateway(f"run {run.id} could not start: {exc.public}")
+        if isinstance(exc, OSError) and not isinstance(exc, ConnectionError) and exc.errno is not None:   # the file
             cls = InsufficientStorage if exc.errno in (errno.ENOSPC, errno.EDQUOT) else Unavailable
             raise cls(f"run {run.id} could not start: its recording {run.path} cannot be written "
                       f"({exc.strerror or exc}); free space in, or fix, the recordings folder "
                       f"{self.recordings.folder}")
         if isinstance(exc, (ValueError, NotImplementedError)):   # SignalFileError, ConfigError among them
             raise InvalidConfig(refusal(exc, run.config)) from None
-        raise Unavailable(f"run {run.id} could not start: {type(exc).__name__}: {exc}")
+        raise Unavailable(f"run {run.id} could not start: {describe_failure(exc)}")
 
     def entry(self, run_id: str) -> RunEntry:
         try:
@@ -279,8 +312,9 @@ class RunService:
             # execute() is over without a final state: refused while building
             # (after POST answered), or an error it could not record (a full disk)
             err = entry.error
-            s["reason"] = (f"refused before it started: {err}" if s["state"] == "created"
-                           else f"{type(err).__name__}: {err}" if err is not None else "ended without a final state")
+            s["reason"] = (f"refused before it started: {describe_failure(err)}" if s["state"] == "created"
+                           else f"{type(err).__name__}: {describe_failure(err)}" if err is not None
+                           else "ended without a final state")
             s["state"] = "failed"
         path = run.path
         s["recording_id"] = path.stem if path is not None and path.is_file() else None

@@ -15,7 +15,7 @@ from collections import OrderedDict
 from datetime import datetime, timezone
 from urllib.parse import quote
 
-from ..errors import Unavailable
+from ..errors import InvalidConfig, NotFound, TooManyRequests, Unavailable
 from ..guard import host_names
 from ..rerun_log import LiveLogger, recording_name, replay
 from ..settings import Settings
@@ -25,8 +25,7 @@ from .recordings import RecordingService
 
 log = logging.getLogger("eadc.server")
 
-_REPLAYS_PER_RECORDING = 10
-_RECORDINGS_WITH_REPLAYS = 100
+KEPT_REPLAYS = 1000   # finished replays listed (every running one is, and at most --max-replays run)
 
 
 def viewer_origins(settings: Settings) -> tuple[str, ...]:
@@ -47,7 +46,9 @@ class ViewerService:
         self.viewer: Viewer | None = None
         self._lock = threading.Lock()
         self._loggers: list[LiveLogger] = []
-        self._replays: OrderedDict[str, list[dict]] = OrderedDict()
+        self._replays: OrderedDict[str, dict] = OrderedDict()     # replay id -> entry, oldest first
+        self._stops: dict[str, threading.Event] = {}              # replay id -> its stop, while it runs
+        self._threads: dict[str, threading.Thread] = {}
 
     def start(self) -> None:
         """Start the viewer child, where ``Settings.viewer`` asks for it.
@@ -57,7 +58,9 @@ class ViewerService:
                                  cors_origins=viewer_origins(self.settings)).start()
 
     def close(self) -> None:
-        """Send what the live loggers hold, free their streams, stop the viewer."""
+        """Stop the replays, send what the live loggers hold, free their
+        streams, stop the viewer."""
+        self.close_replays()
         with self._lock:
             loggers, self._loggers = self._loggers, []
         for logger in loggers:
@@ -110,41 +113,94 @@ class ViewerService:
         """Stream a recording into the viewer as a new Rerun recording, in a
         thread of its own, at ``speed`` times real time (or as fast as
         possible: ``fastest``); the file is only read.  Returns the replay's
-        entry."""
+        entry.  Bounded: at most ``--max-replays`` at once
+        (``TooManyRequests`` above), none slower than ``--min-replay-speed``
+        (``InvalidConfig``)."""
         if self.viewer is None:
             path = self.recordings.path(rec_id)
             raise Unavailable("the Rerun viewer is not running on this server (started with --no-viewer): "
                               f"replay from the command line with `eadc replay {path}` instead")
+        slowest = self.settings.min_replay_speed
+        if not fastest and speed < slowest:
+            raise InvalidConfig([{"key": "speed", "value": speed, "message":
+                                  f"a replay runs at {slowest:g} times real time or faster on this server (eadc "
+                                  f"serve --min-replay-speed): give speed >= {slowest:g}, or fastest"}])
         path = self.recordings.readable(rec_id, "replayed")
-        entry = {"replay_id": f"{rec_id}-replay-{secrets.token_hex(3)}", "recording_id": rec_id,
+        replay_id = f"{rec_id}-replay-{secrets.token_hex(3)}"
+        entry = {"replay_id": replay_id, "recording_id": rec_id,
                  "speed": float(speed), "fastest": fastest, "display_rate": self.settings.display_rate,
                  "state": "replaying", "rerun_recording_id": None, "error": None}
         grpc_url = self.viewer.grpc_url
+        stop = threading.Event()
 
         def work():
             try:
-                entry["rerun_recording_id"] = str(replay(path, "max" if fastest else speed, connect=grpc_url,
-                                                         rate_hz=entry["display_rate"]))
-                entry["state"] = "done"
+                rerun_id = replay(path, "max" if fastest else speed, connect=grpc_url,
+                                  rate_hz=entry["display_rate"], stop=stop)
+                entry["rerun_recording_id"] = str(rerun_id)
+                entry["state"] = "stopped" if stop.is_set() else "done"
             except Exception as exc:
                 entry["state"], entry["error"] = "failed", f"{type(exc).__name__}: {exc}"
                 log.warning("replay of %s failed: %s", rec_id, exc)
+            finally:
+                with self._lock:
+                    self._stops.pop(replay_id, None)
+                    self._threads.pop(replay_id, None)
 
+        thread = threading.Thread(target=work, name=f"eadc-replay-{rec_id}", daemon=True)
         with self._lock:
-            entries = self._replays.setdefault(rec_id, [])
-            entries.append(entry)
-            del entries[:-_REPLAYS_PER_RECORDING]
-            self._replays.move_to_end(rec_id)
-            while len(self._replays) > _RECORDINGS_WITH_REPLAYS:
-                self._replays.popitem(last=False)
-        threading.Thread(target=work, name=f"eadc-replay-{rec_id}", daemon=True).start()
+            running = [r for r in self._replays.values() if r["state"] == "replaying"]
+            most = self.settings.max_replays
+            if len(running) >= most:
+                raise TooManyRequests(
+                    f"{len(running)} replays run already, the most this server runs at once (eadc serve "
+                    f"--max-replays {most}): wait until one ends, or stop one with POST /api/replays/"
+                    f"{running[0]['replay_id']}/stop (GET /api/replays lists them)")
+            self._replays[replay_id] = entry
+            self._stops[replay_id] = stop
+            self._threads[replay_id] = thread
+            finished = [k for k, r in self._replays.items() if r["state"] != "replaying"]
+            for k in finished[:max(0, len(finished) - KEPT_REPLAYS)]:
+                del self._replays[k]
+        thread.start()
         return entry
 
-    def replays(self, rec_id: str) -> list[dict]:
+    def stop_replay(self, replay_id: str, wait: float = 10.0) -> dict:
+        """End a replay at its next batch (what was sent stays in the viewer)
+        and wait for its thread (at most ``wait`` s); idempotent."""
         with self._lock:
-            return [dict(r) for r in self._replays.get(rec_id, ())]
+            entry = self._replays.get(replay_id)
+            stop, thread = self._stops.get(replay_id), self._threads.get(replay_id)
+        if entry is None:
+            raise NotFound(f"no replay {replay_id[:80]!r} on this server (GET /api/replays lists them)")
+        if stop is not None:
+            stop.set()
+            thread.join(wait)
+        return dict(entry)
+
+    def all_replays(self) -> list[dict]:
+        """Every replay of this server: those running and the last
+        ``KEPT_REPLAYS`` finished ones, newest first."""
+        with self._lock:
+            return [dict(r) for r in reversed(self._replays.values())]
+
+    def replays(self, rec_id: str) -> list[dict]:
+        """The replays of one recording, newest first."""
+        with self._lock:
+            return [dict(r) for r in reversed(self._replays.values()) if r["recording_id"] == rec_id]
 
     def forget(self, rec_id: str) -> None:
-        """A deleted recording: its replays go too."""
+        """A deleted recording: its finished replays go too (a running one
+        stays listed until it ends, and counts against --max-replays)."""
         with self._lock:
-            self._replays.pop(rec_id, None)
+            for k in [k for k, r in self._replays.items() if r["recording_id"] == rec_id and r["state"] != "replaying"]:
+                del self._replays[k]
+
+    def close_replays(self, wait: float = 10.0) -> None:
+        """Stop every replay and wait for their threads."""
+        with self._lock:
+            stops, threads = list(self._stops.values()), list(self._threads.values())
+        for stop in stops:
+            stop.set()
+        for thread in threads:
+            thread.join(wait)
