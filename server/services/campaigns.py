@@ -148,8 +148,9 @@ class CampaignService:
                                   f"{limit:,} this server runs in one campaign: split it into several, or ask "
                                   "the operator to raise eadc serve --max-campaign-samples"}])
         longest = longest_duration(spec)
-        hours, most = n * longest / 3600.0, self.settings.max_campaign_hours
-        if hours > most:
+        most = self.settings.max_campaign_hours
+        if n * longest > most * 3600.0:
+            hours = n * longest / 3600.0
             raise InvalidConfig([{"key": "spec", "value": None, "message":
                                   f"the campaign simulates up to {hours:,.4g} h ({n:,} samples x {longest:g} s), "
                                   f"more than the {most:g} h this server runs in one campaign: shorten "
