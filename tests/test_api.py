@@ -214,6 +214,21 @@ def test_a_request_learns_nothing_about_server_paths_outside_the_data_folder(ser
     assert server.http.get("/api/health").json()["active_run"] is None
 
 
+def test_a_network_rig_is_refused_by_default_before_any_connection(server):
+    """No --rig-host: the allow-list is empty and every network rig is a 403
+    naming the flag; the listener at the address asked for sees nothing."""
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        listener.setblocking(False)
+        port = listener.getsockname()[1]
+        r = server.http.post("/api/runs", json={"preset": "sim3", "overrides": {
+            "rig": {"kind": "openfresco-tcp", "host": "127.0.0.1", "port": port}}})
+        assert r.status_code == 403, r.text
+        assert "--rig-host" in r.json()["detail"] and "allowed now: none" in r.json()["detail"]
+        with pytest.raises(BlockingIOError):
+            listener.accept()           # nothing connected, not even a probe
+    assert server.http.get("/api/health").json()["active_run"] is None
+
+
 def test_a_record_in_the_data_folder_runs(server):
     (server.data / "pulse.txt").write_text("".join(f"{0.01 * i:.2f}, {0.1 if i == 5 else 0.0}\n"
                                                    for i in range(100)))
