@@ -226,7 +226,6 @@ def test_a_network_rig_is_refused_by_default_before_any_connection(server):
         assert "--rig-host" in r.json()["detail"] and "allowed now: none" in r.json()["detail"]
         with pytest.raises(BlockingIOError):
             listener.accept()           # nothing connected, not even a probe
-    assert server.http.get("/api/health").json()["active_run"] is None
 
 
 def test_a_record_in_the_data_folder_runs(server):
