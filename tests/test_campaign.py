@@ -341,3 +341,32 @@ def test_eadc_run_does_not_import_the_campaign_libraries():
     imported = {line.split("|")[-1].strip().split(".")[0] for line in proc.stderr.splitlines() if "|" in line}
     assert "engine" in imported
     assert not imported & {"dask", "distributed", "pyarrow", "tqdm"}
+
+
+def test_results_are_streamed_to_the_file_not_held(tmp_path):
+    """The store holds only the rows since its last flush (and each key's
+    state); every flush leaves the whole file, old rows first, a column
+    whose type a later spec widened cast, a column it lacks null."""
+    import pyarrow as pa
+
+    from engine.campaign.store import ResultsStore
+
+    path = tmp_path / "results.parquet"
+    store = ResultsStore(path, {"compensator.alpha": pa.int64()}, {"spec": "a"})
+    for i in range(250):
+        store.add({"key": f"k{i}", "state": "completed" if i % 5 else "failed", "compensator.alpha": i,
+                   "config": "{}" * 100})
+        if i % 50 == 49:
+            store.flush()
+            assert store.pending == []
+    assert pq.read_table(path).column("key").to_pylist() == [f"k{i}" for i in range(250)]
+    again = ResultsStore(path, {"compensator.alpha": pa.float64(), "rig.tau": pa.float64()}, {"spec": "b"})
+    assert again.pending == [] and again.done() == {f"k{i}" for i in range(250)}
+    assert again.failed(["k0", "k1", "k5", "nope"]) == 2
+    again.add({"key": "new", "state": "completed", "compensator.alpha": 2.5, "rig.tau": 0.01})
+    again.flush()
+    table = pq.read_table(path)
+    assert table.schema.field("compensator.alpha").type == pa.float64()
+    rows = table.to_pylist()
+    assert len(rows) == 251 and rows[3]["compensator.alpha"] == 3.0 and rows[3]["rig.tau"] is None
+    assert rows[-1] == {**rows[-1], "key": "new", "compensator.alpha": 2.5, "rig.tau": 0.01}
