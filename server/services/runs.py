@@ -285,7 +285,7 @@ class RunService:
                       f"{self.recordings.folder}")
         if isinstance(exc, (ValueError, NotImplementedError)):   # SignalFileError, ConfigError among them
             raise InvalidConfig(refusal(exc, run.config)) from None
-        raise Unavailable(f"run {run.id} could not start: {describe_failure(exc)}")
+        raise Unavailable(f"run {run.id} could not start: {type(exc).__name__}: {describe_failure(exc)}")
 
     def entry(self, run_id: str) -> RunEntry:
         try:
