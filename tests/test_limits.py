@@ -69,11 +69,13 @@ def server(root):
     s = Server(root / "recordings", "--campaigns", str(root / "campaigns"), "--data-dir", str(root / "data"),
                "--campaign-workers", "1", "--token", TOKEN, "--rig-host", "127.0.0.1",
                "--max-campaign-samples", "8", "--max-campaign-hours", "0.0025")
-    s.http.headers["Authorization"] = f"Bearer {TOKEN}"
-    s.http.timeout = httpx.Timeout(60.0)    # a shared machine under load: waits, never timed assertions
-    s.root = root
-    yield s
-    s.close()
+    try:
+        s.http.headers["Authorization"] = f"Bearer {TOKEN}"
+        s.http.timeout = httpx.Timeout(60.0)    # a shared machine under load: waits, never timed assertions
+        s.root = root
+        yield s
+    finally:
+        s.close()
 
 
 def _wait_campaign(server, cid, timeout=300.0):
@@ -309,12 +311,14 @@ def viewer_server(root):
     folder = root / "viewer-recordings"
     s = Server(folder, "--grpc-port", str(free_port()), "--web-port", str(free_port()), "--rig-host",
                "127.0.0.1", viewer=True)
-    s.http.timeout = httpx.Timeout(60.0)
-    run = s.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 10}})
-    assert run.status_code == 201, run.text
-    s.rec = s.wait_for(run.json()["id"], timeout=300)["recording_id"]
-    yield s
-    s.close()
+    try:
+        s.http.timeout = httpx.Timeout(60.0)
+        run = s.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 10}})
+        assert run.status_code == 201, run.text
+        s.rec = s.wait_for(run.json()["id"], timeout=300)["recording_id"]
+        yield s
+    finally:
+        s.close()      # also when the setup failed: nothing of it outlives the module
 
 
 def test_a_network_rig_on_a_server_without_a_token_is_refused(viewer_server):
