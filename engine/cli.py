@@ -153,13 +153,15 @@ def cmd_report(args) -> int:
 
 
 def cmd_recover(args) -> int:
-    from .recording import RecordingError, recover
+    from .recording import RecordingError, recover, summary
 
     try:
         out = recover(args.recording, args.out)
+        note = summary(out)["recovered_note"]
     except (RecordingError, ValueError, FileNotFoundError) as exc:
         _err(str(exc))
         return EXIT_FAILED
+    print(f"eadc recover: {note}", file=sys.stderr)   # what was kept, and what the damage lost
     print(out)
     return EXIT_OK
 
@@ -307,9 +309,11 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="folder for the figures (default: beside the recording)")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("recover", help="rewrite a cut recording (killed run) into a complete one")
+    p = sub.add_parser("recover", help="rewrite a cut (killed run) or damaged recording into a complete one: "
+                       "every readable chunk, around any damaged one")
     p.add_argument("recording", metavar="FILE.mcap")
-    p.add_argument("--out", metavar="FILE.mcap", help="write here instead of replacing (the original is kept as .cut)")
+    p.add_argument("--out", metavar="FILE.mcap", help="write here instead of replacing (replacing keeps the "
+                   "original beside it as .cut, or .damaged)")
     p.set_defaults(func=cmd_recover)
 
     p = sub.add_parser("rig-emulator", help="serve a simulated rig over OpenFresco's generic TCP protocol",

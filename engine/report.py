@@ -51,7 +51,20 @@ def load_for_figures(path: str | Path) -> Recording:
     """The recording at ``path`` with the steps its figures draw (what
     ``_thin`` would keep of them all): a figure of a run of any length takes
     one chunk's memory and fewer than 2 _MAX_POINTS steps."""
-    return load_every(path, max(1, summary(path)["n_steps"] // _MAX_POINTS))
+    every = max(1, summary(path, verify=False)["n_steps"] // _MAX_POINTS)
+    rec = load_every(path, every)
+    if rec.damage:
+        _break_at_gaps(rec, every)
+    return rec
+
+
+def _break_at_gaps(rec: Recording, every: int) -> None:
+    """A NaN row where a damaged file lost steps, so no line is drawn across them."""
+    t, dt = rec.signals.get("t"), (rec.config or {}).get("dt")
+    if t is None or not dt or len(t) < 2:
+        return
+    gaps = np.flatnonzero(np.diff(t) > 1.5 * every * dt) + 1
+    rec.signals = {name: np.insert(x, gaps, np.nan) for name, x in rec.signals.items()}
 
 
 def _test_steps(rec: Recording) -> int:
@@ -73,10 +86,21 @@ def _ended(rec: Recording) -> str | None:
     return f"{rec.state} at step {_test_steps(rec)}{planned}{reason}"
 
 
+def _damaged(rec: Recording) -> str | None:
+    """Which steps a damaged file lost, in a few words (None: intact)."""
+    if not rec.damage:
+        return None
+    d = rec.damage[0]
+    lost = (f"steps {d['first_step']}-{d['resumed_at'] - 1}" if d["resumed_at"] is not None
+            else f"steps from {d['first_step']} on")
+    more = f" and {len(rec.damage) - 1} more stretches" if len(rec.damage) > 1 else ""
+    return f"DAMAGED FILE: {lost}{more} lost, not drawn"
+
+
 def _title(rec: Recording, what: str) -> str:
     title = f"{rec.info.get('preset') or 'custom'} - {what}  ({rec.run_id})"
-    ended = _ended(rec)
-    return f"{title}\n{ended}" if ended else title
+    lines = [line for line in (_ended(rec), _damaged(rec)) if line]
+    return "\n".join([title, *lines])
 
 
 def _nothing(fig, rec: Recording, what: str) -> None:

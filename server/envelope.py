@@ -30,24 +30,29 @@ def envelope(path, points: int) -> dict:
     Returns ``points``, ``every`` (steps a bucket), ``n_steps``, ``dt``,
     ``t`` (first time of each bucket, s), ``signals`` (name -> ``{"min":
     [...], "max": [...]}``, None where a bucket holds no finite value:
-    the safe state's d) and the run's ``metrics``.  A signal with no finite
+    the safe state's d, and every bucket of steps a damaged file lost), the
+    run's ``metrics`` and a ``warning`` (None for an intact file; for a cut
+    or damaged one what was read and what is lost).  A signal with no finite
     value at all (the true values on a real rig) and F on a rig that
     reports no force are left out."""
     if points < 2:
         raise ValueError(f"points = {points}: at least 2 (a minimum and a maximum)")
     # the bucket width needs the length first: the summary has it without decoding
-    n = summary(path)["n_steps"]
+    n = summary(path, verify=False)["n_steps"]   # the load below finds any damage
     every = max(1, math.ceil(n / (points // 2)))
     buckets = math.ceil(n / every)
     lo = {name: np.full(buckets, np.nan) for name in SIGNALS}
     hi = {name: np.full(buckets, np.nan) for name in SIGNALS}
     t = np.full(buckets, np.nan)
     seen: set[str] = set()
+    end = 0      # one past the last step read
 
     def take(first: int, columns: dict) -> None:
+        nonlocal end
         m = min(len(columns["t"]), buckets * every - first)   # never past the summary's length
         if m <= 0:
             return
+        end = max(end, first + m)
         k = np.arange(first, first + m)
         b = k // every
         starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
@@ -67,13 +72,20 @@ def envelope(path, points: int) -> dict:
         t[k[heads] // every] = cols["t"][heads]
 
     rec = load(path, steps=take)
-    n_read = min(rec.n_steps, n)                 # a damaged last chunk: what could be read
-    used = math.ceil(n_read / every)
+    n_read = min(rec.n_steps, n)                 # a cut or damaged file: what could be read
+    used = math.ceil(end / every)
+    dt = rec.config.get("dt")
+    lost = np.flatnonzero(~np.isfinite(t[:used]))
+    if len(lost):   # buckets of steps a damaged chunk lost: their time from the step index, no values
+        known = np.flatnonzero(np.isfinite(t[:used]))
+        t0 = t[known[0]] - known[0] * every * (dt or 0.0) if len(known) else 0.0
+        t[lost] = t0 + lost * every * (dt or 0.0)
     if not reports_force(rec.config.get("rig") or {}):
         seen.discard("F")
     out = {}
     for name in SIGNALS:
         if name in seen and np.isfinite(hi[name][:used]).any():
             out[name] = {"min": json_list(lo[name][:used]), "max": json_list(hi[name][:used])}
-    return {"points": points, "every": every, "n_steps": n_read, "dt": rec.config.get("dt"),
-            "t": t[:used].tolist(), "signals": out, "metrics": rec.metrics}
+    return {"points": points, "every": every, "n_steps": n_read, "dt": dt,
+            "t": t[:used].tolist(), "signals": out, "metrics": rec.metrics,
+            "warning": None if rec.complete else rec.recovered_note}

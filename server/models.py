@@ -197,6 +197,16 @@ class Health(BaseModel):
     max_stream_clients: int = Field(description="stream clients at once (eadc serve --max-stream-clients)")
 
 
+class DamagedStretch(BaseModel):
+    """A part of a recording that cannot be read."""
+
+    offset: int = Field(description="byte of the file where it begins")
+    first_step: int = Field(description="the first step it lost")
+    resumed_at: int | None = Field(description="the first step after the lost ones (= first_step: none "
+                                   "lost; null: not known, the file ends unreadable)")
+    why: str = Field(description="what is wrong there (CRC mismatch, a decompression error, no record)")
+
+
 class RecordingSummary(BaseModel):
     """A run file, read from its MCAP metadata (no steps decoded)."""
 
@@ -207,6 +217,7 @@ class RecordingSummary(BaseModel):
     preset: str | None = None
     start_time: str | None = Field(None, description="ISO 8601, UTC")
     state: str = Field(description="completed, stopped, aborted, failed, incomplete (cut file), "
+                       "damaged (a chunk fails its CRC or decompression: first_bad_step, damage), "
                        "running (being written) or unreadable")
     reason: str | None = None
     duration_s: float | None = Field(None, description="simulated time recorded, s")
@@ -222,7 +233,12 @@ class RecordingSummary(BaseModel):
     metrics: dict[str, Any] = {}
     complete: bool = False
     size_bytes: int = 0
-    recovered_note: str | None = None
+    recovered_note: str | None = Field(None, description="a cut, damaged or recovered file: what was read "
+                                       "and what is lost")
+    first_bad_step: int | None = Field(None, description="damaged: the first step the damage lost")
+    end_state: str | None = Field(None, description="damaged: the state the run ended with (its end record)")
+    damage: list[DamagedStretch] = Field([], description="damaged: each unreadable stretch of the file "
+                                         "(`eadc recover` salvages the steps around them)")
     error: str | None = Field(None, description="why the file cannot be read (state unreadable)")
 
 
@@ -251,6 +267,8 @@ class Replay(BaseModel):
     rerun_recording_id: str | None = Field(
         None, description="id of the new recording in the Rerun viewer, known once the replay is done")
     error: str | None = None
+    warning: str | None = Field(None, description="a cut or damaged file: the replay shows its readable "
+                                "steps; this says which are lost")
 
 
 class ReplayStarted(Replay):
@@ -280,6 +298,8 @@ class RecordingSignals(BaseModel):
         description="tau_hat (s), k_hat, tau_true, k_true (simulated rigs), d, r, y, error = y - d (m), F (N, "
         "where the rig reports one)")
     metrics: dict[str, Any] = Field(description="the run's metrics: delay_ms (J1), nrms_pct (J2), peak_pct (J3)...")
+    warning: str | None = Field(None, description="a cut or damaged file: the buckets hold its readable steps "
+                                "(those of lost steps are null); this says which are lost")
 
 
 class Notes(BaseModel):

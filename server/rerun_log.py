@@ -370,7 +370,7 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
         connect = connect or DEFAULT_GRPC_URL
         _check_viewer(connect)
     # the steps the live view showed, read chunk by chunk: a replay of any length takes little memory
-    rec = load_every(path, _every(summary(path)["config"].get("dt"), rate_hz))
+    rec = load_every(path, _every(summary(path, verify=False)["config"].get("dt"), rate_hz))
     n = len(rec.signals.get("t", ()))
     rows = np.column_stack([rec.signals.get(name, np.full(n, np.nan)) for name in _NAMES]) if n \
         else np.empty((0, len(_NAMES)))

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import struct
 import warnings
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -41,6 +42,12 @@ class Recording:
     ``write_error`` says why the writer stopped writing steps early (a full
     disk: the file holds the steps before it), None if it did not.
     ``format_version`` is the layout's (``layout.READABLE_VERSIONS``).
+    ``damage``: per damaged stretch of the file (a chunk failing its CRC or
+    decompression, bytes that are no record), ``offset`` (byte),
+    ``first_step`` (the first step it lost), ``resumed_at`` (the first step
+    read after it; None: none was) and ``why``; empty for an intact file.
+    ``n_steps`` counts the steps read, and the steps of ``signals`` skip the
+    lost ones (their ``t`` shows where).
     """
     path: Path
     run_id: str
@@ -60,6 +67,12 @@ class Recording:
     compensator: bool = False
     write_error: str | None = None
     format_version: int = FORMAT_VERSION
+    damage: list[dict] = field(default_factory=list)
+
+    @property
+    def first_bad_step(self) -> int | None:
+        """The first step a damaged file lost (None: not damaged)."""
+        return self.damage[0]["first_step"] if self.damage else None
 
 
 class _Scan:
@@ -81,11 +94,15 @@ class _Scan:
                                  "MCAP magic bytes)")
         self.pos = len(MAGIC)
         self.cut_at: int | None = None      # where the readable records end, if cut
+        self.relengthed: set[int] = set()   # chunks read by their compressed size: their length was damaged
         self.cut_why = ""
 
-    def records(self, want) -> Iterator[tuple[int, int, int, bytes | None]]:
+    def records(self, want) -> Iterator[tuple[int, int | None, int, bytes | None]]:
         """(offset, opcode, length, content or None) per record; ``want(opcode)``
-        says whether to read the content."""
+        says whether to read the content.  Bytes that are no record (a
+        damaged stretch) come as one ``(offset, None, length, why)``, when a
+        readable record follows them (``resync``); where none follows, the
+        walk ends there, a cut file."""
         while True:
             head = self.f.read(9)
             if len(head) < 9:
@@ -93,13 +110,25 @@ class _Scan:
                           else "the file ends between two records")
                 return
             opcode, length = struct.unpack("<BQ", head)
-            if opcode == 0:
-                self._cut("the bytes there are not an MCAP record (opcode 0)")
-                return
-            if self.pos + 9 + length > self.size:
-                self._cut(f"the record there (opcode 0x{opcode:02x}) ends beyond the end "
-                          "of the file")
-                return
+            if opcode == OP_CHUNK:
+                inner = self._chunk_length()
+                if inner is not None and inner != length:   # the length field is damaged, not the chunk
+                    self.relengthed.add(self.pos)
+                    length = inner
+            why = None
+            if opcode == 0 or opcode > OP_LAST:
+                why = f"the bytes there are not an MCAP record (opcode 0x{opcode:02x})"
+            elif self.pos + 9 + length > self.size:
+                why = f"the record there (opcode 0x{opcode:02x}) ends beyond the end of the file"
+            if why is not None:
+                found = self.resync(self.pos + 1)
+                if found is None:
+                    self._cut(why)
+                    return
+                offset, self.pos = self.pos, found
+                self.f.seek(found)
+                yield offset, None, found - offset, why
+                continue
             content = None
             if want(opcode):
                 content = self.f.read(length)
@@ -110,8 +139,75 @@ class _Scan:
             if opcode == OP_FOOTER:
                 return
 
+    def _chunk_length(self) -> int | None:
+        """The length a Chunk record has by the compressed size it holds
+        (read ahead, the file left where it was); None: not readable or
+        not within the file."""
+        here = self.f.tell()
+        try:
+            c = Cursor(self.f.read(64))
+            c.unpack("<QQQI")
+            c.string()
+            (clen,) = c.unpack("<Q")
+        except (Short, UnicodeDecodeError):
+            return None
+        finally:
+            self.f.seek(here)
+        length = c.pos + clen
+        return length if self.pos + 9 + length <= self.size else None
+
+    def skip_to(self, pos: int) -> None:
+        """Go on at ``pos`` (after a damaged chunk: the next record ``resync`` found)."""
+        self.pos = pos
+        self.f.seek(pos)
+
+    def resync(self, start: int) -> int | None:
+        """Where the next readable Chunk or "run_end" Metadata record begins
+        at or after ``start``, found by the bytes that begin every one of
+        them (the compression name "zstd" and the zstd frame magic, or the
+        record name "run_end") and checked against its own lengths; None:
+        no such record follows (the file is cut there)."""
+        block = 1 << 20
+        at = start
+        while at < self.size:
+            self.f.seek(at)
+            data = self.f.read(block + _SYNC_SPAN)
+            hits = [(m.start(), kind) for kind, pattern in _SYNC for m in pattern.finditer(data)]
+            for hit, kind in sorted(hits):
+                candidate = at + hit - _SYNC_BACK[kind]
+                if candidate >= start and self._is_record(candidate, kind):
+                    self.f.seek(self.pos)
+                    return candidate
+            if len(data) <= _SYNC_SPAN:
+                break
+            at += block
+        self.f.seek(self.pos)
+        return None
+
+    def _is_record(self, pos: int, kind: str) -> bool:
+        self.f.seek(pos)
+        head = self.f.read(_SYNC_BACK[kind] + 16)
+        if len(head) < _SYNC_BACK[kind] + 16:
+            return False
+        opcode, length = struct.unpack_from("<BQ", head)
+        if pos + 9 + length > self.size:
+            return False
+        if kind == "chunk":   # content: 4 times + "zstd" (4 + 4) + compressed size (8) + the frame
+            (clen,) = struct.unpack_from("<Q", head, _SYNC_BACK[kind] + 8)
+            return opcode == OP_CHUNK and length == 44 + clen
+        return opcode == OP_METADATA and length > 11
+
     def _cut(self, why: str) -> None:
         self.cut_at, self.cut_why = self.pos, why
+
+
+# What begins every Chunk and "run_end" record of an eadc-lab file, and how
+# far into the record it lies: resync finds the records after a damaged stretch.
+_SYNC = (("chunk", re.compile(re.escape(b"\x04\x00\x00\x00zstd") + b".{8}" + re.escape(b"\x28\xb5\x2f\xfd"), re.S)),
+         ("run_end", re.compile(re.escape(b"\x07\x00\x00\x00run_end"))))
+_SYNC_BACK = {"chunk": 9 + 28, "run_end": 9}
+_SYNC_SPAN = 64            # blocks overlap by this much, so no pattern is split
+OP_LAST = OP_DATA_END + 1  # 0x10: MCAP's last opcode; an eadc file has no private ones
 
 
 def _has_footer(f, size: int) -> tuple[int, int] | None:
@@ -195,7 +291,10 @@ class _Decoded:
         self.events: list[dict] = []
         self.first_step = first_step
         self.n_steps = first_step                    # the next step's index
+        self.n_read = 0                              # steps decoded (fewer than n_steps after damage)
         self.chunks = 0
+        self.after_damage = False                    # the next chunk may start at a later step
+        self.chunk_first = first_step                # first step of the last chunk decoded
 
     def add_chunk(self, content: bytes) -> None:
         """Decode one Chunk record; on error nothing of it is kept."""
@@ -222,12 +321,18 @@ class _Decoded:
                         raise _ChunkError(f"step at chunk offset {pos} does not have the "
                                           "layout of this run's channels")
                     seq, vals = layout.views(data, pos, m)
+                    if self.after_damage and not values:   # the first steps after a damaged stretch
+                        gap = (int(seq[0]) - n) & 0xFFFFFFFF  # the sequence is the step index, mod 2^32
+                        if gap >= 1 << 31:
+                            raise _ChunkError(f"steps at chunk offset {pos} go back to an earlier step")
+                        n += gap
                     if not np.array_equal(seq, (np.arange(n, n + m, dtype=np.uint64)
                                                 & 0xFFFFFFFF).astype(np.uint32)):
                         raise _ChunkError(f"steps at chunk offset {pos} are out of sequence "
                                           f"(a step is missing before step {n})")
                     values.append(vals)
                     firsts.append(n)
+
                     n += m
                     pos += m * layout.size
                     continue
@@ -246,8 +351,11 @@ class _Decoded:
             for first, vals in zip(firsts, values):
                 self.steps(first, self._columns(vals))
         self.events.extend(events)
+        self.n_read += sum(len(v[0]) for v in values)
+        self.chunk_first = firsts[0] if firsts else n
         self.n_steps = n
         self.chunks += 1
+        self.after_damage = False
 
     def _columns(self, vals: list[np.ndarray]) -> dict[str, np.ndarray]:
         """One segment's steps by field name (views into the chunk's data)."""
@@ -292,7 +400,11 @@ def load(path, steps=None) -> Recording:
 
     A cut file (the process was killed, no summary or footer) is read up to
     its last whole chunk, with a ``RecordingWarning`` saying how many steps
-    were recovered; its state is ``"incomplete"``.
+    were recovered; its state is ``"incomplete"``.  A damaged file (a chunk
+    that fails its CRC or its decompression, bytes that are no record) is
+    read around the damage: every chunk before and after it, with a
+    ``RecordingWarning`` naming the first step lost; ``damage`` lists each
+    damaged stretch.
 
     Raises
     ------
@@ -301,63 +413,150 @@ def load(path, steps=None) -> Recording:
     """
     path, f = _open(path)
     with f:
-        scan = _Scan(f, path)
-        run: _RunMeta | None = None
-        run_end: dict[str, str] | None = None
-        decoded: _Decoded | None = None
-        data_end = False
-        damaged = ""
-        try:
-            for offset, opcode, _length, content in scan.records(
-                    lambda op: op in (OP_METADATA, OP_CHUNK)):
-                if opcode == OP_METADATA:
-                    name, meta = parse_metadata(content)
-                    if name == "run" and run is None:
-                        run = _RunMeta(meta, path)
-                        decoded = _Decoded(run.layout, steps=steps)
-                    elif name == "run_end":
-                        run_end = meta
-                elif opcode == OP_CHUNK:
-                    if decoded is None:
-                        raise RecordingError(f"{path}: no eadc run metadata before the first "
-                                             "chunk")
-                    try:
-                        decoded.add_chunk(content)
-                    except (_ChunkError, Short) as exc:
-                        damaged = f"the chunk at byte {offset} is damaged ({exc})"
-                        break
-                elif opcode == OP_DATA_END:
-                    data_end = True
-                    break
-        except (Short, UnicodeDecodeError) as exc:
-            damaged = f"a record near byte {scan.pos} is damaged ({exc or 'too short'})"
-        if run is None or decoded is None:
-            raise RecordingError(f"{path}: no eadc run metadata (the file holds no \"run\" "
-                                 "record; it was cut right after it was created, or it is not "
-                                 "an eadc-lab recording)")
-        complete = data_end and run_end is not None and _has_footer(f, scan.size) is not None \
-            and not damaged
-        signals = decoded.signals(path)
+        walked = _walk(f, path, steps)
+    run, decoded, run_end, damage = walked.run, walked.decoded, walked.run_end, walked.damage
+    signals = decoded.signals(path)
 
     state, reason, note, metrics = _end_of(run_end)
-    if not complete:
-        why = damaged or (f"{scan.cut_why} (byte {scan.cut_at} of {scan.size})"
-                          if scan.cut_at is not None else "it has no summary or footer")
-        if run_end is not None:
-            note = (f"the file is cut after its end record: {why}; all {decoded.n_steps} "
-                    "steps were read")
+    if not walked.complete:
+        if damage:
+            note = damage_note(damage, decoded.n_read, len(decoded.events))
         else:
-            note = (f"the file is cut: {why}; recovered {decoded.n_steps} steps and "
-                    f"{len(decoded.events)} events from {decoded.chunks} complete chunks; "
-                    "the run has no end record")
+            scan = walked.scan
+            why = (f"{scan.cut_why} (byte {scan.cut_at} of {scan.size})"
+                   if scan.cut_at is not None else "it has no summary or footer")
+            if run_end is not None:
+                note = (f"the file is cut after its end record: {why}; all {decoded.n_read} "
+                        "steps were read")
+            else:
+                note = (f"the file is cut: {why}; recovered {decoded.n_read} steps and "
+                        f"{len(decoded.events)} events from {decoded.chunks} complete chunks; "
+                        "the run has no end record")
         warnings.warn(f"{path}: {note}. `eadc recover {path}` rewrites it as a complete file.",
                       RecordingWarning, stacklevel=2)
     return Recording(path=path, run_id=run.run_id, info=run.info, config=run.config,
                      signals=signals, events=decoded.events, state=state, reason=reason,
-                     metrics=metrics, n_steps=decoded.n_steps, complete=bool(complete),
+                     metrics=metrics, n_steps=decoded.n_read, complete=walked.complete,
                      recovered_note=note, start_ns=run.start_ns,
                      substructure=run.substructure, timing=run.timing, compensator=run.compensator,
-                     write_error=(run_end or {}).get("write_error") or None, format_version=run.version)
+                     write_error=(run_end or {}).get("write_error") or None, format_version=run.version,
+                     damage=damage)
+
+
+@dataclass
+class _Walked:
+    """What one pass over a file's records found."""
+    scan: _Scan
+    run: _RunMeta
+    run_end: dict[str, str] | None
+    decoded: _Decoded
+    damage: list[dict]
+    complete: bool
+
+
+def _walk(f, path: Path, steps=None) -> _Walked:
+    """Every record of the file in order, every chunk decoded (``steps`` as
+    for :func:`load`); past a damaged chunk or stretch to the next readable
+    record."""
+    scan = _Scan(f, path)
+    run: _RunMeta | None = None
+    run_end: dict[str, str] | None = None
+    decoded: _Decoded | None = None
+    data_end = False
+    damage: list[dict] = []
+
+    def damaged(offset: int, why: str) -> None:
+        if damage and damage[-1]["resumed_at"] is None:
+            return   # the same stretch goes on: nothing was read since its start
+        damage.append({"offset": offset, "first_step": decoded.n_steps if decoded else 0, "resumed_at": None,
+                       "why": why})
+        if decoded is not None:
+            decoded.after_damage = True
+
+    for offset, opcode, length, content in scan.records(lambda op: op in (OP_METADATA, OP_CHUNK)):
+        if opcode is None:
+            damaged(offset, f"the {length} bytes from byte {offset} are no MCAP records ({content})")
+        elif opcode == OP_METADATA:
+            try:
+                name, meta = parse_metadata(content)
+            except (Short, UnicodeDecodeError) as exc:
+                damaged(offset, f"the metadata record at byte {offset} is damaged ({exc or 'too short'})")
+                continue
+            if name == "run" and run is None:
+                run = _RunMeta(meta, path)
+                decoded = _Decoded(run.layout, steps=steps)
+            elif name == "run_end":
+                run_end = meta
+        elif opcode == OP_CHUNK:
+            if decoded is None:
+                raise RecordingError(f"{path}: no eadc run metadata before the first "
+                                     "chunk")
+            framed = _framed(content) and offset not in scan.relengthed
+            try:
+                decoded.add_chunk(content)
+            except (_ChunkError, Short, UnicodeDecodeError) as exc:
+                damaged(offset, f"the chunk at byte {offset} is damaged ({exc or 'too short'})")
+            else:
+                for d in damage:   # the stretch before this chunk ends here
+                    if d["resumed_at"] is None:
+                        d["resumed_at"] = decoded.chunk_first
+                if not framed:
+                    damaged(offset, f"the length of the chunk at byte {offset} is damaged")
+            if not _framed(content):     # its sizes disagree: the next record begins where resync finds one
+                found = scan.resync(offset + 1)
+                if found is None:
+                    break
+                scan.skip_to(found)
+        elif opcode == OP_DATA_END:
+            data_end = True
+            break
+    if run is None or decoded is None:
+        raise RecordingError(f"{path}: no eadc run metadata (the file holds no \"run\" "
+                             "record; it was cut right after it was created, or it is not "
+                             "an eadc-lab recording)")
+    footer = _has_footer(f, scan.size) is not None
+    if footer and not data_end and scan.cut_at is not None:   # a finished file is never cut: damaged
+        damaged(scan.cut_at, f"{scan.cut_why} (byte {scan.cut_at}), though the file ends with its footer")
+    try:
+        total = int((run_end or {}).get("n_steps", ""))
+    except ValueError:
+        total = None
+    for d in damage:   # lost up to the end: the end record says how many steps the run had
+        if d["resumed_at"] is None and total is not None and total >= d["first_step"]:
+            d["resumed_at"] = total
+    complete = data_end and run_end is not None and footer and not damage
+    return _Walked(scan, run, run_end, decoded, damage, bool(complete))
+
+
+def _framed(content: bytes) -> bool:
+    """A Chunk record's length agrees with the compressed size it holds:
+    the record ends where its length says (only its data is damaged)."""
+    try:
+        c = Cursor(content)
+        c.unpack("<QQQI")
+        c.string()
+        (clen,) = c.unpack("<Q")
+        return c.pos + clen == len(content)
+    except (Short, UnicodeDecodeError):
+        return False
+
+
+def damage_note(damage: list[dict], n_read: int, n_events: int) -> str:
+    """The damage of a file in a sentence: which steps are lost and why,
+    and what could be read around them."""
+    parts = []
+    for d in damage[:3]:
+        first, resumed = d["first_step"], d["resumed_at"]
+        if resumed is None:
+            lost = f"the steps from step {first} on are lost"
+        elif resumed > first:
+            lost = f"steps {first}-{resumed - 1} are lost"
+        else:
+            lost = f"no step is lost there (after step {first})"
+        parts.append(f"{d['why']}: {lost}")
+    more = f"; and {len(damage) - 3} more damaged stretches" if len(damage) > 3 else ""
+    return (f"the file is damaged: {'; '.join(parts)}{more}; the {n_read} readable steps and {n_events} "
+            "events around the damage were read")
 
 
 def load_every(path, every: int) -> Recording:
@@ -379,16 +578,25 @@ def load_every(path, every: int) -> Recording:
     return rec
 
 
-def summary(path) -> dict:
-    """What a recordings list shows, without decoding the per-step data.
+def summary(path, verify: bool = True) -> dict:
+    """What a recordings list shows.
 
     Returns a dict with ``path``, ``run_id``, ``preset``, ``start_time``,
     ``start_ns``, ``info``, ``config``, ``substructure``, ``timing``,
     ``state``, ``reason``, ``metrics``, ``n_steps``, ``n_events``,
-    ``complete``, ``size_bytes``, ``recovered_note``, ``write_error`` and
-    ``signal_bytes`` (the memory :func:`load` would take for the steps).  A complete file is
-    read through its summary section (a few small reads); a cut file through
-    its record headers, ``state`` ``"incomplete"``.
+    ``complete``, ``size_bytes``, ``recovered_note``, ``write_error``,
+    ``signal_bytes`` (the memory :func:`load` would take for the steps) and,
+    for a damaged file, ``damage`` (as ``Recording.damage``), ``first_bad_step``
+    and ``end_state`` (the state the run ended with).
+
+    ``verify`` (the default): every chunk is decompressed and checked (its
+    CRC, its steps' layout and sequence), one at a time, so a damaged file
+    is found: its ``state`` is ``"damaged"``, ``n_steps`` and ``n_events``
+    count what can be read, ``recovered_note`` says what is lost.  Without
+    it (a caller about to :func:`load` the file anyway) a complete file is
+    read through its summary section (a few small reads) and a cut file
+    through its record headers; no damage is looked for.  A cut file has
+    ``state`` ``"incomplete"``.
 
     Raises
     ------
@@ -397,11 +605,26 @@ def summary(path) -> dict:
     """
     path, f = _open(path)
     with f:
+        if verify:
+            return _summary_verified(f, path)
         scan = _Scan(f, path)
         out = _summary_indexed(f, scan, path)
         if out is None:
             f.seek(0)
             out = _summary_scanned(f, _Scan(f, path), path)
+    return out
+
+
+def _summary_verified(f, path: Path) -> dict:
+    """Summary from a walk over every chunk, without keeping any step."""
+    walked = _walk(f, path, steps=lambda first, columns: None)
+    d = walked.decoded
+    out = _summary_dict(path, walked.scan.size, walked.run, walked.run_end, d.n_read, len(d.events),
+                        walked.complete)
+    if walked.damage:
+        out.update(end_state=out["state"], state="damaged", damage=walked.damage,
+                   first_bad_step=walked.damage[0]["first_step"],
+                   recovered_note=damage_note(walked.damage, d.n_read, len(d.events)))
     return out
 
 

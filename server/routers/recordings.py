@@ -15,6 +15,12 @@ router = APIRouter(prefix="/api/recordings", tags=["recordings"])
 _NOT_SERVED = "a recording that is a symbolic link or not a regular file: never served"
 _WRITTEN = "the file of a running run, being written: wait until the run ends"
 _BINARY = {"schema": {"type": "string", "format": "binary"}}
+WARNING_HEADER = "X-Recording-Warning"
+
+
+def header_text(text: str) -> str:
+    """``text`` as an HTTP header value: ASCII (others escaped), one line, bounded."""
+    return " ".join(text.encode("ascii", "backslashreplace").decode("ascii").split())[:1000]
 
 
 @router.get("", response_model=list[RecordingSummary], responses=answers())
@@ -45,11 +51,17 @@ def download_recording(rec_id: str, recordings: RecordingService = Depends(get_r
 
 @router.get("/{rec_id}/report/{figure}.png", response_class=Response, responses={
     **answers(403, 404, 409, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read"),
-    200: {"content": {"image/png": _BINARY}, "description": "the figure"}})
+    200: {"content": {"image/png": _BINARY}, "description": "the figure", "headers": {WARNING_HEADER: {
+        "description": "a cut or damaged file: the steps read and the steps lost", "schema": {"type": "string"}}}}})
 async def get_report_figure(rec_id: str, figure: str, recordings: RecordingService = Depends(get_recordings)):
-    """One of the engine's report figures (see GET /api/health for the names)."""
+    """One of the engine's report figures (see GET /api/health for the names).
+    A cut or damaged file is drawn from its readable steps: the figure's
+    title says so, and the ``X-Recording-Warning`` header says which steps
+    are lost.  A file with no readable step is a 409."""
     png = await run_in_threadpool(recordings.figure, rec_id, figure)
-    return Response(png, media_type="image/png")
+    warning = await run_in_threadpool(recordings.warning, rec_id)
+    headers = {WARNING_HEADER: header_text(warning)} if warning else None
+    return Response(png, media_type="image/png", headers=headers)
 
 
 @router.post("/{rec_id}/replay", status_code=status.HTTP_202_ACCEPTED, response_model=ReplayStarted,
@@ -73,8 +85,9 @@ def replay_recording(rec_id: str, request: Request, body: ReplayRequest | None =
 async def get_recording_signals(rec_id: str, points: int = Query(
         2000, ge=2, le=20000, description="values per signal at most (a minimum and a maximum per bucket)"),
         recordings: RecordingService = Depends(get_recordings)):
-    """The recording decimated for a plot: per bucket of steps the minimum and
-    maximum of tau_hat, k_hat, d, r, y, y - d, F (and the true values on a
+    """The recording decimated for a plot (a cut or damaged file: its readable
+    steps, with a ``warning`` naming the lost ones; no readable step: 409):
+    per bucket of steps the minimum and maximum of tau_hat, k_hat, d, r, y, y - d, F (and the true values on a
     simulated rig), never more than ``points`` values a signal; with the
     run's metrics (J1 delay_ms, J2 nrms_pct, J3 peak_pct).  What the
     dashboard's compare view overlays."""

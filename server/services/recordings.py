@@ -195,12 +195,15 @@ class RecordingService:
         if name not in report.FIGURES:
             raise NotFound(f"no report figure {name[:80]!r}; allowed: {', '.join(report.FIGURES)}")
         self._refuse_writing(rec_id, path, "drawn")   # figures read every m-th step: any length
+        self._refuse_unreadable(rec_id, path, "drawn")
         key = (path, path.stat().st_mtime_ns, name)
         with self._figure_lock:
             png = self._figures.get(key)
             if png is None:
                 try:
-                    png = report.render_figure(path, name)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RecordingWarning)   # the title and a header say it
+                        png = report.render_figure(path, name)
                 except RecordingError as exc:
                     raise Conflict(f"recording {rec_id} cannot be read: {exc}") from None
                 except KeyError as exc:  # a figure that does not apply to this run
@@ -213,10 +216,12 @@ class RecordingService:
     def signals(self, rec_id: str, points: int) -> dict:
         """The recording decimated to at most ``points`` values per signal
         (``server.envelope.envelope``), the last few cached by file and
-        size.  Refused while the file is written; a cut file is served from
-        its complete chunks."""
+        size.  Refused while the file is written, or when it holds no
+        readable step; a cut or damaged file is served from its readable
+        chunks, with a ``warning`` that says what is lost."""
         path = self.path(rec_id)
         self._refuse_writing(rec_id, path, "plotted")
+        self._refuse_unreadable(rec_id, path, "plotted")
         st = path.stat()
         key = (path, st.st_mtime_ns, st.st_size, points)
         with self._envelope_lock:
@@ -266,14 +271,30 @@ class RecordingService:
         return out
 
     def readable(self, rec_id: str, what: str) -> Path:
-        """The file of a finished, readable recording, or ``Conflict``."""
+        """The file of a finished recording with steps to read, or
+        ``Conflict`` (unreadable, or damaged or cut before its first step)."""
         path = self.path(rec_id)
         self._refuse_writing(rec_id, path, what)
-        try:
-            summary(path)
-        except RecordingError as exc:
-            raise Conflict(f"recording {rec_id} cannot be {what}: {exc}") from None
+        self._refuse_unreadable(rec_id, path, what)
         return path
+
+    def warning(self, rec_id: str) -> str | None:
+        """What a reader of a cut or damaged recording must know: which
+        steps were read and which are lost (None: an intact file)."""
+        s = self._summary(self.path(rec_id)) or {}
+        if s.get("state") == "unreadable" or s.get("complete"):
+            return None
+        return s.get("recovered_note") or None
+
+    def _refuse_unreadable(self, rec_id: str, path: Path, what: str) -> None:
+        s = self._summary(path)
+        if s is None:
+            raise NotFound(f"recording {rec_id} is gone")
+        if s["state"] == "unreadable":
+            raise Conflict(f"recording {rec_id} cannot be {what}: {s.get('error')}")
+        if not s.get("n_steps"):
+            raise Conflict(f"recording {rec_id} cannot be {what}: it has no readable step "
+                           f"({s.get('recovered_note') or 'the file holds none'})")
 
     def refuse_too_large(self, rec_id: str, path: Path, what: str) -> None:
         """Decoding a whole recording (identifying a rig for a rehearsal)
@@ -360,7 +381,8 @@ def _read_summary(path: Path, st: os.stat_result) -> dict:
         "alpha": (cfg.get("compensator") or {}).get("alpha"), "excitation": info.get("excitation"),
         "metrics": s.get("metrics") or {}, "complete": s["complete"],
         "size_bytes": s["size_bytes"], "recovered_note": s.get("recovered_note"),
-        "config": cfg, "info": info, "_start_ns": s.get("start_ns") or 0,
+        "first_bad_step": s.get("first_bad_step"), "end_state": s.get("end_state"),
+        "damage": s.get("damage") or [], "config": cfg, "info": info, "_start_ns": s.get("start_ns") or 0,
         "_signal_bytes": s["signal_bytes"],
     }
 

@@ -118,7 +118,8 @@ class ViewerService:
         path = self.recordings.readable(rec_id, "replayed")
         entry = {"replay_id": f"{rec_id}-replay-{secrets.token_hex(3)}", "recording_id": rec_id,
                  "speed": float(speed), "fastest": fastest, "display_rate": self.settings.display_rate,
-                 "state": "replaying", "rerun_recording_id": None, "error": None}
+                 "state": "replaying", "rerun_recording_id": None, "error": None,
+                 "warning": self.recordings.warning(rec_id)}
         grpc_url = self.viewer.grpc_url
 
         def work():
