@@ -15,7 +15,7 @@ import typing
 from typing import Annotated, Literal
 
 from annotated_types import Ge, Gt, Le, Lt, MaxLen
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, model_validator
 
 
 MAX_STEPS = 50_000_000   # steps of one run (duration / dt)
@@ -230,7 +230,7 @@ class RigConfig(_Section):
     k: float = Field(0.97, gt=0, le=10.0, description="first-order: plant gain")
     noise_rms: float = Field(0.0, ge=0, le=0.1, description="white measurement noise on y, m")
     force_noise_rms: float = Field(0.0, ge=0, le=1e6, description="white measurement noise on F, N")
-    quantise: bool = Field(False, description="16-bit quantisation of y over +-stroke")
+    quantise: StrictBool = Field(False, description="16-bit quantisation of y over +-stroke")
     schedule: list[ScheduleStep] = Field(default_factory=list, max_length=MAX_SCHEDULE,
                                          description="first-order: plant changes mid-run")
     tau_amplitude_slope: float = Field(
@@ -256,7 +256,7 @@ class RigConfig(_Section):
     data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
     connect_timeout: float = Field(5.0, gt=0, le=120.0, description="openfresco-tcp: connect timeout, s")
     step_timeout: float = Field(0.5, gt=0, le=60.0, description="openfresco-tcp: per-step reply timeout, s")
-    poll: bool = Field(True, description="openfresco-tcp: wait for each reply by polling the socket in a loop "
+    poll: StrictBool = Field(True, description="openfresco-tcp: wait for each reply by polling the socket in a loop "
                        "(lowest round trip; the loop's core is busy anyway) rather than asleep in poll(2); "
                        "docs/real-rig.md")
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
@@ -293,7 +293,7 @@ class EstimatorConfig(_Section):
         10.0, ge=0, le=1e6,
         description="hold tau_hat and k_hat while |r| and |y| are both below this many sqrt(R) (the rig's motion "
         "is at the noise level, as at the start of a faded-in test); 0: learn from every sample, as the paper")
-    hold_on_saturation: bool = Field(
+    hold_on_saturation: StrictBool = Field(
         True, description="hold tau_hat and k_hat while the command is at the stroke, the rig reports saturation "
         "or the command asks for more than rig.max_velocity, and for saturation_hold after; false: learn from "
         "every sample, as the paper")

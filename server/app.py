@@ -30,8 +30,9 @@ from engine import __version__
 from engine.jsonable import jsonable
 
 from .docs import STATIC, add_docs
-from .errors import InvalidConfig, ServiceError, echo
+from .errors import MAX_DEPTH, InvalidConfig, ServiceError, echo, safe, safe_text
 from .guard import Guard
+from .models import UNSAFE_BODY
 from .routers import campaigns, presets, recordings, runs, stream
 from .services import Services
 from .settings import Settings
@@ -90,7 +91,7 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):
         detail = exc.errors if isinstance(exc, InvalidConfig) else str(exc)
-        return JSONResponse({"detail": jsonable(detail)}, status_code=exc.status_code)
+        return JSONResponse({"detail": safe(detail)}, status_code=exc.status_code)
 
     @app.exception_handler(RequestValidationError)
     async def request_error(request: Request, exc: RequestValidationError):
@@ -101,13 +102,18 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
             msg = e.get("msg", "invalid")
             if e.get("type") == "extra_forbidden":
                 msg = "unknown key: the request bodies are described at /docs"
+            if e.get("type") == UNSAFE_BODY:   # a surrogate or deep nesting: its key, never its value
+                ctx = e.get("ctx") or {}
+                out.append({"key": ctx.get("key", "(body)"), "value": None, "message": ctx.get("message", msg)})
+                continue
             if e.get("type") == "json_invalid":   # loc is ("body", position)
                 why = (e.get("ctx") or {}).get("error", "JSON decode error")
                 out.append({"key": "(body)", "value": None, "message": f"the body is not valid JSON: {why} at "
                             f"character {loc[-1] if loc else 0}; send a JSON object, e.g. {{\"preset\": \"sim3\"}}"})
                 continue
-            out.append({"key": ".".join(loc)[:200] or "(body)", "value": echo(e.get("input")), "message": msg})
-        return JSONResponse({"detail": jsonable(out)}, status_code=422)
+            out.append({"key": ".".join(loc) or "(body)", "value": echo(e.get("input")), "message": msg})
+        return JSONResponse({"detail": safe([{**e, "key": safe_text(e["key"], 200)} for e in out])},
+                            status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException):
@@ -115,9 +121,8 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
         if exc.status_code == 405:   # Starlette names the methods of one route only
             headers["Allow"] = ", ".join(allowed_methods(app, request.url.path))
         if exc.status_code == 400 and detail == "There was an error parsing the body":   # FastAPI's words
-            detail = ("the request body cannot be read (not UTF-8 text): send a JSON object, e.g. "
-                      '{"preset": "sim3"}, with Content-Type: application/json')
-        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=headers)
+            detail = unreadable_body(exc.__cause__)
+        return JSONResponse({"detail": safe(detail)}, status_code=exc.status_code, headers=headers)
 
     add_docs(app)
     app.include_router(presets.router)
@@ -138,6 +143,19 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     else:
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def unreadable_body(cause: BaseException | None) -> str:
+    """Why the JSON parser could not read a body, from the exception it
+    raised (FastAPI's 400 says only "error parsing the body")."""
+    example = 'send a JSON object, e.g. {"preset": "sim3"}, with Content-Type: application/json'
+    if isinstance(cause, RecursionError):
+        return (f"the request body nests too deeply for the JSON reader (nesting of more than about "
+                f"{sys.getrecursionlimit()} levels); this server takes at most {MAX_DEPTH}: {example}")
+    if isinstance(cause, ValueError) and "integer string conversion" in str(cause):
+        return (f"the request body holds an integer of more than {sys.get_int_max_str_digits()} digits, "
+                f"which this server does not read; no field takes one: {example}")
+    return f"the request body cannot be read (not UTF-8 text): {example}"
 
 
 def operation_id(route: APIRoute) -> str:

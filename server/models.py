@@ -5,7 +5,30 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
+from pydantic_core import PydanticCustomError
+
+from .errors import unsafe_text
+
+UNSAFE_BODY = "unsafe_body"
+
+
+class Body(BaseModel):
+    """A request body: strict (``{"fastest": 0}`` is no boolean), and
+    refused before validation where no answer could quote it back: a string
+    or key holding a lone UTF-16 surrogate, or nesting deeper than
+    ``server.errors.MAX_DEPTH`` (the 422 names the key, never the value)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _quotable(cls, data: Any) -> Any:
+        found = unsafe_text(data)
+        if found:
+            key, message = found
+            raise PydanticCustomError(UNSAFE_BODY, "{message}", {"key": key, "message": message})
+        return data
 
 
 class FieldError(BaseModel):
@@ -25,7 +48,8 @@ class MessageResponse(BaseModel):
 
 
 _ANSWERS = {
-    400: "the body cannot be read: not UTF-8 text",
+    400: "the body cannot be read: not UTF-8 text, nested too deeply for the JSON reader, or an integer of "
+         "more than 4300 digits (the answer says which)",
     401: "this server has a token (eadc serve --token) and the request's was missing or wrong",
     403: "a cross-site request: its Origin is not this server's",
     404: "no such run or recording",
@@ -155,10 +179,14 @@ class RunStatus(BaseModel):
         None, description="the run's full config (GET and POST answers; not in the stream's status)")
 
 
-class RunRequest(BaseModel):
-    """Either a preset with overrides, or a full configuration."""
+class RunRequest(Body):
+    """Either a preset with overrides, or a full configuration: ``config``
+    goes with neither ``preset`` nor ``overrides`` (the schema says so with
+    ``not``; such a body is a 422 naming ``config``)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={
+        "not": {"anyOf": [{"required": ["config", "preset"]}, {"required": ["config", "overrides"]}]},
+        "examples": [
         {"preset": "sim3"},
         {"preset": "case1", "overrides": {"mode": "realtime", "compensator": {"alpha": 20}}},
         {"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0, "ramp": 0.5}}},
@@ -249,11 +277,10 @@ class RecordingDetail(RecordingSummary):
     replays: list[Replay] = Field([], description="replays into the viewer started by this server")
 
 
-class ReplayRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class ReplayRequest(Body):
     speed: float = Field(1.0, gt=0, le=1000, description="times real time: 1 real time, 10 ten times faster")
-    fastest: bool = Field(False, description="as fast as possible (speed is then ignored)")
+    fastest: StrictBool = Field(False, description="as fast as possible (speed is then ignored): true or "
+                                "false, not 0 or 1")
 
 
 class Replay(BaseModel):
@@ -302,9 +329,7 @@ class RecordingSignals(BaseModel):
                                 "(those of lost steps are null); this says which are lost")
 
 
-class Notes(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class Notes(Body):
     text: str = Field("", max_length=4000, description="the operator's notes on a recording")
 
 

@@ -10,19 +10,18 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 
 from ..deps import get_campaigns, require_token
-from ..models import answers
+from ..models import Body, answers
 from ..services.campaigns import CampaignService, unavailable_without_dask
 
 router = APIRouter(prefix="/api/campaigns", tags=["campaigns"])
+_LINKED = "the campaign folder or its results file is a symbolic link: never read, nor written into"
 
 
-class CampaignRequest(BaseModel):
+class CampaignRequest(Body):
     """A campaign spec as ``eadc campaign SPEC.toml`` takes it, as JSON:
     ``preset`` (or ``config``: an inline config table, or a TOML file in the
     server's data folders), ``repeats``, ``set``, ``grid``, ``random``,
     ``keep_files``, ``rehearse`` (the id of a recording of this server)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     spec: dict[str, Any] = Field(description="the campaign spec (docs/campaigns.md)",
                                  examples=[{"preset": "sim3", "repeats": 2, "set": {"duration": 2.0},
@@ -70,7 +69,8 @@ async def list_campaigns(campaigns: CampaignService = Depends(get_campaigns)):
     return await run_in_threadpool(campaigns.list)
 
 
-@router.get("/{campaign_id}", response_model=CampaignStatus, operation_id="get_campaign", responses=answers(404))
+@router.get("/{campaign_id}", response_model=CampaignStatus, operation_id="get_campaign",
+            responses=answers(403, 404, _403=_LINKED))
 async def get_campaign(campaign_id: str, campaigns: CampaignService = Depends(get_campaigns)):
     """Progress (samples done and failed of the total), state and summary."""
     return (await run_in_threadpool(campaigns.entry, campaign_id)).status()
@@ -84,7 +84,7 @@ async def stop_campaign(campaign_id: str, campaigns: CampaignService = Depends(g
 
 
 @router.get("/{campaign_id}/report", response_model=CampaignReport, operation_id="campaign_report",
-            responses=answers(404, 409, _409="the campaign is still running"))
+            responses=answers(403, 404, 409, _409="the campaign is still running", _403=_LINKED))
 async def campaign_report(campaign_id: str, campaigns: CampaignService = Depends(get_campaigns)):
     """Write the report (J2 heat maps, stable region, recommended setting) and
     return its Markdown and figure names."""
@@ -92,7 +92,7 @@ async def campaign_report(campaign_id: str, campaigns: CampaignService = Depends
 
 
 @router.get("/{campaign_id}/files/{name}", response_class=FileResponse, operation_id="campaign_file",
-            responses={**answers(404), 200: {"content": {"image/png": {}, "application/octet-stream": {}},
+            responses={**answers(403, 404, _403=_LINKED), 200: {"content": {"image/png": {}, "application/octet-stream": {}},
                                              "description": "a figure (.png), the results (.parquet) or "
                                              "the report (.md)"}})
 async def campaign_file(campaign_id: str, name: str, campaigns: CampaignService = Depends(get_campaigns)):
