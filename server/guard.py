@@ -8,8 +8,9 @@
   ``--allowed-host``.  Anything else: 421 with how to allow it.
 * **Origin** (cross-site pages, CSRF): a WebSocket handshake, and every
   request but GET, HEAD and OPTIONS, that carries an ``Origin`` must come
-  from this server's own origin (scheme://the Host it was sent to), else
-  403.  This covers the bodiless POSTs (stop, replay) a cross-site HTML
+  from this server's own origin (the request's scheme, http for a plain
+  server, and the Host it was sent to: an ``https://`` page of the same
+  name and port is another origin), else 403.  This covers the bodiless POSTs (stop, replay) a cross-site HTML
   form can send.  No ``Origin`` (curl, scripts, the CLI): allowed, as a
   browser always sends one with these requests.
 * **Body cap**: a body above ``--max-body-kb`` is refused with 413 before
@@ -77,15 +78,22 @@ def split_host(value: str) -> tuple[str, int | None]:
     return name.rstrip("."), int(port) if port.isdigit() else None
 
 
-def same_origin(origin: str, host: str) -> bool:
+_PAGE_SCHEME = {"http": "http", "ws": "http", "https": "https", "wss": "https"}
+
+
+def same_origin(origin: str, host: str, scheme: str = "http") -> bool:
     """True if ``origin`` (scheme://name[:port]) is the origin of a page
-    served from ``host`` (the request's Host header)."""
+    served from ``host`` (the request's Host header) over ``scheme`` (the
+    request's: http or ws, https or wss).  The scheme counts: a page of
+    https://127.0.0.1:8000 is not one of a server that speaks http there."""
     try:
         parts = urlsplit(origin)
         origin_port = parts.port
     except ValueError:
         return False
     if parts.scheme not in ("http", "https") or not parts.hostname:
+        return False
+    if parts.scheme != _PAGE_SCHEME.get(scheme, "http"):
         return False
     default = _DEFAULT_PORT[parts.scheme]
     name, port = split_host(host)
@@ -111,10 +119,10 @@ class Guard:
         method = scope.get("method", "GET")
         origin = headers.get("origin")
         if refusal is None and origin is not None and (scope["type"] == "websocket" or method not in SAFE_METHODS) \
-                and not same_origin(origin, host):
+                and not same_origin(origin, host, scope.get("scheme", "http")):
             what = "open a live stream" if scope["type"] == "websocket" else f"send {method} requests"
             refusal = (403, f"cross-site request refused: a page of {origin[:100]} may not {what} here "
-                            f"(its Origin is not this server's, http://{host[:100]}). Use the dashboard "
+                            f"(its Origin is not this server's, {_PAGE_SCHEME.get(scope.get('scheme'), 'http')}://{host[:100]}). Use the dashboard "
                             "this server serves, or send the request without an Origin header (curl, scripts)")
         if refusal is not None:
             await self._refuse(scope, receive, send, *refusal)

@@ -73,6 +73,9 @@ def _damaged_copy(intact, tmp_path, how: str, where: str) -> tuple[Path, int, in
         data[at:at + FLIP] = bytes(b ^ 0xFF for b in data[at:at + FLIP])
     elif how == "zeroed-header":       # the record's own header: its opcode and length are gone
         data[offset:offset + ZERO] = bytes(ZERO)
+    elif how == "crc":                 # only the CRC the chunk header holds: the data decodes, and is not trusted
+        at = offset + 9 + 24
+        data[at:at + 4] = bytes(b ^ 0xFF for b in data[at:at + 4])
     elif how == "flipped-length":      # the chunk's length field
         data[offset + 1:offset + 4] = bytes(b ^ 0xFF for b in data[offset + 1:offset + 4])
     out = tmp_path / f"{how}-{where}.mcap"
@@ -81,7 +84,7 @@ def _damaged_copy(intact, tmp_path, how: str, where: str) -> tuple[Path, int, in
 
 
 @pytest.mark.parametrize("where", ["first", "middle", "last"])
-@pytest.mark.parametrize("how", ["zeroed", "flipped", "zeroed-header"])
+@pytest.mark.parametrize("how", ["zeroed", "flipped", "zeroed-header", "crc"])
 def test_damaged_chunk_is_listed_damaged_with_its_first_bad_step(intact, tmp_path, how, where):
     path, rec, _ = intact
     bad, first, resumed = _damaged_copy(intact, tmp_path, how, where)

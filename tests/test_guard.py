@@ -172,7 +172,7 @@ def test_origin_and_host_parsing():
     assert split_host("Example.org:8000") == ("example.org", 8000)
     assert split_host("[::1]:8000") == ("::1", 8000) and split_host("[::1]") == ("::1", None)
     assert same_origin("http://127.0.0.1:8000", "127.0.0.1:8000")
-    assert same_origin("http://lab", "lab:80") and same_origin("https://lab", "lab")
+    assert same_origin("http://lab", "lab:80") and same_origin("https://lab", "lab", "https")
     assert not same_origin("http://lab:8000", "lab:8001")
     assert not same_origin("null", "lab") and not same_origin("file://", "lab")
     assert not same_origin("http://evil.example", "lab")

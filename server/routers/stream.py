@@ -32,15 +32,19 @@ of its reads).  NaN (e.g. tau_true on a real rig) is sent as null.  After
 the run ends the last samples and the final status are sent and the socket
 is closed (code 1000).  An unknown run gets ``{"type": "error"}`` and code
 4404; a client over the limit ``{"type": "error"}`` and code 1013 (try
-again later).
+again later); a ``rate`` or ``peaks`` out of range ``{"type": "error",
+"key": "rate", "message": ...}`` and code 4422, its reason naming the
+parameter and its range (a cross-site page is refused before the
+handshake, with 403).
 """
 from __future__ import annotations
 
 import asyncio
 import json
+import math
 import time
 
-from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
 
 from ..deps import get_runs
 from ..errors import NotFound
@@ -75,12 +79,17 @@ def samples_message(w: Windows, expected_k: int, dt: float, peaks: bool) -> dict
 
 
 @router.websocket("/api/runs/{run_id}/stream")
-async def stream(websocket: WebSocket, run_id: str,
-                 rate: float = Query(20.0, gt=0, le=100, description="messages per second"),
-                 peaks: bool = Query(False, description="add each window's min and max of every signal"),
-                 runs: RunService = Depends(get_runs)):
-    """Status and the tap's windows of a run, pushed ``rate`` times a second."""
+async def stream(websocket: WebSocket, run_id: str, runs: RunService = Depends(get_runs)):
+    """Status and the tap's windows of a run, pushed ``rate`` times a second
+    (query: ``rate``, 0 < rate <= 100 messages per second, default 20;
+    ``peaks``, true or false)."""
     await websocket.accept()
+    try:
+        rate, peaks = stream_query(websocket.query_params)
+    except BadQuery as exc:   # after the handshake, so it reads unlike a refused origin (403)
+        await websocket.send_json({"type": "error", "key": exc.key, "message": str(exc)})
+        await websocket.close(code=4422, reason=str(exc)[:120])
+        return
     try:
         entry = runs.entry(run_id)
     except NotFound as exc:
@@ -98,6 +107,35 @@ async def stream(websocket: WebSocket, run_id: str,
         await websocket.close(code=1013, reason=f"{_FULL} ({limit})")
     except (WebSocketDisconnect, RuntimeError, ConnectionError):
         return  # the client went away
+
+
+class BadQuery(ValueError):
+    """A query parameter of the stream out of its range; ``key`` names it."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(message)
+        self.key = key
+
+
+MAX_RATE = 100.0
+
+
+def stream_query(query) -> tuple[float, bool]:
+    """``rate`` and ``peaks`` of a stream's query, or ``BadQuery``."""
+    text = query.get("rate", "20")
+    try:
+        rate = float(text)
+    except ValueError:
+        rate = math.nan
+    if not 0 < rate <= MAX_RATE:
+        raise BadQuery("rate", f"rate = {text[:20]}: allowed 0 < rate <= {MAX_RATE:g} (messages per second)")
+    peaks = query.get("peaks", "false").lower()
+    if peaks not in _YES + _NO:
+        raise BadQuery("peaks", f"peaks = {peaks[:20]}: allowed true or false")
+    return rate, peaks in _YES
+
+
+_YES, _NO = ("true", "1", "yes", "on"), ("false", "0", "no", "off")   # as FastAPI reads a boolean query
 
 
 async def _push(websocket: WebSocket, runs: RunService, entry, rate: float, peaks: bool) -> None:

@@ -10,13 +10,16 @@ names follow the server's rules: ``config`` an inline table, or a file in
 the data folders (``eadc serve --data-dir``); ``rehearse`` a recording id of
 the recordings folder.  The folder holds the results (``results.parquet``)
 and, once asked for, the report (``report.md`` and its figures); the list
-of campaigns is read from the folders.
+of campaigns is read from the folders.  A campaign folder (or its results
+file) that is a symbolic link is refused (403) and listed ``unreadable``:
+it is never read, nor is a report written into it.
 """
 from __future__ import annotations
 
 import logging
 import re
 import secrets
+import stat
 import threading
 import time
 import tomllib
@@ -26,7 +29,7 @@ from pathlib import Path
 
 from engine.jsonable import jsonable
 
-from ..errors import Conflict, InvalidConfig, NotFound, Unavailable
+from ..errors import Conflict, Forbidden, InvalidConfig, NotFound, Unavailable
 from ..settings import Settings
 from .recordings import RecordingService
 
@@ -191,6 +194,7 @@ class CampaignService:
         folder = self.folder / cid
         if not (folder / RESULTS).is_file():
             raise NotFound(f"no campaign {cid!r}: GET /api/campaigns lists them")
+        _refuse_links(cid, folder)
         return self._from_folder(folder)
 
     def _from_folder(self, folder: Path) -> CampaignEntry:
@@ -263,6 +267,20 @@ class CampaignService:
         if p.is_symlink() or not p.is_file():
             raise NotFound(f"no file {name!r} in campaign {cid} (GET /api/campaigns/{cid}/report writes the figures)")
         return p
+
+
+def _refuse_links(cid: str, folder: Path) -> None:
+    """A campaign of the folder is a real folder holding a regular results
+    file: a symbolic link (to the folder or to its results) could point
+    anywhere, and the report would be written there."""
+    for p, what in ((folder, "folder"), (folder / RESULTS, f"results file ({RESULTS})")):
+        st = p.lstat()
+        if stat.S_ISLNK(st.st_mode):
+            raise Forbidden(f"campaign {cid}: its {what} is a symbolic link, and only real folders of the "
+                            "campaigns folder are read (and have reports written into them): replace the link "
+                            "with a copy")
+        if not (stat.S_ISDIR if p is folder else stat.S_ISREG)(st.st_mode):
+            raise Forbidden(f"campaign {cid}: its {what} is not a regular {'folder' if p is folder else 'file'}")
 
 
 def unavailable_without_dask() -> None:
