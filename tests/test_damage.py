@@ -8,6 +8,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from engine import recording
 from engine.presets import build_config
 from engine.recording import RecordingWarning
 from engine.run import Run
-from serving import REPO, Server
+from serving import REPO, Server, free_port
 
 ZERO = 4096
 FLIP = 64
@@ -231,3 +232,29 @@ def test_no_readable_step_is_a_409_not_an_empty_200(served, url):
     r = srv.http.get(url)
     assert r.status_code == 409, r.text
     assert "no readable step" in r.json()["detail"] and "damaged" in r.json()["detail"]
+
+
+def test_a_replay_of_a_damaged_file_carries_the_warning(served, tmp_path):
+    """Into a real server's Rerun viewer: the readable steps are replayed,
+    the replay says which are lost; a file with nothing readable is a 409."""
+    srv, first, resumed, _ = served
+    folder = srv.recordings
+    viewer = Server(folder, "--grpc-port", str(free_port()), "--web-port", str(free_port()), viewer=True)
+    try:
+        r = viewer.http.post("/api/recordings/damaged/replay", json={"fastest": True})
+        assert r.status_code == 202, r.text
+        assert f"steps {first}-{resumed - 1} are lost" in r.json()["warning"]
+        deadline = time.monotonic() + 120
+        while True:
+            (replay,) = viewer.http.get("/api/recordings/damaged").json()["replays"]
+            if replay["state"] != "replaying" or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        assert replay["state"] == "done", replay
+        assert replay["warning"] == r.json()["warning"]
+        r = viewer.http.post("/api/recordings/intact/replay", json={"fastest": True})
+        assert r.status_code == 202 and r.json()["warning"] is None
+        r = viewer.http.post("/api/recordings/all-bad/replay", json={"fastest": True})
+        assert r.status_code == 409 and "no readable step" in r.json()["detail"]
+    finally:
+        viewer.close()
