@@ -45,8 +45,9 @@ export async function openCompare(recs) {
     reportError(err, "Compare");
     return;
   }
+  const warnings = bodies.map((b, i) => b.warning ? `${label(recs[i])}: ${b.warning}` : null).filter(Boolean);
   $("compare-status").textContent = `${recs.length} recordings, at most ${POINTS} values a signal each `
-    + "(minimum and maximum per bucket: no peak is lost)";
+    + "(minimum and maximum per bucket: no peak is lost)" + (warnings.length ? `. ${warnings.join(" ")}` : "");
   for (const p of plots) p.destroy();
   const series = recs.map((r, i) => ({label: label(r), stroke: PALETTE[i % PALETTE.length], spanGaps: true, width: 1.3,
                                       value: (u, v) => v == null ? "–" : v.toFixed(3)}));

@@ -100,7 +100,9 @@ function row(rec, canReplay) {
     render();
   });
   const badge = el("span", {cls: `badge state-${rec.state}`, text: rec.state, testid: "recording-state"});
-  const state = el("td", {title: rec.reason || rec.error || ""}, badge);
+  // a damaged or cut file: what it lost (recovered_note); otherwise why the run ended
+  const lost = rec.state === "damaged" || rec.state === "incomplete" ? rec.recovered_note : null;
+  const state = el("td", {title: lost || rec.reason || rec.error || ""}, badge);
   const notes = el("td", {cls: "notes-cell", testid: "recording-notes", title: rec.notes || ""},
                    rec.notes ? el("span", {cls: "note-text", text: rec.notes}) : "");
   tr.append(el("td", {}, pick), cell(fmtTime(rec.start_time), "time", rec.id), cell(rec.preset || "custom"),
