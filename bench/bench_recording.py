@@ -7,7 +7,10 @@ process (medians of a few repeats).  A benchmark, not a test.
 Both write the same four per-step channels (signals, estimates,
 substructure, timing) with the same protobuf bytes and zstd chunks; the
 stock writer gets its message bytes from one numpy fill, so what is timed
-is the writer itself.
+is the writer itself.  Then the reading of one such file: the summary
+from its summary section (``verify=False``), the verified summary the
+recordings list is built from (every chunk decompressed and checked, to
+find damage) and a whole ``load``.
 """
 from __future__ import annotations
 
@@ -113,6 +116,20 @@ def main() -> None:
     for name, fn in (("eadc RecordingWriter", write_ours), ("stock mcap Writer", write_stock)):
         us, size = time_it(fn, rows, args.block, args.repeats)
         print(f"  {name:22s} {us:8.2f} us/step   {size / 1e6:6.1f} MB")
+    # what the recordings list pays per new file to find damage (summary verifies every
+    # chunk), beside the summary section alone and a whole load, on the same file
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "run.mcap"
+        write_ours(path, rows, args.block)
+        print(f"reading that file ({os.path.getsize(path) / 1e6:.1f} MB), median of {args.repeats}:")
+        for name, fn in (("summary, verify=False", lambda: recording.summary(path, verify=False)),
+                         ("summary (verified)", lambda: recording.summary(path)), ("load", lambda: recording.load(path))):
+            samples = []
+            for _ in range(args.repeats):
+                t0 = time.perf_counter()
+                fn()
+                samples.append(time.perf_counter() - t0)
+            print(f"  {name:22s} {statistics.median(samples) * 1e3:8.1f} ms")
 
 
 if __name__ == "__main__":
