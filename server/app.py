@@ -27,7 +27,6 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from engine import __version__
-from engine.jsonable import jsonable
 
 from .docs import STATIC, add_docs
 from .errors import MAX_DEPTH, InvalidConfig, ServiceError, echo, safe, safe_text

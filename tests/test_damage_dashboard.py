@@ -17,7 +17,7 @@ def _damage_a_middle_chunk(path) -> None:
     path.write_bytes(bytes(data))
 
 
-def test_a_damaged_recording_is_shown_damaged_and_compared_with_a_warning(page: Page, server: Server):
+def test_a_damaged_recording_is_shown_damaged_and_compared_with_a_warning(page: Page, server: Server):  # noqa: F811
     server.wait_until_idle()
     r = server.http.post("/api/runs", json={"preset": "case1"}).json()      # 100,000 steps: several chunks
     rec_id = server.wait_for(r["id"])["recording_id"]
