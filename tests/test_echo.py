@@ -116,3 +116,13 @@ def test_safe_and_echo_never_fail_to_encode():
     assert safe_text("a\ud800b") == "a\\ud800b"
     assert safe(float("nan")) == "NaN" and echo(float("nan")) == "NaN"
     assert len(echo("y" * 10_000)) < ECHO_CHARS + 60
+
+
+@pytest.mark.parametrize("table", ["set", "grid", "random"])
+@pytest.mark.parametrize("value", [None, [1, 2], "alpha", 3])
+def test_a_campaign_table_that_is_no_table_is_a_422(client, table, value):
+    """Found by tests/test_properties.py: {"spec": {"grid": null}} was a 500."""
+    r = client.post("/api/campaigns", json={"spec": {"preset": "sim3", table: value}})
+    assert r.status_code == 422, r.text
+    (e,) = r.json()["detail"]
+    assert e["key"] == "spec" and f"{table} = " in e["message"] and "a table of dotted keys" in e["message"]

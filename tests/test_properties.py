@@ -101,8 +101,9 @@ def client(tmp_path_factory):
         held.finished.set()                                # the app's close waits for a running campaign
 
 
-ANSWERS = {"/api/runs": {201, 409, 422, 507}, "/api/recordings/r1/notes": {200, 422},
-           "/api/campaigns": {409, 422}, "/api/recordings/nosuch/replay": {404, 422}}
+# 413: a drawn body above --max-body-kb (256 KiB)
+ANSWERS = {"/api/runs": {201, 409, 413, 422, 507}, "/api/recordings/r1/notes": {200, 413, 422},
+           "/api/campaigns": {409, 413, 422}, "/api/recordings/nosuch/replay": {404, 413, 422}}
 
 
 def check(r, url: str) -> None:

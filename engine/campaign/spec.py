@@ -148,23 +148,37 @@ def parse_spec(tree: dict, base_dir: str | Path = ".") -> CampaignSpec:
         if not spec.rehearse.is_file():
             raise SpecError(f"campaign spec: rehearse = {tree['rehearse']!r}: no such recording "
                             f"({spec.rehearse}); paths are relative to the spec's folder")
-    spec.set = _flatten(tree.get("set", {}), lambda v: False)
+    spec.set = _flatten(_table(tree, "set"), lambda v: False)
     if "mode" in spec.set and spec.set["mode"] != "fast":
         raise SpecError(f"campaign spec: [set] mode = {spec.set['mode']!r}: campaign samples run headless "
                         "in fast mode; remove the key")
-    spec.grid = _flatten(tree.get("grid", {}), lambda v: False)
+    spec.grid = _flatten(_table(tree, "grid"), lambda v: False)
     for key, values in spec.grid.items():
         if not isinstance(values, list) or not values:
             raise SpecError(f"campaign spec: [grid] {key} = {values!r}: allowed a non-empty list of values "
                             "(a tuple key takes a list of lists, or use its _scale key)")
         if key == "preset" and any(v not in PRESETS for v in values):
             raise SpecError(f"campaign spec: [grid] preset = {values!r}: allowed presets {', '.join(PRESETS)}")
-    spec.random = _parse_random(tree.get("random", {}), spec)
+    spec.random = _parse_random(_table(tree, "random"), spec)
     both = (set(spec.grid) & set(spec.random)) | (set(spec.set) & set(spec.param_keys))
     if both:
         raise SpecError(f"campaign spec: {', '.join(sorted(both))} given twice ([set], [grid], [random]): "
                         "keep each key in one place")
     return spec
+
+
+_TABLE_EXAMPLES = {"set": '[set] duration = 2.0', "grid": '[grid] "compensator.alpha" = [10, 20]',
+                   "random": '[random] n = 8, "rig.tau" = { uniform = [0.02, 0.03] }'}
+
+
+def _table(tree: dict, name: str) -> dict:
+    """The [set], [grid] or [random] table of a spec ({} where absent), or
+    ``SpecError`` where it is not a table."""
+    table = tree.get(name, {})
+    if not isinstance(table, dict):
+        raise SpecError(f"campaign spec: {name} = {str(table)[:80]}: allowed a table of dotted keys, e.g. "
+                        f"{_TABLE_EXAMPLES[name]}")
+    return table
 
 
 def _parse_random(table: dict, spec: CampaignSpec) -> dict:
