@@ -25,7 +25,7 @@ from server.errors import InvalidConfig, safe
 from server.services.campaigns import CampaignEntry
 from support_app import app_client
 
-BOUNDED = settings(max_examples=80, deadline=None, derandomize=True,
+BOUNDED = settings(max_examples=80, deadline=None, derandomize=True, database=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                           HealthCheck.function_scoped_fixture])
 
@@ -140,15 +140,15 @@ def test_post_notes_never_answers_a_server_error(client, body):
     send(client, "/api/recordings/r1/notes", body)
 
 
-spec_keys = ("preset", "config", "repeats", "keep_files", "rehearse", "set", "grid", "random")
+not_tables = st.sampled_from([None, [], [1.0], "x", 0, True])      # where a spec wants a table
 specs = st.fixed_dictionaries({}, optional={
     "preset": st.one_of(st.sampled_from(["sim3", "sim1"]), texts),
     "config": st.one_of(configs, texts), "repeats": numbers, "keep_files": leaves, "rehearse": leaves,
-    "set": st.one_of(configs, st.dictionaries(st.sampled_from(["duration", "compensator.alpha", "rig.tau"]) | texts,
+    "set": st.one_of(not_tables, configs, st.dictionaries(st.sampled_from(["duration", "compensator.alpha", "rig.tau"]) | texts,
                                               values, max_size=3)),
-    "grid": st.one_of(values, st.dictionaries(st.sampled_from(["compensator.alpha", "rig.tau"]) | texts,
+    "grid": st.one_of(not_tables, values, st.dictionaries(st.sampled_from(["compensator.alpha", "rig.tau"]) | texts,
                                               st.lists(numbers, max_size=3), max_size=2)),
-    "random": values})
+    "random": st.one_of(not_tables, values)})
 
 
 @BOUNDED
