@@ -129,7 +129,8 @@ class ViewerService:
         replay_id = f"{rec_id}-replay-{secrets.token_hex(3)}"
         entry = {"replay_id": replay_id, "recording_id": rec_id,
                  "speed": float(speed), "fastest": fastest, "display_rate": self.settings.display_rate,
-                 "state": "replaying", "rerun_recording_id": None, "error": None}
+                 "state": "replaying", "rerun_recording_id": None, "error": None,
+                 "warning": self.recordings.warning(rec_id)}
         grpc_url = self.viewer.grpc_url
         stop = threading.Event()
 
