@@ -3,7 +3,8 @@
     python bench/bench_accuracy.py [--seeds 20] [--rows sim3,case1,...] [--full FILE.md]
 
 For each row (every preset, and the near-fault pulse record through case1
-and case2) and each compensator -- EADC at alpha 10, 20 and 50 at the
+and case2) and each compensator -- EADC with eq. (19) at alpha 10, 20 and
+50 and with the exact inverse, alone and with the PI feedback, at the
 robust defaults, ``none``, ``model-based``, ``polynomial`` and ``ats`` -- it
 runs the row over ``rig.seed`` 1..N (fast mode, no recording) and reports
 the median and worst of J1 (``delay_ms``; worst: the largest |J1|), J2
@@ -18,7 +19,9 @@ as their delay.  That is the best a fixed compensator can be given.
 
 The summary table (printed, and in the README) marks per row the best J2
 median and checks the issue's goals: EADC at its best alpha best or tied by
-J2 (within 5 % relative or 0.05 percentage points), no EADC abort.
+J2 (within 5 % relative or 0.05 percentage points), no EADC abort; and
+per EADC variant, whether it alone is best or tied against every
+compensator that is not an EADC on every row (``--variants``).
 """
 from __future__ import annotations
 
@@ -37,7 +40,9 @@ from engine.presets import PRESETS, build_config  # noqa: E402
 from engine.run import Run  # noqa: E402
 from engine.signals import G, mavroeidis_papageorgiou  # noqa: E402
 
-COMPENSATORS = ("eadc a10", "eadc a20", "eadc a50", "none", "model-based", "polynomial", "ats")
+COMPENSATORS = ("eadc a10", "eadc a20", "eadc a50", "eadc exact", "eadc exact+pi",
+                "none", "model-based", "polynomial", "ats")
+EADC = tuple(c for c in COMPENSATORS if c.startswith("eadc"))
 PULSE = {"peak_velocity": 0.45, "frequency": 1.5, "gamma": 2.0, "phase": 0.0, "t_peak": 3.0}
 
 
@@ -64,8 +69,12 @@ def truth(preset: str, sets: list[str]) -> tuple[float, float]:
 
 
 def compensator_sets(name: str, tau: float, k: float) -> list[str]:
+    if name == "eadc exact":
+        return ["compensator.kind=eadc", "compensator.inverse=exact"]
+    if name == "eadc exact+pi":
+        return ["compensator.kind=eadc", "compensator.inverse=exact", "compensator.feedback=pi"]
     if name.startswith("eadc"):
-        return ["compensator.kind=eadc", f"compensator.alpha={name.split('a')[-1]}"]
+        return ["compensator.kind=eadc", "compensator.inverse=eq19", f"compensator.alpha={name.split('a')[-1]}"]
     if name == "none":
         return ["compensator.kind=none"]
     if name == "model-based":
@@ -121,7 +130,7 @@ def main() -> int:
     for row, res in results.items():
         done = {c: r["J2"][0] for c, r in res.items() if r["J2"][0] is not None and r["aborts"] == 0}
         best = min(done.values()) if done else None
-        eadc = min((done[c] for c in COMPENSATORS[:3] if c in done), default=None)
+        eadc = min((done[c] for c in EADC if c in done), default=None)
         cells = []
         for c in COMPENSATORS:
             r = res[c]
@@ -129,6 +138,24 @@ def main() -> int:
             cells.append(f"**{text}**" if done.get(c) == best else text)
         verdict = "--" if eadc is None else ("yes" if tied(eadc, best) else f"no ({eadc / best:.2f}x)")
         print(f"| {row} | " + " | ".join(cells) + f" | {verdict} |")
+    print("\nEach EADC variant against the best compensator that is not an EADC (J2 median; best or tied: "
+          "5 %, 0.05 pp; a row where the variant aborts or every other compensator does is marked)\n")
+    print("| run | " + " | ".join(EADC) + " |")
+    print("|---|" + "---|" * len(EADC))
+    for row, res in results.items():
+        others = [r["J2"][0] for c, r in res.items() if c not in EADC and r["aborts"] == 0 and r["J2"][0] is not None]
+        rival = min(others, default=None)
+        cells = []
+        for c in EADC:
+            r = res[c]
+            if r["aborts"]:
+                cells.append(f"[{r['aborts']}] aborts")
+            elif rival is None:
+                cells.append("-- (no rival completes)")
+            else:
+                v = r["J2"][0]
+                cells.append("yes" if tied(v, rival) else f"no ({v / rival:.2f}x)")
+        print(f"| {row} | " + " | ".join(cells) + " |")
     if args.full:
         lines = ["# Tracking accuracy of every compensator on every preset", "",
                  f"`python bench/bench_accuracy.py --full {args.full}` ({time.perf_counter() - t0:.0f} s): every "

@@ -7,6 +7,26 @@
   are, the paper's): a start-up transient or a burst of wrong estimates
   then moves the command's lead and gain slowly instead of at once, while
   steady estimates are used exactly (docs/adaptation.md);
+  With ``inverse = "exact"`` the eadc inverts the EKF's own discrete model
+  y_{k+1} = a y_k + b r_k exactly, one step ahead:
+
+      r_k = (d_{k+1} - a d_k) / b
+
+  with a = exp(-dt/tau), b = k (1 - a) for the exact (zero-order-hold)
+  discretisation and a = 1 - dt/tau, b = k dt/tau for the forward one
+  (eq. 3): the pole and gain the filter itself fits, so a forward tau_hat's
+  dt/2 bias is no error of the inverse.  No derivative of a measured
+  signal, no added pole, alpha unused.  d_{k+1} is the loop's target for
+  t_{k+1}, known at step k; with ``target_ahead = false`` it is treated as
+  unknown and extrapolated, d_{k+1} ~ 3 d_k - 3 d_{k-1} + d_{k-2}.
+  ``feedback = "pi"`` adds u_k = Kp e_k + Ki sum(e dt) on e_k = d_k - y_k,
+  Kp = feedback_speed / k, Ki = Kp / tau from the tau and k in force
+  (IMC tuning of k / (tau s + 1) for a closed-loop time constant
+  tau / feedback_speed), with |u| <= feedback_limit, |u_k - u_{k-1}| <=
+  max_rate dt / 2, the command never taken by u beyond the command limit,
+  and conditional integration (no integration where a bound or the stroke
+  acts in the error's direction, nor while a saturation guard of the loop
+  is on) against wind-up;
 * ``model-based`` -- the same law with fixed, user-given tau and k (Carrion &
   Spencer, the paper's ref. [19]);
 * ``polynomial`` -- third-order polynomial extrapolation of d over a fixed
@@ -30,25 +50,44 @@ from numba import njit
 
 from . import ats
 from .config import CompensatorConfig
+from .estimator import DISCRETISATIONS, FORWARD
 
 NONE, EADC, MODEL_BASED, POLYNOMIAL, ATS = 0, 1, 2, 3, 4
 KINDS = {"none": NONE, "eadc": EADC, "model-based": MODEL_BASED, "polynomial": POLYNOMIAL, "ats": ATS}
 
 # par: kind, dt, alpha, tau_fixed, k_fixed, delay in steps, stroke, length
 # of the history in the state, the eadc's largest relative change of tau and
-# k per step (max_adapt_rate dt; 0: none); then the ATS block (``engine.ats``)
+# k per step (max_adapt_rate dt; 0: none); the eadc's inverse (EQ19, EXACT),
+# the estimator's discretisation (engine.estimator FORWARD, EXACT), 1 if
+# d_{k+1} is known at step k, the feedback (FB_NONE, FB_PI), its speed, its
+# bound (m), its largest change per step (m; inf: none) and the command
+# limit min(stroke, max_r) (m); then the ATS block (``engine.ats``)
 C_KIND, C_DT, C_ALPHA, C_TAU, C_K, C_DELAY_STEPS, C_STROKE, C_HISTORY, C_ADAPT_STEP = range(9)
-N_PAR = 9
+C_INVERSE, C_METHOD, C_AHEAD, C_FEEDBACK, C_FB_SPEED, C_FB_LIMIT, C_FB_STEP, C_CMD_LIMIT = range(9, 17)
+N_PAR = 17
+EQ19, EXACT = 0, 1
+INVERSES = {"eq19": EQ19, "exact": EXACT}
+FB_NONE, FB_PI = 0, 1
+FEEDBACKS = {"none": FB_NONE, "pi": FB_PI}
 # state: the last target d_{k-1} and unsaturated output r_{k-1} of the lead
 # filter, whether they hold real values yet, the head of the polynomial's
 # history of targets, the tau and k in force (eadc: after the rate limit),
-# then the polynomial's history (3 delays + 1 targets); then the ATS block
-S_D, S_R, S_PRIMED, S_HEAD, S_TAU, S_K = range(6)
-N_HEADER = 6
+# the two targets before d_{k-1} (the exact inverse's extrapolation), the
+# feedback's integral of the error (m s) and its last term (m), whether the
+# last command was at the stroke (+1 / -1, 0: not); then the polynomial's
+# history (3 delays + 1 targets); then the ATS block
+S_D, S_R, S_PRIMED, S_HEAD, S_TAU, S_K, S_D1, S_D2, S_I, S_U, S_SAT = range(11)
+N_HEADER = 11
 
 
-def make(cfg: CompensatorConfig, dt: float, stroke: float) -> tuple[np.ndarray, np.ndarray]:
-    """Parameters and zeroed state for ``compensate``."""
+def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str = "forward",
+         max_r: float | None = None, max_rate: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Parameters and zeroed state for ``compensate``.
+
+    ``discretisation``: the estimator's (``estimator.discretisation``), whose
+    model the exact inverse inverts; ``max_r`` (m) and ``max_rate`` (m/s) the
+    rig's command interlocks (``rig.safety``; None: the stroke, no rate
+    limit), which bound the feedback."""
     m = max(1, round(cfg.delay / dt))
     history = 3 * m + 1 if cfg.kind == "polynomial" else 1
     par = np.zeros(N_PAR)
@@ -61,6 +100,16 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float) -> tuple[np.ndarray, 
     par[C_STROKE] = stroke
     par[C_HISTORY] = history
     par[C_ADAPT_STEP] = cfg.max_adapt_rate * dt
+    par[C_INVERSE] = INVERSES[cfg.inverse]
+    par[C_METHOD] = DISCRETISATIONS[discretisation]
+    par[C_AHEAD] = 1.0 if cfg.target_ahead else 0.0
+    par[C_FEEDBACK] = FEEDBACKS[cfg.feedback]
+    par[C_FB_SPEED] = cfg.feedback_speed
+    par[C_FB_LIMIT] = cfg.feedback_limit
+    # the feedback may use half the command-rate interlock's budget, so it
+    # alone can never trip it
+    par[C_FB_STEP] = np.inf if max_rate is None else 0.5 * max_rate * dt
+    par[C_CMD_LIMIT] = stroke if max_r is None else min(stroke, max_r)
     state = np.zeros(N_HEADER + history)
     if cfg.kind == "ats":
         block = ats.parameters(cfg, dt)
@@ -85,9 +134,10 @@ def _tustin(tau, k, alpha, dt):
 
 
 @njit(cache=True, nogil=True)
-def compensate(par, state, d, y, tau_hat, k_hat):
+def compensate(par, state, d, y, tau_hat, k_hat, rig_saturated=False):
     """Command r for the target d (m), with the measurement y (m) and the
-    estimates of this step.
+    estimates of this step; ``rig_saturated``: a saturation guard of the
+    loop is on (the rig cannot follow), so the feedback does not integrate.
 
     Returns (r, saturated): r already limited to +-stroke, saturated True when
     the limit acted.  The lead filter keeps its unsaturated output as state,
@@ -106,6 +156,8 @@ def compensate(par, state, d, y, tau_hat, k_hat):
         # be a step from 0 to d, which the extrapolation and the lead filter
         # turn into a jump of the command
         state[S_D] = d
+        state[S_D1] = d
+        state[S_D2] = d
         state[S_R] = d / k
         hist[:] = d
         state[S_TAU] = tau
@@ -130,22 +182,101 @@ def compensate(par, state, d, y, tau_hat, k_hat):
              - hist[(head - 3 * m) % size])
     elif kind == ATS:
         r = ats.command(par[N_PAR:], state[N_HEADER + size:], d, y)
+    elif kind == EADC and par[C_INVERSE] == EXACT:
+        if par[C_AHEAD] != 0.0:
+            d_next = d
+        else:
+            # d_{k+1} not known yet: the quadratic through d_k, d_{k-1}, d_{k-2}
+            d_next = 3.0 * state[S_D] - 3.0 * state[S_D1] + state[S_D2]
+        r = exact_inverse(d_next, state[S_D], tau, k, dt, int(par[C_METHOD]))
     else:
         b0, b1, a0, a1 = _tustin(tau, k, par[C_ALPHA], dt)
         r = (b0 * d + b1 * state[S_D] - a1 * state[S_R]) / a0
+    if kind == EADC and par[C_FEEDBACK] == FB_PI:
+        r = _add_feedback(par, state, r, state[S_D] - y, tau, k, dt, rig_saturated)
+    state[S_D2] = state[S_D1]
+    state[S_D1] = state[S_D]
     state[S_D] = d
     state[S_R] = r
     stroke = par[C_STROKE]
     saturated = True
+    state[S_SAT] = 0.0
     if r > stroke:
         r = stroke
+        state[S_SAT] = 1.0
     elif r < -stroke:
         r = -stroke
+        state[S_SAT] = -1.0
     else:
         saturated = False
     if kind == ATS:
         state[N_HEADER + size + ats.U_PREV] = r
     return r, saturated
+
+
+@njit(cache=True, nogil=True)
+def exact_inverse(d_next, d, tau, k, dt, method):
+    """r_k = (d_{k+1} - a d_k) / b: the command that takes the first-order
+    model y_{k+1} = a y_k + b r_k from y_k = d_k to d_{k+1} in one step, with
+    a and b of the estimator's discretisation (eq. 3 for FORWARD, the
+    zero-order hold for EXACT) at this tau (s) and k."""
+    if method == FORWARD:
+        a = 1.0 - dt / tau
+        b = k * dt / tau
+    else:
+        a = np.exp(-dt / tau)
+        b = k * (1.0 - a)
+    return (d_next - a * d) / b
+
+
+@njit(cache=True, nogil=True)
+def pi_gains(tau, k, speed):
+    """(Kp, Ki in 1/s) of the feedback: IMC tuning of k / (tau s + 1) for a
+    closed-loop time constant tau / speed, C(s) = (tau s + 1) / (k (tau / speed) s)."""
+    kp = speed / k
+    return kp, kp / tau
+
+
+@njit(cache=True, nogil=True)
+def _add_feedback(par, state, r_ff, e, tau, k, dt, rig_saturated):
+    """The feedforward command r_ff plus the bounded PI term on e = d_k - y_k (m).
+
+    The term u is kept within +-feedback_limit, changes by at most C_FB_STEP
+    a step, and never takes the command beyond the command limit (nor
+    further beyond it than r_ff alone).  The integral grows only where none
+    of these bounds, nor the stroke at the last step, acts in the error's
+    direction, and not while the rig reports that it cannot follow
+    (conditional integration: no wind-up)."""
+    kp, ki = pi_gains(tau, k, par[C_FB_SPEED])
+    limit = par[C_FB_LIMIT]
+    integral = state[S_I]
+    sat = state[S_SAT]
+    if not (rig_saturated or (sat > 0.0 and e > 0.0) or (sat < 0.0 and e < 0.0)):
+        integral += e * dt
+    # the integral alone never holds more than the bound
+    top = limit / ki
+    if integral > top:
+        integral = top
+    elif integral < -top:
+        integral = -top
+    u_free = kp * e + ki * integral
+    u = min(max(u_free, -limit), limit)
+    step = par[C_FB_STEP]
+    u_prev = state[S_U]
+    u = min(max(u, u_prev - step), u_prev + step)
+    cmd = par[C_CMD_LIMIT]
+    u = min(max(u, min(-cmd, r_ff) - r_ff), max(cmd, r_ff) - r_ff)
+    if u != u_free and (u - u_free) * e < 0.0:
+        integral = state[S_I]   # a bound acts against the error: do not integrate
+    state[S_I] = integral
+    state[S_U] = u
+    return r_ff + u
+
+
+@njit(cache=True, nogil=True)
+def feedback_term(par, state):
+    """The feedback's term u (m) of the last command; 0 where there is none."""
+    return state[S_U]
 
 
 @njit(cache=True, nogil=True)
@@ -162,8 +293,9 @@ def _follow(current, target, step):
 
 @njit(cache=True, nogil=True)
 def in_force(par, state):
-    """The tau (s) and k eq. (19) used at the last step: eadc after the rate
-    limit, model-based its fixed ones; NaN for the other kinds."""
+    """The tau (s) and k eq. (19) or the exact inverse used at the last step:
+    eadc after the rate limit, model-based its fixed ones; NaN for the other
+    kinds."""
     kind = int(par[C_KIND])
     if kind != EADC and kind != MODEL_BASED:
         return np.nan, np.nan

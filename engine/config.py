@@ -320,6 +320,25 @@ class CompensatorConfig(_Section):
     identified by bounded least squares over a moving window."""
 
     kind: Literal["eadc", "none", "model-based", "polynomial", "ats"] = "eadc"
+    inverse: Literal["eq19", "exact"] = Field(
+        "eq19", description="eadc: eq19, the paper's lead (tau s + 1) / (k (tau s / alpha + 1)); exact: the one-step "
+        "inverse of the EKF's discrete model, r_k = (d_k+1 - a d_k) / b (a, b from tau_hat and k_hat in the "
+        "estimator's own discretisation; no added pole, alpha unused)")
+    target_ahead: bool = Field(
+        True, description="eadc, inverse = exact: d_k+1 is known at step k (the excitation law and the "
+        "substructure's central difference give it: every target source of eadc-lab); false: the target for "
+        "t_k+1 is treated as arriving only then (an external master, an operator), and the inverse "
+        "extrapolates it from d_k, d_k-1, d_k-2")
+    feedback: Literal["none", "pi"] = Field(
+        "none", description="eadc: feedback on the tracking error d_k - y_k added to the feedforward command; pi: "
+        "gains from tau_hat and k_hat live (Kp = feedback_speed / k_hat, Ki = Kp / tau_hat), bounded by "
+        "feedback_limit, with anti-windup")
+    feedback_speed: float = Field(
+        1.0, gt=0, le=20.0, description="eadc feedback: the error's closed-loop time constant is tau_hat / this")
+    feedback_limit: float = Field(
+        0.005, gt=0, le=1.0, description="eadc feedback: |feedback term| <= this, m; its change per step is "
+        "also kept within half the command-rate limit (rig.safety.max_rate dt / 2) and the sum never "
+        "beyond the command limit (rig.stroke, rig.safety.max_r)")
     alpha: float = Field(10.0, gt=1.0, le=1000.0, description="eq. (19) pole/zero ratio, > 1")
     tau: float = Field(0.025, gt=0, le=10.0, description="model-based: fixed tau, s")
     k: float = Field(1.0, gt=0, le=10.0, description="model-based: fixed k")
@@ -352,6 +371,11 @@ class CompensatorConfig(_Section):
             if not (math.isfinite(lo) and math.isfinite(hi) and -top <= lo <= hi <= top):
                 raise ValueError(f"compensator.{name} = [{lo:g}, {hi:g}] must be two finite numbers "
                                  f"-{top:g} <= low <= high <= {top:g}")
+        if self.kind != "eadc":
+            for name, default in (("inverse", "eq19"), ("feedback", "none")):
+                if getattr(self, name) != default:
+                    raise ValueError(f"compensator.{name} = {getattr(self, name)} is a setting of the eadc: set "
+                                     f"compensator.kind = eadc, or leave compensator.{name} = {default}")
         if self.kind == "ats" and not self.a1_range[0] <= self.delay <= self.a1_range[1]:
             raise ValueError(f"compensator.delay = {self.delay:g} s is outside compensator.a1_range = "
                              f"[{self.a1_range[0]:g}, {self.a1_range[1]:g}] s: a1 starts at the delay")
@@ -408,6 +432,11 @@ class RunConfig(_Section):
             if not c.update_every <= window_steps <= 1_000_000:
                 raise ValueError(f"compensator.window = {c.window:g} s is {window_steps} steps at dt = {self.dt:g} s: "
                                  f"allowed from compensator.update_every ({c.update_every}) to 1,000,000 steps")
+        if c.feedback != "none":
+            max_error = self.rig.safety.max_error or 0.25 * self.rig.stroke
+            if c.feedback_limit >= max_error:
+                raise ValueError(f"compensator.feedback_limit = {c.feedback_limit:g} m must be below the tracking-error "
+                                 f"interlock rig.safety.max_error = {max_error:g} m, or the feedback alone could trip it")
         if self.n_steps > MAX_STEPS:
             raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most {MAX_STEPS:,}")
         return self

@@ -320,7 +320,7 @@ def control_step(k, y, F, xg_dd, drive, est, ns, comp, lp, row, ring, rig_sat=Fa
         a_abs = 0.0
         x_top = 0.0
     # compensate: eq. (19) (or a baseline), saturated to the stroke
-    r, saturated = compensate(comp.par, comp.state, d_next, y, tau_hat, k_hat)
+    r, saturated = compensate(comp.par, comp.state, d_next, y, tau_hat, k_hat, sat != 0)
     if saturated:
         # the next sample, (r_k, y_{k+1}), is the one the stroke spoils
         ls[L_SAT_COMMAND] = k + 1 + lp.par[P_SAT_HOLD]
