@@ -160,6 +160,33 @@ def test_the_feedback_stays_within_its_bound_under_a_saturated_valve():
     np.testing.assert_array_equal(integral[k], integral[k - 1])
 
 
+def test_the_feedback_does_not_wind_up_at_the_stroke():
+    """The exact inverse with the PI on a first-order plant, the target beyond
+    the stroke for 1 s: while the command is at the stroke and the error
+    pushes the same way, the integral does not grow; back within the stroke,
+    the error and the feedback die out as they would without a stroke."""
+    dt, stroke, tau, k = 1e-3, 0.1, 0.025, 0.97
+    a = np.exp(-dt / tau)
+    t = np.arange(3000) * dt
+    d = 0.15 * np.sin(2 * np.pi * 0.5 * t) * (t < 1.0) + 0.05 * np.sin(2 * np.pi * 2.0 * t) * (t >= 1.0)
+    par, state = make(CompensatorConfig(inverse="exact", feedback="pi"), dt, stroke, "exact")
+    y, rows = 0.0, []
+    for di in d:
+        before = state[S_I]
+        r, saturated = compensate(par, state, di, y, tau, k)
+        rows.append((saturated, np.sign(r), before, state[S_I], feedback_term(par, state), y))
+        y = a * y + k * (1 - a) * r
+    sat, sign, before, after, u, ys = (np.array(c) for c in zip(*rows))
+    sat = sat.astype(bool)
+    # the step after one at the stroke, where the error d_k - y_k has the command's sign
+    error = np.concatenate(([0.0], d[:-1])) - ys
+    pushing = np.concatenate(([False], sat[:-1])) & (np.sign(error) == np.concatenate(([0.0], sign[:-1])))
+    assert pushing.sum() > 100
+    np.testing.assert_array_equal(after[pushing], before[pushing])
+    late = t > 1.5
+    assert np.abs(u[late]).max() < 1e-6 and np.abs((ys - np.concatenate(([0.0], d[:-1])))[late]).max() < 1e-6
+
+
 def test_the_feedback_never_takes_the_command_beyond_the_command_limit():
     """A small command limit (rig.safety.max_r 0.03 m): the feedback never
     pushes r past it, nor further past it than the feedforward alone."""
