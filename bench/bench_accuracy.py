@@ -1,6 +1,6 @@
 """Tracking accuracy of every compensator on every preset, over rig seeds.
 
-    python bench/bench_accuracy.py [--seeds 20] [--rows sim3,case1,...] [--full FILE.md]
+    python bench/bench_accuracy.py [--seeds 20] [--rows sim3,case1,...] [--compensators "eadc exact,ats"] [--full FILE.md]
 
 For each row (every preset, and the near-fault pulse record through case1
 and case2) and each compensator -- EADC with eq. (19) at alpha 10, 20 and
@@ -21,7 +21,7 @@ The summary table (printed, and in the README) marks per row the best J2
 median and checks the issue's goals: EADC at its best alpha best or tied by
 J2 (within 5 % relative or 0.05 percentage points), no EADC abort; and
 per EADC variant, whether it alone is best or tied against every
-compensator that is not an EADC on every row (``--variants``).
+compensator that is not an EADC on every row (a second table).
 """
 from __future__ import annotations
 
@@ -110,9 +110,15 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--rows", default=None, help="comma-separated row names (default: all)")
     ap.add_argument("--full", type=Path, default=None, help="also write the full table (J1, J2, J3) here")
+    ap.add_argument("--compensators", default=None,
+                    help=f"comma-separated compensators (default: all of {', '.join(COMPENSATORS)})")
     args = ap.parse_args()
     Run(build_config("sim3", sets=["duration=0.1"]), out_dir=None).execute()  # compile / load the kernels
     t0 = time.perf_counter()
+    chosen = args.compensators.split(",") if args.compensators else list(COMPENSATORS)
+    unknown = [c for c in chosen if c not in COMPENSATORS]
+    if unknown:
+        ap.error(f"unknown compensator {', '.join(unknown)}: allowed {', '.join(COMPENSATORS)}")
     results: dict[str, dict[str, dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         table = rows(pulse_file(Path(tmp)))
@@ -121,18 +127,18 @@ def main() -> int:
             preset, sets = table[row]
             tau, k = truth(preset, sets)
             results[row] = {c: measure(preset, sets + compensator_sets(c, tau, k), range(1, args.seeds + 1))
-                            for c in COMPENSATORS}
+                            for c in chosen}
             print(f"{row}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
     print(f"J2 (nrms_pct), median over rig.seed 1-{args.seeds}; [n] aborts; best of the row in bold\n")
-    print("| run | " + " | ".join(COMPENSATORS) + " | EADC best or tied |")
-    print("|---|" + "---|" * (len(COMPENSATORS) + 1))
+    print("| run | " + " | ".join(chosen) + " | EADC best or tied |")
+    print("|---|" + "---|" * (len(chosen) + 1))
     for row, res in results.items():
         done = {c: r["J2"][0] for c, r in res.items() if r["J2"][0] is not None and r["aborts"] == 0}
         best = min(done.values()) if done else None
         eadc = min((done[c] for c in EADC if c in done), default=None)
         cells = []
-        for c in COMPENSATORS:
+        for c in chosen:
             r = res[c]
             text = _f(r["J2"][0]) + (f" [{r['aborts']}]" if r["aborts"] else "")
             cells.append(f"**{text}**" if done.get(c) == best else text)
@@ -140,13 +146,14 @@ def main() -> int:
         print(f"| {row} | " + " | ".join(cells) + f" | {verdict} |")
     print("\nEach EADC variant against the best compensator that is not an EADC (J2 median; best or tied: "
           "5 %, 0.05 pp; a row where the variant aborts or every other compensator does is marked)\n")
-    print("| run | " + " | ".join(EADC) + " |")
-    print("|---|" + "---|" * len(EADC))
+    variants = [c for c in EADC if c in chosen]
+    print("| run | " + " | ".join(variants) + " |")
+    print("|---|" + "---|" * len(variants))
     for row, res in results.items():
         others = [r["J2"][0] for c, r in res.items() if c not in EADC and r["aborts"] == 0 and r["J2"][0] is not None]
         rival = min(others, default=None)
         cells = []
-        for c in EADC:
+        for c in variants:
             r = res[c]
             if r["aborts"]:
                 cells.append(f"[{r['aborts']}] aborts")
@@ -162,7 +169,9 @@ def main() -> int:
                  f"row and compensator over `rig.seed` 1-{args.seeds}, fast mode; J1 = `delay_ms`, J2 = `nrms_pct`, "
                  "J3 = `peak_pct` from the preset's `metrics_start`; the worst J1 is the largest |J1|.  The fixed "
                  "compensators get the rig's true first-order lag at the test frequency (1 Hz for the "
-                 "ground-motion rows).  Summary and goals: README, \"Adaptation that never makes a test worse\".",
+                 "ground-motion rows).  `eadc aN`: eq. (19) at alpha N; `eadc exact`: `compensator.inverse=exact`; "
+                 "`eadc exact+pi`: and `compensator.feedback=pi` (docs/adaptation.md, section 4).  Summary and goals: "
+                 "README, \"Adaptation that never makes a test worse\".",
                  "", "| run | compensator | aborts | J1 ms median / worst | J2 % median / worst | J3 % median / worst |",
                  "|---|---|---|---|---|---|"]
         for row, res in results.items():

@@ -1,7 +1,7 @@
 """Start-up of the EADC at the estimator settings a user gets, over rig seeds
 (issue 9, item 1; docs/adaptation.md).
 
-    python bench/bench_startup.py [--seeds 20] [--rig-seeds 100] [--duration 6]
+    python bench/bench_startup.py [--seeds 20] [--rig-seeds 100] [--duration 6] [--variant exact+pi]
 
 Each scenario starts from sim3's estimator settings (tau0 10 ms, k0 1, the
 default P0) and varies only ``rig.seed`` (the noise on y):
@@ -20,6 +20,10 @@ k0 at the rig's true values); and the ideal fixed compensator
 (``model-based`` at the true tau and k), which tells whether a trip is one
 the commanded motion itself justifies: it trips the same interlock with the
 right compensation.  J2 = nrms_pct from t = 2 s, at alpha 10.
+
+``--variant`` runs the three EADC runs with eq. (19) (``eq19``, the
+default), the exact inverse (``exact``) or the exact inverse with the PI
+feedback (``exact+pi``); the ideal fixed compensator stays eq. (19)'s law.
 """
 from __future__ import annotations
 
@@ -37,6 +41,8 @@ from engine.run import Run  # noqa: E402
 
 PAPER = ["estimator.min_excitation=0", "estimator.hold_on_saturation=false", "compensator.max_adapt_rate=0"]
 TIGHT = "estimator.P0=[1e-6,1e-4,1e-4]"
+VARIANTS = {"eq19": [], "exact": ["compensator.inverse=exact"],
+            "exact+pi": ["compensator.inverse=exact", "compensator.feedback=pi"]}
 
 
 def scenarios():
@@ -69,7 +75,7 @@ def truth(preset: str, sets: list[str]) -> tuple[float, float]:
     return m["tau_true"], m["k_true"]
 
 
-def sweep(name, preset, sets, tau, k, seeds, duration):
+def sweep(name, preset, sets, tau, k, seeds, duration, variant=()):
     base = sets + [f"duration={duration}"]
     if tau is None:
         tau, k = truth(preset, sets)
@@ -78,9 +84,9 @@ def sweep(name, preset, sets, tau, k, seeds, duration):
     rows = {"robust": [], "paper": [], "tuned": [], "ideal": []}
     for seed in seeds:
         s = [f"rig.seed={seed}"]
-        rows["robust"].append(run(preset, base + s))
-        rows["paper"].append(run(preset, base + PAPER + s))
-        rows["tuned"].append(run(preset, base + PAPER + tuned + s))
+        rows["robust"].append(run(preset, base + list(variant) + s))
+        rows["paper"].append(run(preset, base + list(variant) + PAPER + s))
+        rows["tuned"].append(run(preset, base + list(variant) + PAPER + tuned + s))
         rows["ideal"].append(run(preset, base + ideal + s))
     return tau, k, rows
 
@@ -109,6 +115,8 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=20, help="rig seeds per first-order plant")
     ap.add_argument("--rig-seeds", type=int, default=100, help="rig seeds on the servo-hydraulic and benchmark rigs")
     ap.add_argument("--duration", type=float, default=6.0, help="s of each run (metrics from 2 s)")
+    ap.add_argument("--variant", choices=list(VARIANTS), default="eq19",
+                    help="the EADC's inverse and feedback (module docstring)")
     args = ap.parse_args()
     Run(build_config("sim3", sets=["duration=0.1"]), out_dir=None).execute()  # compile / load the kernels
     t0 = time.perf_counter()
@@ -117,7 +125,7 @@ def main() -> int:
     print("|---|---|---|---|---|---|---|---|")
     for name, preset, sets, tau, k in scenarios():
         n = args.seeds if name.startswith("first-order") else args.rig_seeds
-        tau, k, rows = sweep(name, preset, sets, tau, k, range(1, n + 1), args.duration)
+        tau, k, rows = sweep(name, preset, sets, tau, k, range(1, n + 1), args.duration, VARIANTS[args.variant])
         s = summary(rows)
         own_p, just_p, _, _ = s["paper"]
         own_r, just_r, j2_r, worst_r = s["robust"]

@@ -23,7 +23,8 @@
   Kp = feedback_speed / k, Ki = Kp / tau from the tau and k in force
   (IMC tuning of k / (tau s + 1) for a closed-loop time constant
   tau / feedback_speed), with |u| <= feedback_limit, |u_k - u_{k-1}| <=
-  max_rate dt / 2, the command never taken by u beyond the command limit,
+  max_rate dt / 2, the command never taken by u beyond the command limit
+  nor the model's predicted |r_k - y_{k+1}| beyond 0.9 max_error,
   and conditional integration (no integration where a bound or the stroke
   acts in the error's direction, nor while a saturation guard of the loop
   is on) against wind-up;
@@ -60,11 +61,15 @@ KINDS = {"none": NONE, "eadc": EADC, "model-based": MODEL_BASED, "polynomial": P
 # k per step (max_adapt_rate dt; 0: none); the eadc's inverse (EQ19, EXACT),
 # the estimator's discretisation (engine.estimator FORWARD, EXACT), 1 if
 # d_{k+1} is known at step k, the feedback (FB_NONE, FB_PI), its speed, its
-# bound (m), its largest change per step (m; inf: none) and the command
-# limit min(stroke, max_r) (m); then the ATS block (``engine.ats``)
+# bound (m), its largest change per step (m; inf: none), the command
+# limit min(stroke, max_r) (m) and the predicted tracking error it may
+# reach (ERROR_SHARE max_error, m); then the ATS block (``engine.ats``)
 C_KIND, C_DT, C_ALPHA, C_TAU, C_K, C_DELAY_STEPS, C_STROKE, C_HISTORY, C_ADAPT_STEP = range(9)
-C_INVERSE, C_METHOD, C_AHEAD, C_FEEDBACK, C_FB_SPEED, C_FB_LIMIT, C_FB_STEP, C_CMD_LIMIT = range(9, 17)
-N_PAR = 17
+C_INVERSE, C_METHOD, C_AHEAD, C_FEEDBACK, C_FB_SPEED, C_FB_LIMIT, C_FB_STEP, C_CMD_LIMIT, C_ERR_LIMIT = range(9, 18)
+N_PAR = 18
+# of the tracking-error interlock, the part the feedback may use by the
+# model's prediction of y_{k+1}: the rest is left for what the model misses
+ERROR_SHARE = 0.9
 EQ19, EXACT = 0, 1
 INVERSES = {"eq19": EQ19, "exact": EXACT}
 FB_NONE, FB_PI = 0, 1
@@ -81,13 +86,14 @@ N_HEADER = 11
 
 
 def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str = "forward",
-         max_r: float | None = None, max_rate: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+         max_r: float | None = None, max_rate: float | None = None,
+         max_error: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Parameters and zeroed state for ``compensate``.
 
     ``discretisation``: the estimator's (``estimator.discretisation``), whose
-    model the exact inverse inverts; ``max_r`` (m) and ``max_rate`` (m/s) the
-    rig's command interlocks (``rig.safety``; None: the stroke, no rate
-    limit), which bound the feedback."""
+    model the exact inverse inverts; ``max_r`` (m), ``max_rate`` (m/s) and
+    ``max_error`` (m) the rig's interlocks (``rig.safety``; None: the
+    stroke, no rate limit, 0.25 stroke), which bound the feedback."""
     m = max(1, round(cfg.delay / dt))
     history = 3 * m + 1 if cfg.kind == "polynomial" else 1
     par = np.zeros(N_PAR)
@@ -110,6 +116,7 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str =
     # alone can never trip it
     par[C_FB_STEP] = np.inf if max_rate is None else 0.5 * max_rate * dt
     par[C_CMD_LIMIT] = stroke if max_r is None else min(stroke, max_r)
+    par[C_ERR_LIMIT] = ERROR_SHARE * (0.25 * stroke if max_error is None else max_error)
     state = np.zeros(N_HEADER + history)
     if cfg.kind == "ats":
         block = ats.parameters(cfg, dt)
@@ -193,7 +200,7 @@ def compensate(par, state, d, y, tau_hat, k_hat, rig_saturated=False):
         b0, b1, a0, a1 = _tustin(tau, k, par[C_ALPHA], dt)
         r = (b0 * d + b1 * state[S_D] - a1 * state[S_R]) / a0
     if kind == EADC and par[C_FEEDBACK] == FB_PI:
-        r = _add_feedback(par, state, r, state[S_D] - y, tau, k, dt, rig_saturated)
+        r = _add_feedback(par, state, r, y, tau, k, dt, rig_saturated)
     state[S_D2] = state[S_D1]
     state[S_D1] = state[S_D]
     state[S_D] = d
@@ -220,13 +227,17 @@ def exact_inverse(d_next, d, tau, k, dt, method):
     model y_{k+1} = a y_k + b r_k from y_k = d_k to d_{k+1} in one step, with
     a and b of the estimator's discretisation (eq. 3 for FORWARD, the
     zero-order hold for EXACT) at this tau (s) and k."""
-    if method == FORWARD:
-        a = 1.0 - dt / tau
-        b = k * dt / tau
-    else:
-        a = np.exp(-dt / tau)
-        b = k * (1.0 - a)
+    a, b = _pole_and_gain(tau, k, dt, method)
     return (d_next - a * d) / b
+
+
+@njit(cache=True, nogil=True)
+def _pole_and_gain(tau, k, dt, method):
+    """(a, b) of the EKF's model y_k+1 = a y_k + b r_k in its discretisation."""
+    if method == FORWARD:
+        return 1.0 - dt / tau, k * dt / tau
+    a = np.exp(-dt / tau)
+    return a, k * (1.0 - a)
 
 
 @njit(cache=True, nogil=True)
@@ -238,15 +249,19 @@ def pi_gains(tau, k, speed):
 
 
 @njit(cache=True, nogil=True)
-def _add_feedback(par, state, r_ff, e, tau, k, dt, rig_saturated):
+def _add_feedback(par, state, r_ff, y, tau, k, dt, rig_saturated):
     """The feedforward command r_ff plus the bounded PI term on e = d_k - y_k (m).
 
-    The term u is kept within +-feedback_limit, changes by at most C_FB_STEP
-    a step, and never takes the command beyond the command limit (nor
-    further beyond it than r_ff alone).  The integral grows only where none
+    The term u is kept within +-feedback_limit, never takes the command
+    beyond the command limit, nor the tracking error the model predicts for
+    the next sample, |r_k - y_k+1| with y_k+1 = a y_k + b r_k, beyond
+    ERROR_SHARE of the interlock's max_error (nor either further beyond
+    than r_ff alone), and changes by at most C_FB_STEP a step except where
+    those bounds take it back towards zero.  The integral grows only where none
     of these bounds, nor the stroke at the last step, acts in the error's
     direction, and not while the rig reports that it cannot follow
     (conditional integration: no wind-up)."""
+    e = state[S_D] - y
     kp, ki = pi_gains(tau, k, par[C_FB_SPEED])
     limit = par[C_FB_LIMIT]
     integral = state[S_I]
@@ -260,12 +275,25 @@ def _add_feedback(par, state, r_ff, e, tau, k, dt, rig_saturated):
     elif integral < -top:
         integral = -top
     u_free = kp * e + ki * integral
-    u = min(max(u_free, -limit), limit)
+    # the safety bounds, an interval that always holds u = 0: the bound,
+    # the command limit, the predicted tracking error r - y_k+1 =
+    # (1 - b) r - a y_k (base: at u = 0)
+    cmd = par[C_CMD_LIMIT]
+    lo = max(-limit, min(-cmd, r_ff) - r_ff)
+    hi = min(limit, max(cmd, r_ff) - r_ff)
+    a, b = _pole_and_gain(tau, k, dt, int(par[C_METHOD]))
+    c = 1.0 - b
+    if c > 0.0:
+        base = c * r_ff - a * y
+        room = max(par[C_ERR_LIMIT], abs(base))
+        lo = max(lo, (-room - base) / c)
+        hi = min(hi, (room - base) / c)
+    # then the rate: within half the budget of the last term, except where
+    # the safety bounds move it back towards zero faster
     step = par[C_FB_STEP]
     u_prev = state[S_U]
-    u = min(max(u, u_prev - step), u_prev + step)
-    cmd = par[C_CMD_LIMIT]
-    u = min(max(u, min(-cmd, r_ff) - r_ff), max(cmd, r_ff) - r_ff)
+    u = min(max(u_free, max(lo, u_prev - step)), min(hi, u_prev + step))
+    u = min(max(u, lo), hi)
     if u != u_free and (u - u_free) * e < 0.0:
         integral = state[S_I]   # a bound acts against the error: do not integrate
     state[S_I] = integral

@@ -180,7 +180,8 @@ class Run:
             ns_par, ns_state = np.zeros(0), np.zeros(0)
         x0, P0 = estimator.initial_state(cfg.estimator)
         comp_par, comp_state = compensator.make(cfg.compensator, cfg.dt, cfg.rig.stroke, cfg.estimator.discretisation,
-                                               cfg.rig.safety.max_r, cfg.rig.safety.max_rate)
+                                               cfg.rig.safety.max_r, cfg.rig.safety.max_rate,
+                                               cfg.rig.safety.max_error)
         safety_par = safety.make_par(cfg.rig, cfg.dt)
         # last: a network rig connects here, and is closed again if it may not start
         rig = self._rig if self._rig is not None else make_rig(cfg.rig, cfg.dt)

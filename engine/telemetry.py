@@ -30,8 +30,8 @@ FIELDS = (
     "guards",      # bit mask of step k's guards: engine.estimator's TAU_FLOOR 1, K_FLOOR 2, FROZEN 4,
                    # NO_EXCITATION 8, HELD 16; engine.loop's saturations GUARD_SATURATED 32 (r at the
                    # stroke), GUARD_RIG_SATURATED 64 (the rig's report), GUARD_VELOCITY 128
-    "tau_c",       # the tau eq. (19) used at step k (eadc: after compensator.max_adapt_rate), s; NaN: none
-    "k_c",         # the k eq. (19) used at step k; NaN: none
+    "tau_c",       # the tau eq. (19) or the exact inverse used at step k (eadc: after compensator.max_adapt_rate), s; NaN: none
+    "k_c",         # the k eq. (19) or the exact inverse used at step k; NaN: none
     "stability_margin",  # RTHS: the live stability margin in force at step k (engine.stability), written
                          # by the run's drain, not the loop; NaN before the first estimate or without an NS
 )

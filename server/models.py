@@ -217,6 +217,9 @@ class RecordingSummary(BaseModel):
     rig: str | None = None
     compensator: str | None = Field(None, description="compensator kind (eadc, none, model-based, ...)")
     alpha: float | None = Field(None, description="eadc: the alpha of eq. (19)")
+    inverse: str | None = Field(None, description="eadc: eq19 or exact (compensator.inverse; none: a recording "
+                                "made before the setting, eq19)")
+    feedback: str | None = Field(None, description="eadc: none or pi (compensator.feedback)")
     excitation: str | None = None
     notes: str | None = Field(None, description="the operator's notes (<id>.notes.json beside the file)")
     metrics: dict[str, Any] = {}

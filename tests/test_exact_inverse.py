@@ -119,6 +119,30 @@ def test_the_exact_inverse_does_not_wind_up_at_the_stroke():
 
 # ---- the feedback --------------------------------------------------------------
 
+def test_the_feedback_never_pushes_the_predicted_tracking_error_past_the_interlock():
+    """A rig that does not move at all (y stuck at 0) under a target that
+    asks for 55 mm: the error keeps the PI pushing, but the tracking error
+    the model predicts for the next sample, r_k - y_k+1 = (1 - b) r_k - a y_k,
+    stays within 0.9 rig.safety.max_error (0.25 stroke: 62.5 mm), or within
+    what the feedforward alone asks where that is more."""
+    dt, tau, k = 1e-3, 0.025, 0.97
+    a = np.exp(-dt / tau)
+    b = k * (1 - a)
+    par, state = make(CompensatorConfig(inverse="exact", feedback="pi", feedback_limit=0.02), dt, 0.25, "exact")
+    ff_par, ff_state = make(CompensatorConfig(inverse="exact"), dt, 0.25, "exact")
+    d = np.minimum(np.arange(1500) * dt, 1.0) * 0.055
+    rows = []
+    for di in d:
+        r = compensate(par, state, di, 0.0, tau, k)[0]
+        r_ff = compensate(ff_par, ff_state, di, 0.0, tau, k)[0]
+        rows.append((r, r_ff, feedback_term(par, state)))
+    r, r_ff, u = np.array(rows).T
+    predicted, alone = (1 - b) * r, (1 - b) * r_ff
+    assert u.max() > 0.01                                      # the feedback pushes
+    assert np.all(predicted <= np.maximum(0.9 * 0.0625, alone) + 1e-12)
+    assert predicted.max() == pytest.approx(max(0.9 * 0.0625, alone.max()), rel=1e-9)
+
+
 def test_pi_gains_follow_the_estimates():
     assert pi_gains(0.025, 0.97, 1.0) == pytest.approx((1 / 0.97, 1 / (0.97 * 0.025)))
     assert pi_gains(0.05, 0.5, 2.0) == pytest.approx((4.0, 80.0))
@@ -240,6 +264,31 @@ def test_realtime_runs_the_same_inverse_as_fast_mode():
     assert status["state"] == "completed", status["reason"]
     np.testing.assert_array_equal(rt.kept["y"], fast.kept["y"])
     np.testing.assert_array_equal(rt.kept["r"], fast.kept["r"])
+
+
+@pytest.fixture(scope="module")
+def first_order_emulator(tmp_path_factory):
+    from test_openfresco import Emulator
+
+    emu = Emulator(["--preset", "sim3"], tmp_path_factory.mktemp("emu") / "commands.csv")
+    try:
+        emu.port = int(emu.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
+        yield emu
+    finally:
+        emu.stop()
+
+
+def test_the_exact_inverse_runs_over_the_network(first_order_emulator):
+    """The network rig (OpenFresco's protocol) runs the same compiled step:
+    sim3's first-order rig behind the emulator, compensated by the exact
+    inverse with the PI, tracks to the noise floor, where eq. (19) leaves 2 %."""
+    sets = ["rig.kind=openfresco-tcp", f"rig.port={first_order_emulator.port}", "duration=3",
+            "metrics_start=1.5"]
+    _, status = run("sim3", *sets, *PI_SETS, keep=False)
+    assert status["state"] == "completed", status["reason"]
+    assert status["metrics"]["nrms_pct"] < 0.05
+    _, eq19 = run("sim3", *sets, keep=False)
+    assert eq19["metrics"]["nrms_pct"] > 1.0
 
 
 # ---- configuration ------------------------------------------------------------

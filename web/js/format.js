@@ -57,9 +57,11 @@ export function fmtTime(iso) {
   return `${d.getFullYear()}-${p(d.getMonth() + 1)}-${p(d.getDate())} ${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}`;
 }
 
-/* A recording's compensator, with EADC's alpha. */
+/* A recording's compensator, with EADC's alpha (eq. 19) or its exact inverse and feedback. */
 export function compensatorLabel(rec) {
-  return rec.compensator === "eadc" && rec.alpha != null ? `eadc α ${rec.alpha}` : rec.compensator || "–";
+  if (rec.compensator === "eadc" && rec.inverse === "exact") return rec.feedback === "pi" ? "eadc exact + PI" : "eadc exact";
+  const label = rec.compensator === "eadc" && rec.alpha != null ? `eadc α ${rec.alpha}` : rec.compensator || "–";
+  return rec.compensator === "eadc" && rec.feedback === "pi" ? `${label} + PI` : label;
 }
 
 export function fmtBytes(n) {
