@@ -245,11 +245,15 @@ def test_the_feedback_removes_what_the_first_order_model_misses():
 
 def test_the_feedback_shows_in_the_live_stability_margin():
     """The margin is measured from d and y, so the feedback's effect on the
-    RTHS loop is in it: case1's effective delay moves with the feedback."""
+    RTHS loop is in it: case1's effective delay, 2.2 ms with eq. (19) at
+    alpha 10, is next to nothing with the exact inverse, and moves again with
+    the feedback (to a lead: no delay-induced instability, margin inf)."""
+    _, eq19 = run("case1", "duration=4", keep=False)
     _, alone = run("case1", "duration=4", *EXACT_SETS, keep=False)
     _, pi = run("case1", "duration=4", *PI_SETS, keep=False)
-    a, b = alone["stability"], pi["stability"]
-    assert a is not None and b is not None
+    e, a, b = eq19["stability"], alone["stability"], pi["stability"]
+    assert e["effective_delay_ms"] > 1.0 and abs(a["effective_delay_ms"]) < 0.1
+    assert a["margin"] > 50 * e["margin"]
     assert abs(b["effective_delay_ms"] - a["effective_delay_ms"]) > 0.05
     assert b["margin"] != a["margin"]
 
