@@ -104,6 +104,11 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--min-free-mb", type=_nonnegative, default=256.0, metavar="MB",
                    help="refuse to start a run (507) when the recordings folder has less free space "
                    "(default 256)")
+    p.add_argument("--index-sweep-s", type=_nonnegative, default=30.0, metavar="S",
+                   help="seconds between two background sweeps that reconcile the recordings index "
+                   "(.eadc-index.sqlite3 in the folder) with files rewritten in place by hand (default 30; "
+                   "0: none). Files added, deleted or renamed are seen at the next list, and every row a "
+                   "list answers is checked against its file")
     p.add_argument("--max-body-kb", type=_count, default=256, metavar="KB",
                    help="largest request body in KiB (default 256, about 100 times a full config; raise it for large mdof matrices); larger ones get 413")
     p.add_argument("--max-read-mb", type=_positive, default=1024.0, metavar="MB",
@@ -169,6 +174,7 @@ def settings_from_args(args) -> tuple[Settings, bool]:
                     token=token, display_rate=args.display_rate, web_dir=args.web_dir,
                     allowed_hosts=tuple(args.allowed_host), max_stream_clients=args.max_stream_clients,
                     min_free_mb=args.min_free_mb, max_body_kb=args.max_body_kb,
+                    index_sweep_s=args.index_sweep_s,
                     max_read_mb=args.max_read_mb), generated
 
 

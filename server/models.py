@@ -226,6 +226,26 @@ class RecordingSummary(BaseModel):
     error: str | None = Field(None, description="why the file cannot be read (state unreadable)")
 
 
+class RecordingFacets(BaseModel):
+    """The values each filter of the list can take, over every recording."""
+
+    preset: list[str] = []
+    rig: list[str] = []
+    compensator: list[str] = []
+    state: list[str] = []
+    mode: list[str] = []
+
+
+class RecordingPage(BaseModel):
+    """One page of the recordings index."""
+
+    items: list[RecordingSummary] = Field(description="at most limit recordings, in the order asked")
+    total: int = Field(description="recordings that match the filters, over every page")
+    next_cursor: str | None = Field(None, description="pass as cursor= (with the same sort and filters) for "
+                                    "the next page; null: this is the last")
+    facets: RecordingFacets = Field(description="the values each filter can take")
+
+
 class RecordingDetail(RecordingSummary):
     config: dict[str, Any] | None = None
     info: dict[str, Any] | None = None

@@ -45,6 +45,9 @@ class Settings(BaseModel):
     max_stream_clients: int = Field(8, ge=1, le=1000, description="WebSocket stream clients at once")
     min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
                                "folder has less free space than this, MB")
+    index_sweep_s: float = Field(30.0, ge=0, le=86_400, description="seconds between two sweeps of the "
+                                 "recordings index over the folder in the background (0: none; a list "
+                                 "still checks the folder's own time and every row it answers)")
     max_body_kb: int = Field(256, ge=1, le=1 << 20, description="largest request body, KiB (413 above)")
     max_read_mb: float = Field(1024.0, gt=0, le=1 << 20, description="largest recording the server decodes "
                                "whole, to rehearse on it, MB of decoded steps (refused above; report "

@@ -15,6 +15,8 @@ import pytest
 
 from serving import Server
 
+from server.index import INDEX_NAME
+
 SHORT = {"preset": "sim3", "overrides": {"duration": 0.5}}
 
 
@@ -45,7 +47,8 @@ def tmpfs(tmp_path):
 
 
 def files(folder) -> list[str]:
-    return sorted(os.listdir(folder))
+    """What runs left in the folder (the server's own index of it aside)."""
+    return sorted(n for n in os.listdir(folder) if not n.startswith(INDEX_NAME))
 
 
 def test_a_nearly_full_folder_refuses_a_start_with_507(tmpfs):

@@ -220,9 +220,10 @@ def _get(cfg: RunConfig, dotted: str):
     return node
 
 
-def sample_key(config: dict, seed: int) -> str:
-    """Hash of a resolved config, its seed and the engine version."""
-    text = json.dumps({"config": config, "seed": seed, "version": __version__}, sort_keys=True,
+def sample_key(config: dict, seed: int, version: str | None = None) -> str:
+    """Hash of a resolved config, its seed and the engine version (this
+    one's unless ``version`` names the one a recording was made with)."""
+    text = json.dumps({"config": config, "seed": seed, "version": version or __version__}, sort_keys=True,
                       separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 

@@ -6,8 +6,11 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from ..deps import client_host, get_recordings, get_viewer, require_token
-from ..models import (Notes, NotesSaved, RecordingDetail, RecordingSignals, RecordingSummary, ReplayRequest,
-                      ReplayStarted, answers)
+from ..errors import InvalidConfig
+from ..index import IndexQueryError, parse_time
+from ..index import Query as IndexQuery
+from ..models import (Notes, NotesSaved, RecordingDetail, RecordingPage, RecordingSignals, RecordingSummary,
+                      ReplayRequest, ReplayStarted, answers)
 from ..services import RecordingService, ViewerService
 from ..services.recordings import chunks
 
@@ -17,10 +20,43 @@ _WRITTEN = "the file of a running run, being written: wait until the run ends"
 _BINARY = {"schema": {"type": "string", "format": "binary"}}
 
 
-@router.get("", response_model=list[RecordingSummary], responses=answers())
-def list_recordings(recordings: RecordingService = Depends(get_recordings)):
-    """Every ``.mcap`` file of the folder, newest first, read from the files."""
-    return recordings.list()
+_PAGED = ("limit", "cursor", "sort", "preset", "rig", "compensator", "state", "mode", "since", "until", "q")
+
+
+@router.get("", response_model=RecordingPage | list[RecordingSummary],
+            responses=answers(422, _422="a sort, cursor, time or limit it cannot take (the entry says which)"))
+def list_recordings(
+        request: Request,
+        limit: int = Query(50, ge=1, le=500, description="recordings per page"),
+        cursor: str | None = Query(None, max_length=2000, description="next_cursor of the previous page"),
+        sort: str = Query("-start", max_length=40, description="start, id, preset, rig, compensator, state, "
+                          "duration, steps, size, nrms_pct, delay_ms, peak_pct, tau_hat or k_hat; a leading - "
+                          "for descending"),
+        preset: str | None = Query(None, max_length=200), rig: str | None = Query(None, max_length=200),
+        compensator: str | None = Query(None, max_length=200),
+        state: str | None = Query(None, max_length=40, description="completed, stopped, aborted, failed, "
+                                  "incomplete, running, unreadable (and any state a newer reader gives)"),
+        mode: str | None = Query(None, max_length=40, description="realtime or fast"),
+        since: str | None = Query(None, max_length=64, description="runs started at or after: ISO 8601 date or "
+                                  "time, UTC unless it says otherwise"),
+        until: str | None = Query(None, max_length=64, description="runs started before: ISO 8601"),
+        q: str | None = Query(None, max_length=200, description="text in the id, the notes or the preset"),
+        recordings: RecordingService = Depends(get_recordings)):
+    """The recordings, from the folder's index (never by opening every file).
+
+    With any parameter: one page (``RecordingPage``), sorted and filtered,
+    with the total that match and the cursor of the next page.  With none:
+    the old answer, a list of the newest ``LIST_CAP`` (1000) recordings,
+    newest first; page with ``limit``/``cursor`` for more."""
+    if not any(k in request.query_params for k in _PAGED):
+        return recordings.list()
+    try:
+        query = IndexQuery(limit=limit, cursor=cursor, sort=sort, preset=preset, rig=rig, compensator=compensator,
+                           state=state, mode=mode, since_ns=parse_time("since", since),
+                           until_ns=parse_time("until", until), q=q)
+        return recordings.page(query)
+    except IndexQueryError as exc:
+        raise InvalidConfig([{"key": f"query.{exc.key}", "value": exc.value, "message": str(exc)}]) from None
 
 
 @router.get("/{rec_id}", response_model=RecordingDetail, responses=answers(403, 404, _403=_NOT_SERVED))

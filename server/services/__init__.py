@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from .. import heap
 from ..settings import Settings
 from .campaigns import CampaignService
-from .recordings import RecordingService
+from .recordings import IndexProgress, RecordingService
 from .runs import RunService
 from .viewer import ViewerService
 
@@ -48,7 +48,7 @@ class Services:
     def start(self) -> None:
         """The recordings folder, then the viewer (raises ``ViewerError``)."""
         heap.keep_large_blocks_mapped()    # a server runs for weeks: see server.heap
-        self.recordings.start()
+        self.recordings.start(progress=IndexProgress(self.recordings.folder))
         self.viewer.start()
 
     def close(self) -> None:
@@ -57,4 +57,7 @@ class Services:
             self.campaigns.close()
             self.runs.close()
         finally:
-            self.viewer.close()
+            try:
+                self.viewer.close()
+            finally:
+                self.recordings.close()

@@ -19,6 +19,20 @@ An operator's notes on a recording live beside it in ``<id>.notes.json``
 over the old one, and deleted with the recording: the MCAP file, the run's
 single source of truth, is never rewritten.  ``signals`` decimates a
 finished file for plotting (``server.envelope``).
+
+The list is read from the folder's index (``server.index``), never by
+opening every file.  The index is reconciled with the folder (a sweep: one
+``lstat`` per file, and the summary of each file whose signature changed):
+at start, before the server answers (a rebuild prints its progress); when a
+list finds the folder's own modification time changed (a file copied in,
+deleted or renamed by hand, a run's new file, a recovered file); every
+``Settings.index_sweep_s`` in a background thread (a file rewritten in
+place); and at once for what this server does itself (a run that ends, a
+deletion, notes saved).  Every row a list answers is first checked against
+its file's and its notes' signature and read again if either changed, so a
+row never says what its file does not.  Rows of a file being written are
+``running``; a server killed meanwhile leaves them so, and its successor
+reads them again at start.
 """
 from __future__ import annotations
 
@@ -31,6 +45,7 @@ import shutil
 import stat
 import tempfile
 import threading
+import time
 import warnings
 from collections import OrderedDict
 from datetime import datetime, timezone
@@ -39,10 +54,12 @@ from typing import BinaryIO, Iterator
 
 from engine import report
 from engine.jsonable import jsonable
+from engine.campaign.spec import sample_key
 from engine.recording import RecordingError, RecordingWarning, summary
 
 from ..envelope import envelope
 from ..errors import Conflict, Forbidden, InsufficientStorage, NotFound, Unavailable
+from ..index import Query, RecordingIndex, columns_of
 from ..settings import Settings
 
 log = logging.getLogger("eadc.server")
@@ -53,6 +70,9 @@ _MAX_FIGURES = 32    # PNGs kept, about 100 kB each
 _MAX_ENVELOPES = 8   # decimated recordings kept, at most a few hundred kB each
 _MAX_NOTES_BYTES = 64 * 1024
 NOTES_SUFFIX = ".notes.json"
+LIST_CAP = 1000      # rows of the unpaged GET /api/recordings, the newest first
+_BATCH = 200         # rows read from the files per index transaction
+_RACY_NS = 50_000_000   # a folder changed this recently may change again within its timestamp's tick
 
 
 class RecordingService:
@@ -68,9 +88,36 @@ class RecordingService:
         self._figure_lock = threading.Lock()               # matplotlib is not thread-safe
         self._envelopes: OrderedDict[tuple, dict] = OrderedDict()
         self._envelope_lock = threading.Lock()
+        self.index: RecordingIndex | None = None
+        self._sweep_lock = threading.Lock()
+        self._folder_mtime: int | None = None   # of the folder at the last sweep; None: sweep next time
+        self._stop = threading.Event()
+        self._sweeper: threading.Thread | None = None
 
-    def start(self) -> None:
+    def start(self, progress=None) -> None:
+        """Make the folder, open its index and reconcile it with the files
+        (a rebuild reports ``progress(done, total)``), then sweep in the
+        background every ``index_sweep_s``."""
         self.folder.mkdir(parents=True, exist_ok=True)
+        self.index = RecordingIndex(self.folder)
+        self.sweep(progress=progress, startup=True)
+        if self.settings.index_sweep_s > 0:
+            self._sweeper = threading.Thread(target=self._sweep_every, name="eadc-index-sweep", daemon=True)
+            self._sweeper.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._sweeper is not None:
+            self._sweeper.join(timeout=10)
+        if self.index is not None:
+            self.index.close()
+
+    def _sweep_every(self) -> None:
+        while not self._stop.wait(self.settings.index_sweep_s):
+            try:
+                self.sweep()
+            except Exception:      # the next sweep tries again; a list still checks its rows
+                log.exception("the sweep of the recordings index failed")
 
     # --- writing -------------------------------------------------------------
     def check_room(self) -> None:
@@ -105,6 +152,11 @@ class RecordingService:
     def end_writing(self, path: Path) -> None:
         with self._lock:
             self._writers.pop(path.resolve(), None)
+        if self.index is not None:
+            try:
+                self._reindex([path.resolve().stem])   # the run's final state, at once
+            except Exception:     # a closed index (shutdown): the next start reads the file again
+                log.exception("the recordings index did not take the end of %s", path.name)
 
     def writer_of(self, path: Path) -> str | None:
         """Id of the running run writing ``path``, if one is."""
@@ -117,6 +169,8 @@ class RecordingService:
         try:
             path.unlink()
             self._summaries.pop(path.resolve(), None)
+            if self.index is not None:
+                self.index.remove([path.stem])
             log.warning("removed %s: its run did not start", path)
         except FileNotFoundError:
             pass
@@ -157,15 +211,127 @@ class RecordingService:
             raise
         return f, st.st_size
 
+    # --- the index -----------------------------------------------------------
     def list(self) -> list[dict]:
-        """Every ``.mcap`` of the folder, newest first, read from the files."""
-        paths = sorted(p for p in self.folder.glob("*.mcap"))
-        out = [self._summary(p) for p in paths]
-        for gone in set(self._summaries) - set(paths):
-            self._summaries.pop(gone, None)
-        out = [s for s in out if s is not None]
-        out.sort(key=lambda s: s.get("_start_ns") or 0, reverse=True)
-        return [self._present(s) for s in out]
+        """The newest ``LIST_CAP`` recordings, newest first (the unpaged list)."""
+        return self.page(Query(limit=LIST_CAP))["items"]
+
+    def page(self, query: Query) -> dict:
+        """One page of the index: ``items``, ``total`` matching, ``next_cursor``
+        and ``facets`` (the values each filter can take).  Raises
+        ``server.index.IndexQueryError`` for a bad sort, cursor or time."""
+        self._sweep_if_folder_changed()
+        for _ in range(3):
+            items, total, cursor = self.index.page(query)
+            stale = [r["id"] for r in items if self._signatures(r["id"]) != (r["_sig"], r["_notes_sig"])]
+            if not stale:
+                break
+            self._reindex(stale)     # changed since the last sweep: never answered as it was
+        return {"items": [self._shown(r) for r in items], "total": total, "next_cursor": cursor,
+                "facets": self.index.facets()}
+
+    def _shown(self, row: dict) -> dict:
+        out = {k: v for k, v in row.items() if not k.startswith("_")}
+        if self.writer_of(self.folder / f"{row['id']}.mcap"):
+            out["state"] = "running"
+        return out
+
+    def _signatures(self, rec_id: str) -> tuple[str | None, str]:
+        """(signature of the file or None when it is gone, of its notes or "")."""
+        try:
+            sig = _sig(os.lstat(self.folder / f"{rec_id}.mcap"))
+        except OSError:
+            sig = None
+        try:
+            notes = _sig(os.lstat(self.notes_path(rec_id)))
+        except OSError:
+            notes = ""
+        return sig, notes
+
+    def _sweep_if_folder_changed(self) -> None:
+        try:
+            mtime = os.stat(self.folder).st_mtime_ns
+        except OSError:
+            return
+        if mtime != self._folder_mtime:
+            self.sweep()
+
+    def sweep(self, progress=None, startup: bool = False) -> None:
+        """Reconcile the index with the folder: drop the rows of files gone,
+        read the files new or changed (``progress(done, total)`` as it goes).
+        At ``startup`` the rows a killed server left ``running`` are read
+        again too."""
+        with self._sweep_lock:
+            started = time.time_ns()
+            mtime = os.stat(self.folder).st_mtime_ns
+            files: dict[str, tuple[str, str]] = {}
+            notes: dict[str, str] = {}
+            with os.scandir(self.folder) as entries:
+                for e in entries:
+                    name = e.name
+                    if name.startswith("."):
+                        continue
+                    try:
+                        if name.endswith(".mcap"):
+                            files[name[:-5]] = _sig(e.stat(follow_symlinks=False))
+                        elif name.endswith(NOTES_SUFFIX):
+                            notes[name[:-len(NOTES_SUFFIX)]] = _sig(e.stat(follow_symlinks=False))
+                    except OSError:        # gone between the listing and its stat
+                        continue
+            known = self.index.signatures()
+            gone = [i for i in known if i not in files]
+            stale = [i for i, sig in files.items()
+                     if known.get(i, (None, None, None))[:2] != (sig, notes.get(i, ""))
+                     or (startup and known[i][2] == "running")]
+            self.index.remove(gone)
+            if progress is not None and stale:
+                progress(0, len(stale))
+            for at in range(0, len(stale), _BATCH):
+                self._index_rows(stale[at:at + _BATCH])
+                if progress is not None:
+                    progress(min(at + _BATCH, len(stale)), len(stale))
+            # a folder changed within a timestamp tick of now may change again unseen: sweep next time
+            self._folder_mtime = mtime if started - mtime > _RACY_NS else None
+
+    def _reindex(self, ids: list[str]) -> None:
+        with self._sweep_lock:
+            self._index_rows(ids)
+
+    def _index_rows(self, ids: list[str]) -> None:
+        """Read the files of ``ids`` again and store (or drop) their rows."""
+        rows, gone = [], []
+        for rec_id in ids:
+            path = self.folder / f"{rec_id}.mcap"
+            try:
+                st = path.lstat()
+            except OSError:
+                gone.append(rec_id)
+                continue
+            rows.append(self._row(path, st))
+        self.index.remove(gone)
+        self.index.put(rows)
+
+    def _row(self, path: Path, st: os.stat_result) -> dict:
+        """The index columns of one file, read now (the notes before the file:
+        a change in between leaves a signature that no longer matches)."""
+        rec_id = path.name[:-5]
+        try:
+            notes_sig = _sig(os.lstat(self.notes_path(rec_id)))
+        except OSError:
+            notes_sig = ""
+        try:
+            notes = _read_notes(self.notes_path(rec_id), rec_id)["text"] or None
+        except (Forbidden, Conflict):
+            notes = None        # GET .../notes says what is wrong with the file
+        s = _file_summary(path, st)
+        row = {k: v for k, v in s.items() if k not in ("config", "info")}
+        if self.writer_of(path):
+            row["state"] = "running"
+        cfg = s.get("config")
+        config_hash = None
+        if cfg and isinstance(cfg.get("rig"), dict) and "seed" in cfg["rig"]:
+            config_hash = sample_key(cfg, cfg["rig"]["seed"], (s.get("info") or {}).get("version"))
+        return columns_of(row, _sig(st), notes_sig, notes, config_hash)
 
     def detail(self, rec_id: str) -> dict:
         path = self.path(rec_id)
@@ -184,6 +350,7 @@ class RecordingService:
         path.unlink()
         self.notes_path(rec_id).unlink(missing_ok=True)
         self._summaries.pop(path, None)
+        self.index.remove([rec_id])
         with self._figure_lock:
             for key in [k for k in self._figures if k[0] == path]:
                 del self._figures[key]
@@ -263,6 +430,10 @@ class RecordingService:
             cls = InsufficientStorage if exc.errno in (errno.ENOSPC, errno.EDQUOT) else Unavailable
             raise cls(f"the notes of {rec_id} cannot be written to {target} ({exc.strerror or exc}); "
                       "the recording itself is untouched") from None
+        try:
+            self.index.set_notes(rec_id, text or None, _sig(os.lstat(target)))
+        except OSError:
+            pass            # replaced meanwhile: the next list reads them again
         return out
 
     def readable(self, rec_id: str, what: str) -> Path:
@@ -297,22 +468,17 @@ class RecordingService:
                            f"cannot be {what} yet: wait until the run has ended (GET /api/runs/{writer}), "
                            f"or stop it with POST /api/runs/{writer}/stop")
 
-    def _summary(self, path: Path) -> dict | None:
-        try:
-            st = path.lstat()
-        except FileNotFoundError:
-            return None
+    def _summary(self, path: Path, st: os.stat_result | None = None) -> dict | None:
+        if st is None:
+            try:
+                st = path.lstat()
+            except FileNotFoundError:
+                return None
         key = (st.st_mtime_ns, st.st_size, st.st_mode)
         cached = self._summaries.get(path)
         if cached is not None and cached[0] == key:
             return cached[1]
-        if not stat.S_ISREG(st.st_mode):
-            what = "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a regular file"
-            out = {"id": path.stem, "state": "unreadable", "size_bytes": 0, "_start_ns": st.st_mtime_ns,
-                   "error": f"{path.name} is {what}: only regular files of the recordings folder are served"}
-        else:
-            out = _read_summary(path, st)
-        out = jsonable(out)
+        out = _file_summary(path, st)
         self._summaries[path] = (key, out)
         return out
 
@@ -330,8 +496,42 @@ class RecordingService:
         return out
 
 
+class IndexProgress:
+    """Reading files into the index at start: a line on the console and in
+    the log at most once a second, and one when done, with the time taken."""
+
+    def __init__(self, folder: Path, every_s: float = 1.0):
+        self.folder, self.every_s = folder, every_s
+        self._t0 = self._last = None
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = self._last = now
+            self._say(f"indexing the recordings folder {self.folder}: {total:,} files to read")
+            return
+        if done < total and now - self._last < self.every_s:
+            return
+        self._last = now
+        took = now - self._t0
+        if done < total:
+            self._say(f"indexing the recordings folder: {done:,} of {total:,} files ({done / total:.0%}), {took:.1f} s")
+        else:
+            self._say(f"indexed the recordings folder: {total:,} files read in {took:.1f} s")
+
+    @staticmethod
+    def _say(line: str) -> None:
+        print(line, flush=True)
+        log.info(line)
+
+
 _LINK = ("recording {rec_id} is a symbolic link, and only regular files of the recordings folder are "
          "served: replace the link with a copy of the file")
+
+
+def _sig(st: os.stat_result) -> str:
+    """What says a file is the one a row was read from."""
+    return f"{st.st_mtime_ns}:{st.st_size}:{st.st_ino}:{st.st_mode}"
 
 
 def _check_regular(rec_id: str, st: os.stat_result) -> None:
@@ -340,6 +540,15 @@ def _check_regular(rec_id: str, st: os.stat_result) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise Forbidden(f"recording {rec_id} is not a regular file, and only regular files of the "
                         "recordings folder are served")
+
+
+def _file_summary(path: Path, st: os.stat_result) -> dict:
+    """The summary of one entry of the folder, JSON-able (never cached)."""
+    if not stat.S_ISREG(st.st_mode):
+        what = "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a regular file"
+        return {"id": path.stem, "state": "unreadable", "size_bytes": 0, "_start_ns": st.st_mtime_ns,
+                "error": f"{path.name} is {what}: only regular files of the recordings folder are served"}
+    return jsonable(_read_summary(path, st))
 
 
 def _read_summary(path: Path, st: os.stat_result) -> dict:
