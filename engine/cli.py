@@ -1,5 +1,5 @@
-"""The ``eadc`` command line: presets, run, report, recover, rig-emulator,
-rehearse, campaign, campaign-report.
+"""The ``eadc`` command line: presets, run, report, recover, export,
+rig-emulator, rehearse, campaign, campaign-report.
 
 ``build_parser(*extensions)`` lets another layer (the server) add its own
 sub-commands to the same parser without the engine importing it: each
@@ -164,6 +164,30 @@ def cmd_recover(args) -> int:
     return EXIT_OK
 
 
+def cmd_export(args) -> int:
+    from .recording import RecordingError
+    from .recording.export import SUFFIXES, ExportError, export
+
+    src = Path(args.recording)
+    out = Path(args.out) if args.out else src.with_suffix(SUFFIXES[args.format])
+    if out.resolve() == src.resolve():
+        _err(f"--out {out} is the recording itself: name another file")
+        return EXIT_CONFIG
+    channels = [c for item in args.channels or [] for c in item.split(",") if c]
+    try:
+        export(src, out, args.format, channels or None, args.every, args.t_from, args.t_to)
+    except ExportError as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    except (RecordingError, OSError) as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    print(out)
+    if args.format == "csv":
+        print(f"{out}.json")
+    return EXIT_OK
+
+
 def cmd_rig_emulator(args) -> int:
     from .emulator import Emulator, Faults
 
@@ -311,6 +335,22 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     p.add_argument("recording", metavar="FILE.mcap")
     p.add_argument("--out", metavar="FILE.mcap", help="write here instead of replacing (the original is kept as .cut)")
     p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("export", help="export a recording to Parquet, CSV, MATLAB or HDF5",
+                       description="Export a recording's steps as one table (a column per field, with its "
+                       "unit), and its events, config, info and metrics where the format keeps them: Parquet "
+                       "key-value metadata, a CSV sidecar <out>.json, MATLAB structs (v5 .mat), HDF5 "
+                       "attributes. Read chunk by chunk: any length of run.")
+    p.add_argument("recording", metavar="REC.mcap")
+    p.add_argument("--format", required=True, choices=["parquet", "csv", "mat", "h5"])
+    p.add_argument("--out", metavar="FILE", help="the file to write (default: beside the recording, its suffix)")
+    p.add_argument("--channels", action="append", metavar="NAMES",
+                   help="fields (d,y,tau_hat) or topics (/eadc/estimates) to export, comma-separated or "
+                   "repeated; t always (default: every field recorded)")
+    p.add_argument("--every", type=int, default=1, metavar="N", help="keep steps 0, N, 2N, ... (default 1: all)")
+    p.add_argument("--from", type=float, dest="t_from", metavar="T", help="first time kept, s from the start")
+    p.add_argument("--to", type=float, dest="t_to", metavar="T", help="last time kept, s from the start")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("rig-emulator", help="serve a simulated rig over OpenFresco's generic TCP protocol",
                        description="Serve a simulated rig of the engine as an OpenFresco generic TCP server "

@@ -33,6 +33,8 @@ def write_recording(folder: Path, rec_id: str, preset: str = "sim3", overrides: 
     rows[:, COL["r"]] = rows[:, COL["d"]] * 1.01
     rows[:, COL["tau_hat"]] = 0.025 + 1e-6 * np.arange(steps)
     rows[:, COL["k_hat"]] = 0.97
+    rows[:, COL["tau_true"]] = np.nan          # as on a rig whose truth is unknown
+    rows[:, COL["innovation"]] = np.random.default_rng(start_ns % 2**32).normal(0, 1e-4, steps)
     step = chunk_steps or steps
     for at in range(0, steps, step):
         w.write_block(rows[at:at + step])

@@ -6,7 +6,8 @@ a run; everyone else goes through :class:`RecordingWriter`, :func:`load`,
 - ``writer``: ``RecordingWriter`` (and ``RecordingWriteError``, what a full
   disk raises);
 - ``reader``: ``load``, ``load_every`` and ``summary``;
-- ``recover``: ``recover``, a cut file rewritten as a complete one.
+- ``recover``: ``recover``, a cut file rewritten as a complete one;
+- ``export``: a recording as Parquet, CSV, MATLAB or HDF5 (``eadc export``).
 
 The layout (channels, fields, units, metadata records) is described in
 ``docs/recording.md``; the loop's telemetry row it maps onto the channels is

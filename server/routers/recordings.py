@@ -1,11 +1,15 @@
 """/api/recordings: the run files in the recordings folder."""
 from __future__ import annotations
 
+from typing import Literal
+
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from ..deps import client_host, get_recordings, get_viewer, require_token
+from engine.recording.export import MEDIA_TYPES, SUFFIXES, ExportError
+
 from ..errors import InvalidConfig
 from ..index import IndexQueryError, parse_time
 from ..index import Query as IndexQuery
@@ -77,6 +81,42 @@ def download_recording(rec_id: str, recordings: RecordingService = Depends(get_r
     f, size = recordings.open(rec_id)
     return StreamingResponse(chunks(f, size), media_type="application/octet-stream", headers={
         "Content-Length": str(size), "Content-Disposition": f'attachment; filename="{rec_id}.mcap"'})
+
+
+_EXPORT_TYPES = {**MEDIA_TYPES, "json": "application/json"}
+
+
+@router.get("/{rec_id}/export", response_class=StreamingResponse, responses={
+    **answers(403, 404, 409, 422, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read",
+              _422="a format, channel, every, from or to it cannot take (the entry says which)"),
+    200: {"content": {t: _BINARY for t in _EXPORT_TYPES.values()},
+          "description": "the export, streamed as the recording is read chunk by chunk"}})
+def export_recording(
+        rec_id: str,
+        format: Literal["parquet", "csv", "mat", "h5", "json"] = Query(
+            description="parquet (units in field metadata, the rest in key-value metadata), csv (the table; "
+            "its sidecar is format=json), mat (MATLAB v5 structs), h5 (HDF5: dataset /steps, attributes), "
+            "json (the CSV's sidecar: columns and units, events, config, info, metrics, run)"),
+        channels: str | None = Query(None, max_length=2000, description="comma-separated fields (d,y,tau_hat) "
+                                     "or topics (/eadc/estimates); t always; default every field"),
+        every: int = Query(1, ge=1, le=10**9, description="keep steps 0, every, 2 every, ..."),
+        t_from: float | None = Query(None, alias="from", description="first time kept, s from the run's start"),
+        t_to: float | None = Query(None, alias="to", description="last time kept, s"),
+        recordings: RecordingService = Depends(get_recordings)):
+    """The recording as one table of its steps (a column per field, with
+    its unit) and its events and config where the format keeps them; the
+    same files as ``eadc export``.  Streamed: the file is read chunk by
+    chunk, never whole (MATLAB and HDF5 are written to a temporary file of
+    the folder first, as their libraries need to seek)."""
+    names = [c for c in (channels or "").split(",") if c] or None
+    try:
+        pieces = recordings.export(rec_id, format, names, every, t_from, t_to)
+    except ExportError as exc:
+        raise InvalidConfig([{"key": "query", "value": None, "message": str(exc)}]) from None
+    suffix = ".json" if format == "json" else SUFFIXES[format]
+    name = f"{rec_id}.csv.json" if format == "json" else f"{rec_id}{suffix}"
+    return StreamingResponse(pieces, media_type=_EXPORT_TYPES[format],
+                             headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.get("/{rec_id}/report/{figure}.png", response_class=Response, responses={

@@ -37,6 +37,7 @@ reads them again at start.
 from __future__ import annotations
 
 import errno
+import io
 import json
 import logging
 import os
@@ -56,6 +57,11 @@ from engine import report
 from engine.jsonable import jsonable
 from engine.campaign.spec import sample_key
 from engine.recording import RecordingError, RecordingWarning, summary
+from engine.recording.export import ExportError
+from engine.recording.export import check as export_check
+from engine.recording.export import export as export_file
+from engine.recording.export import sidecar as export_sidecar
+from engine.recording.export import write_stream
 
 from ..envelope import envelope
 from ..errors import Conflict, Forbidden, InsufficientStorage, NotFound, Unavailable
@@ -401,6 +407,47 @@ class RecordingService:
             self._envelopes.move_to_end(key)
         return out
 
+    # --- export --------------------------------------------------------------
+    def export(self, rec_id: str, fmt: str, channels: list[str] | None, every: int,
+               t_from: float | None, t_to: float | None) -> Iterator[bytes]:
+        """The recording in ``fmt`` (``engine.recording.export.FORMATS``, or
+        ``json``: the CSV's sidecar), as pieces of bytes made while the file
+        is read chunk by chunk, in a thread of its own: Parquet and CSV
+        flow out as they are written (at most ``_PIPE_PIECES`` pieces wait);
+        MATLAB and HDF5 need to seek, so they are written to a temporary
+        file of the folder first, then sent and removed.  Refused while the
+        file is written; a request it cannot take is ``ExportError``."""
+        path = self.readable(rec_id, "exported")
+        if fmt != "json":
+            export_check(fmt, every, t_from, t_to)
+        pipe = _Pipe()
+
+        def work():
+            try:
+                if fmt == "json":
+                    pipe.write(json.dumps(export_sidecar(path, channels), allow_nan=False).encode())
+                elif fmt in ("parquet", "csv"):
+                    write_stream(path, pipe, fmt, channels, every, t_from, t_to)
+                else:
+                    fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=f".eadc-export-{rec_id}-")
+                    os.close(fd)
+                    try:
+                        export_file(path, tmp, fmt, channels, every, t_from, t_to)
+                        with open(tmp, "rb") as f:
+                            while data := f.read(_CHUNK):
+                                pipe.write(data)
+                    finally:
+                        Path(tmp).unlink(missing_ok=True)
+                pipe.finish()
+            except BaseException as exc:       # the client has the bytes so far; the log says why it ends
+                pipe.finish(exc)
+                if not isinstance(exc, _Gone):
+                    log.error("export of %s to %s failed: %s", rec_id, fmt, exc)
+
+        # the first piece (or error) before answering: a bad --channels is a 422, not a cut body
+        first = pipe.start(work)
+        return pipe.pieces(first)
+
     # --- notes ---------------------------------------------------------------
     def notes_path(self, rec_id: str) -> Path:
         return self.folder / f"{rec_id}{NOTES_SUFFIX}"
@@ -596,6 +643,81 @@ def _read_notes(path: Path, rec_id: str) -> dict:
         raise Conflict(f"the notes file {path.name} of {rec_id} is not notes ({exc}): fix it, delete it, or "
                        "save new notes over it") from None
     return {"text": notes["text"], "updated_at": notes.get("updated_at")}
+
+
+class _Gone(Exception):
+    """The client of an export went away."""
+
+
+_PIPE_PIECES = 16
+
+
+class _Pipe(io.RawIOBase):
+    """A file-like ``write`` in the exporting thread, pieces of bytes out of
+    ``pieces`` in the answering one: a bounded queue, so an export runs no
+    faster than its client reads, and stops when the client goes."""
+
+    def __init__(self):
+        import queue
+
+        super().__init__()
+        self.q: "queue.Queue" = queue.Queue(_PIPE_PIECES)
+        self.gone = threading.Event()
+        self.buf = bytearray()
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data) -> int:
+        self.buf += data
+        if len(self.buf) >= _CHUNK:
+            self._put(bytes(self.buf))
+            self.buf.clear()
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def _put(self, item) -> None:
+        import queue
+
+        while not self.gone.is_set():
+            try:
+                self.q.put(item, timeout=0.5)
+                return
+            except queue.Full:
+                continue
+        raise _Gone()
+
+    def finish(self, exc: BaseException | None = None) -> None:
+        try:
+            if self.buf and exc is None:
+                self._put(bytes(self.buf))
+            self._put(exc if exc is not None else None)
+        except _Gone:
+            pass
+
+    def start(self, work) -> object:
+        threading.Thread(target=work, name="eadc-export", daemon=True).start()
+        first = self.q.get()
+        if isinstance(first, ExportError):
+            raise first
+        if isinstance(first, RecordingError):
+            raise Conflict(f"the recording cannot be exported: {first}") from None
+        if isinstance(first, BaseException):
+            raise first
+        return first
+
+    def pieces(self, first) -> Iterator[bytes]:
+        try:
+            item = first
+            while item is not None:
+                if isinstance(item, BaseException):
+                    return            # cut short: the log says why
+                yield item
+                item = self.q.get()
+        finally:
+            self.gone.set()
 
 
 def chunks(f: BinaryIO, size: int) -> Iterator[bytes]:
