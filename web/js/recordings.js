@@ -1,15 +1,25 @@
-/* The recordings table: every run file of the server's folder, with its
- * mode, rig and compensator, filters, the operator's notes, and the
- * actions (download, replay, report, compare, delete).  A recording still
- * being written (its run is on the rig) offers none of them yet. */
+/* The recordings table: one page of the server's recordings index, with
+ * its mode, rig and compensator, the operator's notes and the actions
+ * (download, replay, report, compare, delete).  Sorting, filtering and
+ * paging happen on the server (GET /api/recordings?limit=&cursor=&sort=...):
+ * the page asks for one page of the index, never for every recording.  A
+ * recording still being written (its run is on the rig) offers none of its
+ * actions yet. */
 import {api, reportError, showBanner} from "./api.js";
 import {$, compensatorLabel, el, fmtBytes, fmtFixed, fmtTime} from "./format.js";
 import {openReport} from "./report.js";
 import {app} from "./state.js";
 
-let list = [];
+export const PAGE_SIZE = 50;
+let list = [];                       // the rows of the page shown
+let total = 0;                       // recordings matching the filters, over every page
+let everything = 0;                  // recordings of the folder (the total without filters), when known
+let nextCursor = null;
+const cursors = [null];              // the cursor of each page from the first to the one shown
 let shownKey = null;
-const selected = new Set();          // ids chosen for the compare view
+let requested = 0;                   // the newest request: an older answer arriving late is dropped
+let textTimer = null;
+const selected = new Map();          // id -> row, chosen for the compare view (from any page)
 const replaySpeeds = {};             // id -> the speed chosen in its row
 let onCompare = () => {};
 
@@ -18,63 +28,96 @@ const FILTERS = ["mode", "rig", "compensator", "state"];
 export function initRecordings(compare) {
   onCompare = compare;
   $("recordings-refresh").addEventListener("click", refreshRecordings);
-  $("filter-text").addEventListener("input", render);
-  for (const key of FILTERS) $(`filter-${key}`).addEventListener("change", render);
-  $("compare-open").addEventListener("click", () => onCompare(list.filter(r => selected.has(r.id))));
+  $("filter-text").addEventListener("input", () => {
+    clearTimeout(textTimer);
+    textTimer = setTimeout(firstPage, 250);
+  });
+  for (const key of FILTERS) $(`filter-${key}`).addEventListener("change", firstPage);
+  $("recordings-sort").addEventListener("change", firstPage);
+  $("recordings-prev").addEventListener("click", () => { if (cursors.length > 1) { cursors.pop(); refreshRecordings(); } });
+  $("recordings-next").addEventListener("click", () => { if (nextCursor) { cursors.push(nextCursor); refreshRecordings(); } });
+  $("compare-open").addEventListener("click", () => onCompare([...selected.values()]));
   $("compare-clear").addEventListener("click", () => { selected.clear(); shownKey = null; render(); });
   $("notes-form").addEventListener("submit", saveNotes);
   $("notes-cancel").addEventListener("click", () => $("notes").close());
 }
 
+function firstPage() {
+  cursors.length = 1;
+  refreshRecordings();
+}
+
+function filtered() {
+  return Boolean($("filter-text").value.trim()) || FILTERS.some(key => $(`filter-${key}`).value);
+}
+
+function pageQuery() {
+  const params = new URLSearchParams({limit: String(PAGE_SIZE), sort: $("recordings-sort").value});
+  const cursor = cursors[cursors.length - 1];
+  if (cursor) params.set("cursor", cursor);
+  for (const key of FILTERS) if ($(`filter-${key}`).value) params.set(key, $(`filter-${key}`).value);
+  const text = $("filter-text").value.trim();
+  if (text) params.set("q", text);
+  return params;
+}
+
 export async function refreshRecordings() {
+  const mine = ++requested;
+  let page;
   try {
-    list = await api("GET", "/api/recordings");
+    page = await api("GET", `/api/recordings?${pageQuery()}`);
   } catch (err) {
+    if (mine !== requested) return;
+    if (err.status === 422 && cursors.length > 1) { firstPage(); return; }   // a cursor of another sort
     reportError(err, "Recordings");
     return;
   }
-  list.sort((a, b) => String(b.start_time || "").localeCompare(String(a.start_time || "")));
-  for (const id of [...selected]) if (!list.some(r => r.id === id && r.state !== "running")) selected.delete(id);
-  fillFilterChoices();
+  if (mine !== requested) return;
+  if (page.items.length === 0 && cursors.length > 1) { cursors.pop(); refreshRecordings(); return; }  // emptied
+  list = page.items;
+  total = page.total;
+  nextCursor = page.next_cursor;
+  if (!filtered()) everything = total;
+  for (const rec of list) {          // a selected row that started writing again, or changed, is refreshed
+    if (!selected.has(rec.id)) continue;
+    if (rec.state === "running") selected.delete(rec.id); else selected.set(rec.id, rec);
+  }
+  fillFilterChoices(page.facets);
   render();
 }
 
-function fillFilterChoices() {
+function fillFilterChoices(facets) {
   for (const key of FILTERS) {
     const select = $(`filter-${key}`);
-    const values = [...new Set(list.map(r => r[key]).filter(Boolean))].sort();
+    const values = [...(facets[key] || [])].sort();
+    const current = select.value;
+    if (current && !values.includes(current)) values.push(current);   // keep what is chosen, even if none match
     const want = ["", ...values];
     const have = [...select.options].map(o => o.value);
     if (JSON.stringify(want) === JSON.stringify(have)) continue;
-    const current = select.value;
     select.replaceChildren(new Option(`all`, ""), ...values.map(v => new Option(v, v)));
-    select.value = values.includes(current) ? current : "";
+    select.value = current;
   }
-}
-
-function matches(rec) {
-  for (const key of FILTERS) {
-    const want = $(`filter-${key}`).value;
-    if (want && rec[key] !== want) return false;
-  }
-  const text = $("filter-text").value.trim().toLowerCase();
-  if (!text) return true;
-  return [rec.id, rec.preset, rec.notes, rec.excitation, rec.reason].some(v => v && String(v).toLowerCase().includes(text));
 }
 
 function render() {
   const canReplay = Boolean(app.health && app.health.viewer);
-  const shown = list.filter(matches);
   // redraw only on a change, so a periodic refresh never resets a select or
   // moves a button from under the pointer
-  const key = JSON.stringify([shown, canReplay, app.freshRecording, [...selected]]);
+  const key = JSON.stringify([list, canReplay, app.freshRecording, [...selected.keys()]]);
   if (key !== shownKey) {
     shownKey = key;
-    $("recordings-body").replaceChildren(...shown.map(rec => row(rec, canReplay)));
+    $("recordings-body").replaceChildren(...list.map(rec => row(rec, canReplay)));
   }
-  $("recordings-empty").hidden = list.length > 0;
-  $("recordings-filtered").hidden = !(list.length > 0 && shown.length === 0);
-  $("recordings-count").textContent = shown.length === list.length ? `${list.length}` : `${shown.length} of ${list.length}`;
+  const first = (cursors.length - 1) * PAGE_SIZE;
+  $("recordings-empty").hidden = total > 0 || filtered();
+  $("recordings-filtered").hidden = !(filtered() && total === 0);
+  $("recordings-count").textContent = filtered() && everything ? `${total} of ${everything}` : `${total}`;
+  $("recordings-page").textContent = total > list.length || first > 0
+    ? `${first + 1}–${first + list.length} of ${total}` : "";
+  $("recordings-prev").disabled = cursors.length <= 1;
+  $("recordings-next").disabled = !nextCursor;
+  $("recordings-pager").hidden = !(cursors.length > 1 || nextCursor);
   $("compare-open").disabled = selected.size < 2;
   $("compare-open").textContent = `Compare selected (${selected.size})`;
   $("compare-clear").hidden = selected.size === 0;
@@ -96,7 +139,7 @@ function row(rec, canReplay) {
   pick.disabled = writing || rec.state === "unreadable";
   pick.title = writing ? why : "overlay this recording in the compare view";
   pick.addEventListener("change", () => {
-    if (pick.checked) selected.add(rec.id); else selected.delete(rec.id);
+    if (pick.checked) selected.set(rec.id, rec); else selected.delete(rec.id);
     render();
   });
   const badge = el("span", {cls: `badge state-${rec.state}`, text: rec.state, testid: "recording-state"});
