@@ -139,6 +139,7 @@ class RecordingIndex:
         self._lock = threading.Lock()
         self.rebuilt: str | None = None    # why the database was made anew at open, if it was
         self._disk_failing: str | None = None
+        self._facets: dict | None = None   # kept until the next change
         self._mem = sqlite3.connect(":memory:", check_same_thread=False, isolation_level=None)
         self._open()
 
@@ -207,6 +208,7 @@ class RecordingIndex:
         """``work`` in one transaction in memory, then in the file."""
         with self._lock:
             _transaction(self._mem, work)
+            self._facets = None
             try:
                 disk = self._connect()
                 try:
@@ -293,10 +295,13 @@ class RecordingIndex:
         return rows, total, cursor
 
     def facets(self) -> dict[str, list[str]]:
-        """The values each filter can take, over every row."""
-        return {name: [r[0] for r in self._read(
-            f"SELECT DISTINCT {name} FROM recordings WHERE {name} IS NOT NULL ORDER BY {name}")]
-            for name in FACETS}
+        """The values each filter can take, over every row (read again after a change)."""
+        facets = self._facets
+        if facets is None:
+            facets = self._facets = {name: [r[0] for r in self._read(
+                f"SELECT DISTINCT {name} FROM recordings WHERE {name} IS NOT NULL ORDER BY {name}")]
+                for name in FACETS}
+        return facets
 
     @staticmethod
     def _where(query: Query) -> tuple[str, list]:
