@@ -14,7 +14,9 @@ database, fails its integrity check or has another ``SCHEMA_VERSION``; the
 caller then fills it from the files.
 
 The list reads a copy of the database in memory (loaded at start through
-SQLite's backup API); each change is made there and in the file.  When the
+SQLite's backup API); each change is made there at once, and in the file
+by a writer thread of the index (several changes pending go in one
+transaction).  When the
 file cannot be written (a full disk, a read-only mount) the list stays
 right, the log says so, and the next start reconciles the file again.
 
@@ -127,8 +129,8 @@ class RecordingIndex:
     """The SQLite index of one recordings folder (see the module docstring).
 
     The rows are read from a copy in memory; every change goes to it and,
-    in the same call, to the database file in one transaction of a
-    connection opened for it alone.  So no file of the folder stays open
+    soon after, to the database file in one transaction of a connection
+    opened for it alone.  So no file of the folder stays open
     (the folder can be remounted read-only under a running server), a full
     disk loses only the file's copy of a change (the next start reconciles
     it with the files: a row of the file carries the signatures it was read
@@ -142,6 +144,11 @@ class RecordingIndex:
         self._facets: dict | None = None   # kept until the next change
         self._mem = sqlite3.connect(":memory:", check_same_thread=False, isolation_level=None)
         self._open()
+        self._pending: list[Callable[[sqlite3.Connection], None]] = []
+        self._closing = False
+        self._wake = threading.Condition(self._lock)
+        self._writer = threading.Thread(target=self._persist, name="eadc-index-writer", daemon=True)
+        self._writer.start()
 
     # --- opening -----------------------------------------------------------
     def _open(self) -> None:
@@ -200,24 +207,45 @@ class RecordingIndex:
             COMMIT;""")
 
     def close(self) -> None:
+        """Write what is pending to the file, then close."""
+        with self._lock:
+            self._closing = True
+            self._wake.notify()
+        self._writer.join(timeout=30)
         with self._lock:
             self._mem.close()
 
     # --- writing -----------------------------------------------------------
     def _write(self, work: Callable[[sqlite3.Connection], None]) -> None:
-        """``work`` in one transaction in memory, then in the file."""
+        """``work`` in one transaction in memory now, and in the file by the
+        index's writer thread: a slow disk (an fsync behind other writes)
+        never holds up a request or the end of a run.  A process killed
+        before the file has it loses nothing: the next start finds the file
+        row's signature stale and reads the recording again."""
         with self._lock:
             _transaction(self._mem, work)
             self._facets = None
+            self._pending.append(work)
+            self._wake.notify()
+
+    def _persist(self) -> None:
+        """The writer thread: every pending change in one transaction of the file."""
+        while True:
+            with self._lock:
+                while not self._pending and not self._closing:
+                    self._wake.wait()
+                works, self._pending = self._pending, []
+                if not works and self._closing:
+                    return
             try:
                 disk = self._connect()
                 try:
-                    _transaction(disk, work)
+                    _transaction(disk, lambda c: [w(c) for w in works])
                 finally:
                     disk.close()
             except (sqlite3.Error, OSError) as exc:
                 self._disk_failed(exc)
-                return
+                continue
             if self._disk_failing:
                 log.warning("recordings index %s is written again", self.path)
                 self._disk_failing = None

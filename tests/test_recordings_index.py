@@ -161,6 +161,12 @@ def test_a_run_written_then_killed_leaves_a_row_that_says_incomplete(folder):
             time.sleep(0.05)
         listed = srv.http.get("/api/recordings", params={"state": "running"}).json()
         assert [x["id"] for x in listed["items"]] == [rec_id]
+        while True:          # the index's writer thread has put the row in the file
+            with sqlite3.connect(folder / INDEX_NAME) as db:
+                if db.execute("SELECT state FROM recordings WHERE id = ?", (rec_id,)).fetchone() == ("running",):
+                    break
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
     finally:
         srv.proc.kill()                 # kill -9: the run's file is cut, its row says running
         srv.proc.wait()
