@@ -38,10 +38,11 @@ from typing import Any, Callable, Iterable
 log = logging.getLogger("eadc.server")
 
 INDEX_NAME = ".eadc-index.sqlite3"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 3
 """Of the table below (``PRAGMA user_version``); another one is rebuilt."""
 
-# column -> SQLite type; "row" holds the whole listed summary as JSON
+# column -> SQLite type of the table the queries scan; the whole listed summary of each row is
+# kept apart, as JSON in the table "summaries", so that a scan reads narrow rows only
 COLUMNS = {
     "id": "TEXT PRIMARY KEY", "sig": "TEXT NOT NULL", "notes_sig": "TEXT NOT NULL",
     "run_id": "TEXT", "preset": "TEXT", "rig": "TEXT", "compensator": "TEXT", "mode": "TEXT",
@@ -58,7 +59,6 @@ SORTS = {   # the sort names of GET /api/recordings -> column
 }
 FILTERS = ("preset", "rig", "compensator", "state", "mode")
 FACETS = FILTERS
-_NUMERIC = {"start_ns", "duration_s", "n_steps", "size_bytes", *METRIC_COLUMNS}
 
 
 class IndexQueryError(ValueError):
@@ -198,11 +198,14 @@ class RecordingIndex:
     @staticmethod
     def _create(conn: sqlite3.Connection) -> None:
         cols = ", ".join(f"{k} {t}" for k, t in COLUMNS.items())
+        indexes = " ".join(f"CREATE INDEX recordings_{c} ON recordings ({c}, id);" for c in set(SORTS.values()) - {"id"})
         conn.executescript(f"""
             BEGIN;
             DROP TABLE IF EXISTS recordings;
+            DROP TABLE IF EXISTS summaries;
             CREATE TABLE recordings ({cols});
-            CREATE INDEX recordings_start ON recordings (start_ns, id);
+            CREATE TABLE summaries (id TEXT PRIMARY KEY, row TEXT NOT NULL);
+            {indexes}
             PRAGMA user_version = {SCHEMA_VERSION};
             COMMIT;""")
 
@@ -263,12 +266,19 @@ class RecordingIndex:
             return
         names = list(COLUMNS)
         sql = f"INSERT OR REPLACE INTO recordings ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})"
-        self._write(lambda c: c.executemany(sql, [[r[n] for n in names] for r in rows]))
+        values = [[r[n] for n in names] for r in rows]
+        summaries = [(r["id"], r["row"]) for r in rows]
+
+        def work(c):
+            c.executemany(sql, values)
+            c.executemany("INSERT OR REPLACE INTO summaries (id, row) VALUES (?, ?)", summaries)
+        self._write(work)
 
     def remove(self, ids: Iterable[str]) -> None:
         ids = [(i,) for i in ids]
         if ids:
-            self._write(lambda c: c.executemany("DELETE FROM recordings WHERE id = ?", ids))
+            self._write(lambda c: (c.executemany("DELETE FROM recordings WHERE id = ?", ids),
+                                   c.executemany("DELETE FROM summaries WHERE id = ?", ids)))
 
     def set_notes(self, rec_id: str, notes: str | None, notes_sig: str) -> None:
         self._write(lambda c: c.execute("UPDATE recordings SET notes = ?, notes_sig = ? WHERE id = ?",
@@ -298,25 +308,35 @@ class RecordingIndex:
                                   f"{', '.join(SORTS)}, each with a leading - for descending (default -start)")
         where, args = self._where(query)
         total = self._read(f"SELECT COUNT(*) FROM recordings {where}", args)[0][0]
-        # keyset paging on (present?, value, id): rows without the value come last either way, and a
-        # row added or removed between two pages neither repeats nor hides another
-        blank = 0 if column in _NUMERIC else "''"
-        flag = f"({column} IS NOT NULL)" if descending else f"({column} IS NULL)"
-        key = f"{flag}, COALESCE({column}, {blank}), id"
+        # keyset paging on (missing?, value, id): a row added or removed between two pages neither
+        # repeats nor hides another.  Rows with the value come first, in order, then those without
+        # (by id), each part one scan of the (column, id) index.
         order = " DESC" if descending else ""
-        after = []
+        cmp = "<" if descending else ">"
+        missing, value, last_id = 0, None, None
         if query.cursor:
-            last = self._decode_cursor(query.cursor, query.sort)
-            where += (" AND " if where else "WHERE ") + f"({key}) {'<' if descending else '>'} (?, ?, ?)"
-            after = last
-        sql = (f"SELECT row, notes, sig, notes_sig, {key} FROM recordings {where} "
-               f"ORDER BY {flag}{order}, COALESCE({column}, {blank}){order}, id{order} LIMIT ?")
-        found = self._read(sql, [*args, *after, query.limit + 1])
+            missing, value, last_id = self._decode_cursor(query.cursor, query.sort)
+        found: list[tuple] = []
+        want = query.limit + 1
+        and_ = " AND " if where else "WHERE "
+        if not missing:
+            sql = (f"SELECT id, notes, sig, notes_sig, 0, {column}, id FROM recordings {where}{and_}"
+                   f"{column} IS NOT NULL" + (f" AND ({column}, id) {cmp} (?, ?)" if last_id is not None else "")
+                   + f" ORDER BY {column}{order}, id{order} LIMIT ?")
+            found = self._read(sql, [*args, *([value, last_id] if last_id is not None else []), want])
+            last_id = None
+        if len(found) < want:
+            sql = (f"SELECT id, notes, sig, notes_sig, 1, NULL, id FROM recordings {where}{and_}{column} IS NULL"
+                   + (f" AND id {cmp} ?" if last_id is not None else "") + f" ORDER BY id{order} LIMIT ?")
+            found += self._read(sql, [*args, *([last_id] if last_id is not None else []), want - len(found)])
         more = len(found) > query.limit
         found = found[:query.limit]
+        ids = [r[0] for r in found]
+        summaries = dict(self._read(f"SELECT id, row FROM summaries WHERE id IN ({', '.join('?' * len(ids))})",
+                                    ids)) if ids else {}
         rows = []
-        for row, notes, sig, notes_sig, *_ in found:
-            out = json.loads(row)
+        for rec_id, notes, sig, notes_sig, *_ in found:
+            out = json.loads(summaries[rec_id])
             out.update(notes=notes, _sig=sig, _notes_sig=notes_sig)
             rows.append(out)
         cursor = self._encode_cursor(query.sort, list(found[-1][4:])) if more else None
@@ -359,8 +379,8 @@ class RecordingIndex:
     def _decode_cursor(cursor: str, sort: str) -> list:
         try:
             got = json.loads(base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)))
-            if not (isinstance(got, list) and len(got) == 4 and all(
-                    isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in got)):
+            if not (isinstance(got, list) and len(got) == 4 and got[1] in (0, 1) and isinstance(got[3], str)
+                    and (got[2] is None or isinstance(got[2], (int, float, str))) and not isinstance(got[2], bool)):
                 raise ValueError
         except ValueError:
             raise IndexQueryError("cursor", cursor[:80], "cursor is not one this server gave: pass the "

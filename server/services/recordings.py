@@ -87,6 +87,7 @@ class RecordingService:
     def __init__(self, settings: Settings):
         self.settings = settings
         self.folder = Path(settings.recordings).expanduser().resolve()
+        self._folder_str = str(self.folder)
         self._lock = threading.Lock()
         self._writers: dict[Path, str] = {}                 # file -> run id writing it
         self._summaries: dict[Path, tuple[tuple, dict]] = {}
@@ -233,23 +234,27 @@ class RecordingService:
             if not stale:
                 break
             self._reindex(stale)     # changed since the last sweep: never answered as it was
-        return {"items": [self._shown(r) for r in items], "total": total, "next_cursor": cursor,
+        with self._lock:
+            writing = {p.name[:-5] for p in self._writers}
+        return {"items": [self._shown(r, writing) for r in items], "total": total, "next_cursor": cursor,
                 "facets": self.index.facets()}
 
-    def _shown(self, row: dict) -> dict:
+    @staticmethod
+    def _shown(row: dict, writing: set[str]) -> dict:
         out = {k: v for k, v in row.items() if not k.startswith("_")}
-        if self.writer_of(self.folder / f"{row['id']}.mcap"):
+        if row["id"] in writing:
             out["state"] = "running"
         return out
 
     def _signatures(self, rec_id: str) -> tuple[str | None, str]:
         """(signature of the file or None when it is gone, of its notes or "")."""
+        base = os.path.join(self._folder_str, rec_id)      # os.path: a page checks 100 of them
         try:
-            sig = _sig(os.lstat(self.folder / f"{rec_id}.mcap"))
+            sig = _sig(os.lstat(base + ".mcap"))
         except OSError:
             sig = None
         try:
-            notes = _sig(os.lstat(self.notes_path(rec_id)))
+            notes = _sig(os.lstat(base + NOTES_SUFFIX))
         except OSError:
             notes = ""
         return sig, notes
