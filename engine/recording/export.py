@@ -78,6 +78,18 @@ def pick_fields(available: Iterable[str], channels: list[str] | None) -> list[st
     return [f for f in available if f in wanted]
 
 
+def kept(first: int, t: np.ndarray, every: int, t_from: float | None, t_to: float | None) -> np.ndarray:
+    """Which steps of a run of them (its first the run's step ``first``)
+    are kept: steps 0, every, 2 every... of the run, with t_from <= t <= t_to."""
+    keep = np.zeros(len(t), bool)
+    keep[(-first) % every::every] = True
+    if t_from is not None:
+        keep &= t >= t_from
+    if t_to is not None:
+        keep &= t <= t_to
+    return keep
+
+
 def check(fmt: str, every: int, t_from: float | None, t_to: float | None) -> None:
     if fmt not in FORMATS:
         raise ExportError(f"format {fmt!r} is not one eadc-lab exports: allowed {', '.join(FORMATS)}")
@@ -153,14 +165,7 @@ def _run(path, sink, channels, every, t_from, t_to) -> dict:
         if state["fields"] is None:
             state["fields"] = pick_fields(columns, channels)
             sink.begin(state["fields"], {f: UNITS.get(f, "") for f in state["fields"]})
-        n = len(columns["t"])
-        keep = np.zeros(n, bool)
-        keep[(-first) % every::every] = True        # steps 0, every, 2 every... of the run
-        t = columns["t"]
-        if t_from is not None:
-            keep &= t >= t_from
-        if t_to is not None:
-            keep &= t <= t_to
+        keep = kept(first, columns["t"], every, t_from, t_to)
         if keep.any():
             sink.rows({f: np.ascontiguousarray(columns[f][keep]) for f in state["fields"]})
 

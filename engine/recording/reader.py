@@ -430,6 +430,8 @@ def _summary_dict(path: Path, size: int, run: _RunMeta, run_end: dict[str, str] 
         "compensator": run.compensator, "state": state, "reason": reason, "metrics": metrics, "n_steps": n_steps,
         "n_events": n_events, "complete": complete, "size_bytes": size,
         "recovered_note": note, "write_error": (run_end or {}).get("write_error") or None,
+        "format_version": run.version, "fields": [f for ch in run.layout.channels for f in ch.fields
+                                                  if f != "t" or ch is run.layout.channels[0]],
         # what load() would hold in memory: every field of every step as float64
         "signal_bytes": n_steps * sum(len(ch.fields) for ch in run.layout.channels) * 8,
     }
