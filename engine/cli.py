@@ -1,5 +1,5 @@
 """The ``eadc`` command line: presets, run, report, recover, export,
-rig-emulator, rehearse, campaign, campaign-report.
+retention, rig-emulator, rehearse, campaign, campaign-report.
 
 ``build_parser(*extensions)`` lets another layer (the server) add its own
 sub-commands to the same parser without the engine importing it: each
@@ -188,6 +188,41 @@ def cmd_export(args) -> int:
     return EXIT_OK
 
 
+def cmd_retention(args) -> int:
+    from .recording.retention import apply, choose, scan
+
+    if args.older_than_days is None and args.budget_mb is None:
+        _err("retention: give --older-than-days N, --budget-mb MB or both")
+        return EXIT_CONFIG
+    folder = Path(args.folder)
+    if not folder.is_dir():
+        _err(f"{folder}: not a folder of recordings")
+        return EXIT_CONFIG
+    entries, busy = scan(folder)
+    chosen = choose(entries, args.older_than_days, args.budget_mb, keep=frozenset(busy))
+    for rec_id in busy:
+        print(f"left alone: {rec_id} (no end record, changed in the last 10 minutes: a run may be writing it)",
+              file=sys.stderr)
+    action = "delete" if args.delete else "archive"
+    freed = sum(e.size_bytes for e in chosen)
+    if args.dry_run:
+        for e in chosen:
+            print(e.id)
+        print(f"would {action} {len(chosen)} recordings, {freed / 1e6:,.1f} MB (--dry-run)", file=sys.stderr)
+        return EXIT_OK
+    try:
+        done = apply(folder, chosen, action, Path(args.archive) if args.archive else folder / "archive")
+    except (OSError, ValueError) as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    for rec_id in done:
+        print(rec_id)
+    where = "" if args.delete else f" into {args.archive or folder / 'archive'}"
+    print(f"{'deleted' if args.delete else 'archived'} {len(done)} recordings{where}, {freed / 1e6:,.1f} MB",
+          file=sys.stderr)
+    return EXIT_OK
+
+
 def cmd_rig_emulator(args) -> int:
     from .emulator import Emulator, Faults
 
@@ -351,6 +386,21 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     p.add_argument("--from", type=float, dest="t_from", metavar="T", help="first time kept, s from the start")
     p.add_argument("--to", type=float, dest="t_to", metavar="T", help="last time kept, s from the start")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("retention", help="archive or delete old recordings, or the oldest beyond a size budget",
+                       description="Archive (move, with their notes, into --archive DIR, default DIR/archive) or "
+                       "delete (--delete) the recordings of a folder started more than --older-than-days N "
+                       "ago, and/or the oldest until the folder holds at most --budget-mb MB. A file without "
+                       "its end record changed in the last 10 minutes is left alone: a run may be writing it "
+                       "(a running server's own POST /api/recordings/retention knows which it writes).")
+    p.add_argument("folder", metavar="DIR", help="the recordings folder")
+    p.add_argument("--older-than-days", type=float, metavar="N", help="recordings started more than N days ago")
+    p.add_argument("--budget-mb", type=float, metavar="MB", help="then the oldest, until the folder holds at most MB")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--archive", metavar="DIR", help="move them here (default DIR/archive)")
+    what.add_argument("--delete", action="store_true", help="delete them (and their notes)")
+    p.add_argument("--dry-run", action="store_true", help="list what would be done, do nothing")
+    p.set_defaults(func=cmd_retention)
 
     p = sub.add_parser("rig-emulator", help="serve a simulated rig over OpenFresco's generic TCP protocol",
                        description="Serve a simulated rig of the engine as an OpenFresco generic TCP server "

@@ -104,6 +104,11 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--min-free-mb", type=_nonnegative, default=256.0, metavar="MB",
                    help="refuse to start a run (507) when the recordings folder has less free space "
                    "(default 256)")
+    p.add_argument("--budget-mb", type=_positive, default=None, metavar="MB",
+                   help="refuse to start a run (507) when the recordings of the folder take this much; free "
+                   "space with POST /api/recordings/retention or `eadc retention DIR` (default: no budget)")
+    p.add_argument("--archive", default=None, metavar="DIR",
+                   help="where POST /api/recordings/retention archives recordings (default: <recordings>/archive)")
     p.add_argument("--index-sweep-s", type=_nonnegative, default=30.0, metavar="S",
                    help="seconds between two background sweeps that reconcile the recordings index "
                    "(.eadc-index.sqlite3 in the folder) with files rewritten in place by hand (default 30; "
@@ -174,7 +179,7 @@ def settings_from_args(args) -> tuple[Settings, bool]:
                     token=token, display_rate=args.display_rate, web_dir=args.web_dir,
                     allowed_hosts=tuple(args.allowed_host), max_stream_clients=args.max_stream_clients,
                     min_free_mb=args.min_free_mb, max_body_kb=args.max_body_kb,
-                    index_sweep_s=args.index_sweep_s,
+                    index_sweep_s=args.index_sweep_s, budget_mb=args.budget_mb, archive=args.archive,
                     max_read_mb=args.max_read_mb), generated
 
 

@@ -296,6 +296,13 @@ class RecordingIndex:
     def count(self) -> int:
         return self._read("SELECT COUNT(*) FROM recordings")[0][0]
 
+    def total_bytes(self) -> int:
+        return self._read("SELECT COALESCE(SUM(size_bytes), 0) FROM recordings")[0][0]
+
+    def ages(self) -> list[tuple[str, int, int]]:
+        """(id, start_ns, size_bytes) of every row."""
+        return self._read("SELECT id, start_ns, COALESCE(size_bytes, 0) FROM recordings")
+
     def page(self, query: Query) -> tuple[list[dict], int, str | None]:
         """(rows, total matching, next cursor or None) of ``query``.  Each row
         is the listed summary with ``notes`` and the private ``_sig`` and

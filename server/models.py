@@ -246,6 +246,26 @@ class RecordingPage(BaseModel):
     facets: RecordingFacets = Field(description="the values each filter can take")
 
 
+class RetentionRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    older_than_days: float | None = Field(None, ge=0, le=1e5, description="recordings started more than "
+                                          "this many days ago")
+    budget_mb: float | None = Field(None, ge=0, description="then the oldest, until the folder holds at most this")
+    action: Literal["archive", "delete"] = Field("archive", description="archive: move with the notes into the "
+                                                 "server's --archive folder; delete: remove them")
+    dry_run: bool = Field(False, description="say what would be done, do nothing")
+
+
+class RetentionDone(BaseModel):
+    action: Literal["archive", "delete"]
+    dry_run: bool
+    ids: list[str] = Field(description="the recordings archived or deleted (or that would be, dry_run)")
+    freed_bytes: int
+    archive: str | None = Field(None, description="the archive folder (action archive)")
+    held_bytes: int = Field(description="what the folder's recordings take now")
+
+
 class RecordingDetail(RecordingSummary):
     config: dict[str, Any] | None = None
     info: dict[str, Any] | None = None

@@ -45,6 +45,10 @@ class Settings(BaseModel):
     max_stream_clients: int = Field(8, ge=1, le=1000, description="WebSocket stream clients at once")
     min_free_mb: float = Field(256.0, ge=0, description="a run is refused (507) when the recordings "
                                "folder has less free space than this, MB")
+    budget_mb: float | None = Field(None, gt=0, description="a run is refused (507) when the recordings of "
+                                    "the folder take this much, MB; None: no budget")
+    archive: Path | None = Field(None, description="where POST /api/recordings/retention moves recordings; "
+                                 "None: <recordings>/archive")
     index_sweep_s: float = Field(30.0, ge=0, le=86_400, description="seconds between two sweeps of the "
                                  "recordings index over the folder in the background (0: none; a list "
                                  "still checks the folder's own time and every row it answers)")

@@ -10,11 +10,11 @@ from starlette.concurrency import run_in_threadpool
 from ..deps import client_host, get_recordings, get_viewer, require_token
 from engine.recording.export import MEDIA_TYPES, SUFFIXES, ExportError
 
-from ..errors import InvalidConfig
+from ..errors import Conflict, InvalidConfig
 from ..index import IndexQueryError, parse_time
 from ..index import Query as IndexQuery
 from ..models import (Notes, NotesSaved, RecordingDetail, RecordingPage, RecordingSignals, RecordingSummary,
-                      ReplayRequest, ReplayStarted, answers)
+                      ReplayRequest, ReplayStarted, RetentionDone, RetentionRequest, answers)
 from ..services import RecordingService, ViewerService
 from ..services.recordings import chunks
 
@@ -61,6 +61,22 @@ def list_recordings(
         return recordings.page(query)
     except IndexQueryError as exc:
         raise InvalidConfig([{"key": f"query.{exc.key}", "value": exc.value, "message": str(exc)}]) from None
+
+
+@router.post("/retention", response_model=RetentionDone, dependencies=[Depends(require_token)],
+             responses=answers(400, 401, 409, 413, 422, _409="a recording of that name is in the archive already "
+                               "(nothing was moved)", _422="neither older_than_days nor budget_mb, or out of range"))
+def apply_retention(body: RetentionRequest, recordings: RecordingService = Depends(get_recordings)):
+    """Archive or delete the recordings started more than ``older_than_days``
+    ago, and/or the oldest until the folder holds at most ``budget_mb``;
+    never the one a run is writing.  ``dry_run`` says what would be done."""
+    if body.older_than_days is None and body.budget_mb is None:
+        raise InvalidConfig([{"key": "older_than_days", "value": None,
+                              "message": "give older_than_days, budget_mb or both"}])
+    try:
+        return recordings.retention(body.older_than_days, body.budget_mb, body.action, body.dry_run)
+    except FileExistsError as exc:
+        raise Conflict(str(exc)) from None
 
 
 @router.get("/{rec_id}", response_model=RecordingDetail, responses=answers(403, 404, _403=_NOT_SERVED))

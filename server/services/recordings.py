@@ -62,6 +62,8 @@ from engine.recording.export import check as export_check
 from engine.recording.export import export as export_file
 from engine.recording.export import sidecar as export_sidecar
 from engine.recording.export import write_stream
+from engine.recording.retention import Entry, choose
+from engine.recording.retention import apply as retention_apply
 
 from ..envelope import envelope
 from ..errors import Conflict, Forbidden, InsufficientStorage, NotFound, Unavailable
@@ -137,6 +139,15 @@ class RecordingService:
         except OSError as exc:
             raise Unavailable(f"the recordings folder {self.folder} cannot be used: {exc.strerror or exc}; "
                               "check the disk, or serve with another --recordings DIR") from None
+        budget = self.settings.budget_mb
+        if budget is not None and self.index is not None:
+            held_mb = self.index.total_bytes() / 1e6
+            if held_mb >= budget:
+                raise InsufficientStorage(
+                    f"the recordings folder {self.folder} holds {held_mb:,.0f} MB of recordings, its budget "
+                    f"(--budget-mb) is {budget:g} MB: archive or delete old ones (POST /api/recordings/retention "
+                    f'with {{"budget_mb": {budget * 0.8:g}, "action": "archive"}}, or eadc retention '
+                    f"{self.folder} --budget-mb {budget * 0.8:g}), or serve with a larger --budget-mb")
         if free_mb < self.settings.min_free_mb:
             raise InsufficientStorage(
                 f"the recordings folder {self.folder} has {free_mb:.0f} MB free, less than the "
@@ -411,6 +422,27 @@ class RecordingService:
                     self._envelopes.popitem(last=False)
             self._envelopes.move_to_end(key)
         return out
+
+    # --- retention -----------------------------------------------------------
+    def retention(self, older_than_days: float | None, budget_mb: float | None, action: str,
+                  dry_run: bool) -> dict:
+        """Archive (into ``Settings.archive``, default ``<folder>/archive``) or
+        delete the recordings older than ``older_than_days`` and/or the
+        oldest beyond ``budget_mb``; never one being written."""
+        with self._lock:
+            writing = frozenset(p.name[:-5] for p in self._writers)
+        with self._sweep_lock:
+            entries = [Entry(i, s, b) for i, s, b in self.index.ages()]
+            chosen = choose(entries, older_than_days, budget_mb, keep=writing)
+            archive = Path(self.settings.archive or self.folder / "archive").expanduser()
+            done = [] if dry_run else retention_apply(self.folder, chosen, action, archive)
+            self.index.remove(done)
+        for rec_id in done:
+            self._summaries.pop(self.folder / f"{rec_id}.mcap", None)
+        freed = sum(e.size_bytes for e in chosen if dry_run or e.id in set(done))
+        return {"action": action, "dry_run": dry_run, "ids": [e.id for e in chosen] if dry_run else done,
+                "freed_bytes": freed, "archive": str(archive) if action == "archive" else None,
+                "held_bytes": self.index.total_bytes()}
 
     # --- export --------------------------------------------------------------
     def export(self, rec_id: str, fmt: str, channels: list[str] | None, every: int,
