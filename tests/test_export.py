@@ -53,7 +53,8 @@ def read_back(fmt: str, out: Path) -> tuple[dict[str, np.ndarray], dict[str, str
                   for t, k, msg, s, v in zip(np.atleast_1d(ev["t"]), kinds, np.atleast_1d(ev["message"]),
                                              np.atleast_1d(ev["severity"]), np.atleast_1d(ev["values_json"]))]
         assert m["config"]["rig"]["kind"] == json.loads(m["config_json"])["rig"]["kind"]
-        return ({k: np.atleast_1d(v).astype(float) for k, v in m["steps"].items()}, m["units"], events,
+        fields = np.atleast_1d(m["fields"]).tolist()
+        return ({k: np.atleast_1d(m[k]).astype(float) for k in fields}, m["units"], events,
                 json.loads(m["config_json"]))
     with h5py.File(out, "r") as f:
         steps = f["steps"][:]

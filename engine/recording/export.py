@@ -12,8 +12,8 @@ parquet   one column per field; field metadata        the file's key-value metad
           ``unit``                                     (``eadc.events``, ``eadc.config``, ...)
 csv       a header of the field names                 a sidecar ``<out>.json`` (``columns`` with
                                                       their units, ``events``, ``config``, ...)
-mat       struct ``steps`` (a column vector a field),  structs ``events`` (t, kind, message,
-          struct ``units``                            severity, values_json), ``config``,
+mat       a column vector a field (``t``, ``d``...),     structs ``events`` (t, kind, message,
+          their order in cell ``fields``, ``units``   severity, values_json), ``config``,
                                                       ``info``, ``metrics``, ``run``; and
                                                       ``config_json`` (the exact JSON)
 h5        compound dataset ``/steps``, chunked;       attributes of the file's root, JSON
@@ -23,19 +23,21 @@ h5        compound dataset ``/steps``, chunked;       attributes of the file's r
 The file is read chunk by chunk (``load(path, steps=...)``) and written as
 it is read: Parquet, CSV and HDF5 take one chunk's memory, whatever the
 length of the run.  ``scipy.io.savemat`` writes a whole variable at once,
-so the MATLAB export first gathers the columns in a temporary memory-mapped
-file beside the output and hands savemat one column at a time (one
-column's memory, not the run's).  The writers are the formats' own
+so the MATLAB export first gathers each column in a temporary file beside
+the output and appends the columns to the .mat one variable at a time
+(one column's memory, not the run's).  The writers are the formats' own
 libraries (pyarrow, the csv module, scipy.io, h5py); nothing here writes a
 file format by hand.
 """
 from __future__ import annotations
 
+import builtins
 import csv
 import io
 import json
 import math
 import os
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
@@ -47,6 +49,8 @@ from engine.telemetry import FIELDS
 
 from .layout import COMPENSATOR, ESTIMATES, SIGNALS, SUBSTRUCTURE, TIMING, TOPICS, UNITS, RecordingWarning
 from .reader import load, summary
+
+builtins_open = builtins.open
 
 FORMATS = ("parquet", "csv", "mat", "h5")
 SUFFIXES = {"parquet": ".parquet", "csv": ".csv", "mat": ".mat", "h5": ".h5"}
@@ -287,45 +291,47 @@ class _H5Sink:
 
 
 class _MatSink:
-    """Columns gathered in a memory-mapped temporary file (column-major, so
-    each column is contiguous), then one ``savemat`` whose struct fields are
-    views of it: scipy writes them one after the other."""
+    """Each column gathered in a temporary file of its own (plain writes,
+    chunk by chunk), then written as a variable of its own through scipy's
+    MAT 5 writer, one column in memory at a time: savemat takes whole
+    arrays, and a struct of all the columns would hold the whole table."""
 
     def __init__(self, out: Path, most: int):
-        self.out, self.most = out, max(most, 1)
+        self.out = out
 
     def begin(self, fields, units):
         self.fields, self.units = fields, units
-        fd, self.tmp = tempfile.mkstemp(dir=self.out.parent, prefix=f".{self.out.name}.columns-")
-        os.close(fd)
-        self.cols = np.memmap(self.tmp, dtype="<f8", mode="w+", shape=(len(fields), self.most))
-        self.n = 0
+        self.tmp = tempfile.mkdtemp(dir=self.out.parent, prefix=f".{self.out.name}.columns-")
+        self.files = [builtins_open(os.path.join(self.tmp, f"{i}.f8"), "wb") for i in range(len(fields))]
 
     def rows(self, columns):
-        m = len(columns["t"])
-        for i, f in enumerate(self.fields):
-            self.cols[i, self.n:self.n + m] = columns[f]
-        self.n += m
+        for f, name in zip(self.files, self.fields):
+            f.write(np.ascontiguousarray(columns[name], "<f8").tobytes())
 
     def end(self, meta):
-        from scipy.io import savemat
+        from scipy.io.matlab import savemat
 
         try:
-            steps = {f: self.cols[i, :self.n].reshape(-1, 1) for i, f in enumerate(self.fields)}
+            for f in self.files:
+                f.close()
             ev = meta["events"]
             events = {"t": np.array([e.get("t") for e in ev], float).reshape(-1, 1),
                       "kind": _cells([e.get("kind", "") for e in ev]),
                       "message": _cells([e.get("message", "") for e in ev]),
                       "severity": _cells([e.get("severity") or "" for e in ev]),
                       "values_json": _cells([_dumps(e.get("values") or {}) for e in ev])}
-            savemat(self.out, {"steps": steps, "units": dict(self.units), "events": events,
-                               "config": _matlab(meta["config"]), "config_json": _dumps(meta["config"]),
-                               "info": _matlab(meta["info"]), "metrics": _matlab(meta["metrics"]),
-                               "run": _matlab(meta["run"])},
-                    format="5", long_field_names=True, do_compression=False, oned_as="column")
+            with builtins_open(self.out, "wb") as f:
+                savemat(f, {"fields": _cells(list(self.fields)), "units": dict(self.units), "events": events,
+                            "config": _matlab(meta["config"]), "config_json": _dumps(meta["config"]),
+                            "info": _matlab(meta["info"]), "metrics": _matlab(meta["metrics"]),
+                            "run": _matlab(meta["run"])},
+                        format="5", long_field_names=True, do_compression=False, oned_as="column")
+                for i, name in enumerate(self.fields):      # appended variable by variable: one column in memory
+                    column = np.fromfile(os.path.join(self.tmp, f"{i}.f8"), "<f8").reshape(-1, 1)
+                    savemat(f, {name: column}, format="5", do_compression=False, oned_as="column")
+                    del column
         finally:
-            del self.cols
-            os.unlink(self.tmp)
+            shutil.rmtree(self.tmp, ignore_errors=True)
 
 
 def _cells(items: list) -> np.ndarray:
