@@ -146,7 +146,8 @@ def pages(srv: Serve, n: int) -> tuple[list[float], list[float], int]:
 
 def live_run(srv: Serve, duration: float, poll: bool) -> dict:
     r = srv.http.post("/api/runs", json={"preset": "sim3", "overrides": {
-        "mode": "realtime", "duration": duration, "max_consecutive_overruns": 0, "max_overrun_fraction": 1}})
+        "mode": "realtime", "duration": duration, "max_consecutive_overruns": 0, "max_overrun_fraction": 1}},
+        timeout=300)    # a new server's first realtime run loads the compiled loop first
     assert r.status_code == 201, r.text
     run_id = r.json()["id"]
     stop = threading.Event()
@@ -242,23 +243,23 @@ def main() -> int:
 
         try:
             page_ms, health_ms, _ = pages(srv, args.pages)
+            print("\nconsole during the rebuild:")
+            for line in progress:
+                print(f"  {line}")
+            print(f"\n{'measure':<46} {'value':>12}")
+            print(f"{'rebuild from the files: ready after':<46} {rebuild_s:>10.2f} s")
+            print(f"{'restart, index intact: ready after':<46} {restart_s:>10.2f} s")
+            print(f"{'start on an empty folder (floor): ready after':<46} {floor_s:>10.2f} s")
+            print(f"{'restart over the floor':<46} {restart_s - floor_s:>+10.2f} s   (goal <= 1 s)")
+            print(f"{'page of 50, sorted + filtered: p50':<46} {pct(page_ms, 50):>9.1f} ms")
+            print(f"{'page of 50, sorted + filtered: p99':<46} {pct(page_ms, 99):>9.1f} ms   (goal <= 50 ms)")
+            print(f"{'GET /api/health (reference): p50 / p99':<46} {pct(health_ms, 50):>5.1f} / "
+                  f"{pct(health_ms, 99):.1f} ms", flush=True)
             live_run(srv, 0.5, poll=False)       # a first realtime run loads the compiled loop
             quiet = live_run(srv, args.duration, poll=False)
             polled = live_run(srv, args.duration, poll=True)
         finally:
             srv.close()
-
-        print("\nconsole during the rebuild:")
-        for line in progress:
-            print(f"  {line}")
-        print(f"\n{'measure':<46} {'value':>12}")
-        print(f"{'rebuild from the files: ready after':<46} {rebuild_s:>10.2f} s")
-        print(f"{'restart, index intact: ready after':<46} {restart_s:>10.2f} s")
-        print(f"{'start on an empty folder (floor): ready after':<46} {floor_s:>10.2f} s")
-        print(f"{'restart over the floor':<46} {restart_s - floor_s:>+10.2f} s   (goal <= 1 s)")
-        print(f"{'page of 50, sorted + filtered: p50':<46} {pct(page_ms, 50):>9.1f} ms")
-        print(f"{'page of 50, sorted + filtered: p99':<46} {pct(page_ms, 99):>9.1f} ms   (goal <= 50 ms)")
-        print(f"{'GET /api/health (reference): p50 / p99':<46} {pct(health_ms, 50):>5.1f} / {pct(health_ms, 99):.1f} ms")
         print(f"\n{'realtime sim3 ' + format(args.duration, 'g') + ' s':<30} {'overruns %':>10} {'late p99 us':>11} "
               f"{'polls':>6} {'poll p99 ms':>11}")
         for name, m in (("nobody polling", quiet), ("tab polling at 1 Hz", polled)):
