@@ -64,7 +64,7 @@ def list_recordings(
 
 
 @router.post("/retention", response_model=RetentionDone, dependencies=[Depends(require_token)],
-             responses=answers(400, 401, 409, 413, 422, _409="a recording of that name is in the archive already "
+             responses=answers(400, 401, 403, 409, 413, 422, _409="a recording of that name is in the archive already "
                                "(nothing was moved)", _422="neither older_than_days nor budget_mb, or out of range"))
 def apply_retention(body: RetentionRequest, recordings: RecordingService = Depends(get_recordings)):
     """Archive or delete the recordings started more than ``older_than_days``
