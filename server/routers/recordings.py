@@ -1,13 +1,20 @@
 """/api/recordings: the run files in the recordings folder."""
 from __future__ import annotations
 
+from typing import Literal
+
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from ..deps import client_host, get_recordings, get_viewer, require_token
-from ..models import (Notes, NotesSaved, RecordingDetail, RecordingSignals, RecordingSummary, ReplayRequest,
-                      ReplayStarted, answers)
+from engine.recording.export import MEDIA_TYPES, SUFFIXES, ExportError
+
+from ..errors import Conflict, InvalidConfig
+from ..index import IndexQueryError, parse_time
+from ..index import Query as IndexQuery
+from ..models import (Notes, NotesSaved, RecordingDetail, RecordingPage, RecordingSignals, RecordingSummary,
+                      ReplayRequest, ReplayStarted, RetentionDone, RetentionRequest, answers)
 from ..services import RecordingService, ViewerService
 from ..services.recordings import chunks
 
@@ -23,10 +30,59 @@ def header_text(text: str) -> str:
     return " ".join(text.encode("ascii", "backslashreplace").decode("ascii").split())[:1000]
 
 
-@router.get("", response_model=list[RecordingSummary], responses=answers())
-def list_recordings(recordings: RecordingService = Depends(get_recordings)):
-    """Every ``.mcap`` file of the folder, newest first, read from the files."""
-    return recordings.list()
+_PAGED = ("limit", "cursor", "sort", "preset", "rig", "compensator", "state", "mode", "since", "until", "q")
+
+
+@router.get("", response_model=RecordingPage | list[RecordingSummary],
+            responses=answers(422, _422="a sort, cursor, time or limit it cannot take (the entry says which)"))
+def list_recordings(
+        request: Request,
+        limit: int = Query(50, ge=1, le=500, description="recordings per page"),
+        cursor: str | None = Query(None, max_length=2000, description="next_cursor of the previous page"),
+        sort: str = Query("-start", max_length=40, description="start, id, preset, rig, compensator, state, "
+                          "duration, steps, size, nrms_pct, delay_ms, peak_pct, tau_hat or k_hat; a leading - "
+                          "for descending"),
+        preset: str | None = Query(None, max_length=200), rig: str | None = Query(None, max_length=200),
+        compensator: str | None = Query(None, max_length=200),
+        state: str | None = Query(None, max_length=40, description="completed, stopped, aborted, failed, "
+                                  "incomplete, running, unreadable (and any state a newer reader gives)"),
+        mode: str | None = Query(None, max_length=40, description="realtime or fast"),
+        since: str | None = Query(None, max_length=64, description="runs started at or after: ISO 8601 date or "
+                                  "time, UTC unless it says otherwise"),
+        until: str | None = Query(None, max_length=64, description="runs started before: ISO 8601"),
+        q: str | None = Query(None, max_length=200, description="text in the id, the notes or the preset"),
+        recordings: RecordingService = Depends(get_recordings)):
+    """The recordings, from the folder's index (never by opening every file).
+
+    With any parameter: one page (``RecordingPage``), sorted and filtered,
+    with the total that match and the cursor of the next page.  With none:
+    the old answer, a list of the newest ``LIST_CAP`` (1000) recordings,
+    newest first; page with ``limit``/``cursor`` for more."""
+    if not any(k in request.query_params for k in _PAGED):
+        return recordings.list()
+    try:
+        query = IndexQuery(limit=limit, cursor=cursor, sort=sort, preset=preset, rig=rig, compensator=compensator,
+                           state=state, mode=mode, since_ns=parse_time("since", since),
+                           until_ns=parse_time("until", until), q=q)
+        return recordings.page(query)
+    except IndexQueryError as exc:
+        raise InvalidConfig([{"key": f"query.{exc.key}", "value": exc.value, "message": str(exc)}]) from None
+
+
+@router.post("/retention", response_model=RetentionDone, dependencies=[Depends(require_token)],
+             responses=answers(400, 401, 403, 409, 413, 422, _409="a recording of that name is in the archive already "
+                               "(nothing was moved)", _422="neither older_than_days nor budget_mb, or out of range"))
+def apply_retention(body: RetentionRequest, recordings: RecordingService = Depends(get_recordings)):
+    """Archive or delete the recordings started more than ``older_than_days``
+    ago, and/or the oldest until the folder holds at most ``budget_mb``;
+    never the one a run is writing.  ``dry_run`` says what would be done."""
+    if body.older_than_days is None and body.budget_mb is None:
+        raise InvalidConfig([{"key": "older_than_days", "value": None,
+                              "message": "give older_than_days, budget_mb or both"}])
+    try:
+        return recordings.retention(body.older_than_days, body.budget_mb, body.action, body.dry_run)
+    except FileExistsError as exc:
+        raise Conflict(str(exc)) from None
 
 
 @router.get("/{rec_id}", response_model=RecordingDetail, responses=answers(403, 404, _403=_NOT_SERVED))
@@ -47,6 +103,42 @@ def download_recording(rec_id: str, recordings: RecordingService = Depends(get_r
     f, size = recordings.open(rec_id)
     return StreamingResponse(chunks(f, size), media_type="application/octet-stream", headers={
         "Content-Length": str(size), "Content-Disposition": f'attachment; filename="{rec_id}.mcap"'})
+
+
+_EXPORT_TYPES = {**MEDIA_TYPES, "json": "application/json"}
+
+
+@router.get("/{rec_id}/export", response_class=StreamingResponse, responses={
+    **answers(403, 404, 409, 422, _403=_NOT_SERVED, _409=f"{_WRITTEN}; or the file cannot be read",
+              _422="a format, channel, every, from or to it cannot take (the entry says which)"),
+    200: {"content": {t: _BINARY for t in _EXPORT_TYPES.values()},
+          "description": "the export, streamed as the recording is read chunk by chunk"}})
+def export_recording(
+        rec_id: str,
+        format: Literal["parquet", "csv", "mat", "h5", "json"] = Query(
+            description="parquet (units in field metadata, the rest in key-value metadata), csv (the table; "
+            "its sidecar is format=json), mat (MATLAB v5 structs), h5 (HDF5: dataset /steps, attributes), "
+            "json (the CSV's sidecar: columns and units, events, config, info, metrics, run)"),
+        channels: str | None = Query(None, max_length=2000, description="comma-separated fields (d,y,tau_hat) "
+                                     "or topics (/eadc/estimates); t always; default every field"),
+        every: int = Query(1, ge=1, le=10**9, description="keep steps 0, every, 2 every, ..."),
+        t_from: float | None = Query(None, alias="from", description="first time kept, s from the run's start"),
+        t_to: float | None = Query(None, alias="to", description="last time kept, s"),
+        recordings: RecordingService = Depends(get_recordings)):
+    """The recording as one table of its steps (a column per field, with
+    its unit) and its events and config where the format keeps them; the
+    same files as ``eadc export``.  Streamed: the file is read chunk by
+    chunk, never whole (MATLAB and HDF5 are written to a temporary file of
+    the folder first, as their libraries need to seek)."""
+    names = [c for c in (channels or "").split(",") if c] or None
+    try:
+        pieces = recordings.export(rec_id, format, names, every, t_from, t_to)
+    except ExportError as exc:
+        raise InvalidConfig([{"key": "query", "value": None, "message": str(exc)}]) from None
+    suffix = ".json" if format == "json" else SUFFIXES[format]
+    name = f"{rec_id}.csv.json" if format == "json" else f"{rec_id}{suffix}"
+    return StreamingResponse(pieces, media_type=_EXPORT_TYPES[format],
+                             headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.get("/{rec_id}/report/{figure}.png", response_class=Response, responses={
