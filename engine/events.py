@@ -53,7 +53,8 @@ _TEXT = {
 }
 
 # events the run itself adds (not from the loop's table), by kind
-SEVERITY = {"network": "alarm", "abort": "alarm", "stop": "info", "recorder": "alarm", "stability": "warning"}
+SEVERITY = {"network": "alarm", "abort": "alarm", "stop": "info", "recorder": "alarm", "stability": "warning",
+            "acknowledge": "info"}
 
 
 def describe(code: int, a: float, b: float, holds: bool = True) -> dict:

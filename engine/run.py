@@ -16,6 +16,17 @@ ramp to the rest position, recorded like any step -- and the run ends
 cannot be reached any more (``RigLinkError``: a timed-out step, a lost
 connection) cannot be commanded to a safe state: the run ends ``aborted``
 at once.  In every case the recording is finished and readable.
+
+Beside the ``state`` (the six values above, which every client compares
+with) a run has a ``verdict``: what the rig is doing or did, as a station
+manager shows it -- ``running``, ``safe-state`` (the hold or ramp under way,
+``reason`` saying why), ``completed``, ``completed-not-realtime`` (a
+realtime run with more than ``NOT_REALTIME_LATE_PCT`` % of its steps late,
+or stretched by more than ``NOT_REALTIME_STRETCH_PCT`` % of its length),
+``stopped``, ``emergency-stopped``, ``aborted`` or ``failed`` -- and a
+``cause``, a short tag of which rule decided it (``interlock:max_error``,
+``watchdog:max_consecutive_overruns``, ``late-steps``, ...).  Both are
+decided here once; the recording keeps them in its metrics.
 """
 from __future__ import annotations
 
@@ -44,6 +55,19 @@ from .telemetry import COL
 
 STATES = ("created", "running", "completed", "stopped", "aborted", "failed")
 FINAL_STATES = STATES[2:]
+# what the rig does or did (module docstring); a refinement of STATES
+VERDICTS = ("created", "running", "safe-state", "completed", "completed-not-realtime", "stopped",
+            "emergency-stopped", "aborted", "failed")
+# a realtime run that completed is not real time past either of these (RTHS
+# needs every step on its deadline: a late step is a delay the compensator
+# did not model, a stretched test a slower loading than the record's)
+NOT_REALTIME_LATE_PCT = 1.0      # % of the steps late
+NOT_REALTIME_STRETCH_PCT = 1.0   # % of the test's length added by late steps
+# the interlock a trip code names (engine.safety TRIP_*), for a run's cause
+_TRIP_LIMITS = {safety.TRIP_NONFINITE_READING: "nonfinite-reading", safety.TRIP_Y: "max_y",
+                safety.TRIP_F: "max_F", safety.TRIP_ERROR: "max_error",
+                safety.TRIP_NONFINITE_COMMAND: "nonfinite-command", safety.TRIP_R: "max_r",
+                safety.TRIP_RATE: "max_rate"}
 
 # columns kept in memory for the metrics and the live status
 _KEPT = ("t", "xg_dd", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true", "a_abs", "lateness", "rtt",
@@ -56,6 +80,15 @@ _SATURATION_NAMES = ((loop.GUARD_RIG_SATURATED, "the rig reported valve saturati
 
 
 HEALTH_PERIOD = 0.2  # s of wall time between two updates of the live realtime health
+
+
+def watchdog_limits(cfg: RunConfig) -> dict | None:
+    """The realtime watchdog's limits in force for ``cfg`` (None in fast mode)."""
+    if cfg.mode != "realtime":
+        return None
+    return {"max_consecutive_overruns": cfg.watchdog_consecutive,
+            "max_overrun_fraction": cfg.max_overrun_fraction,
+            "overrun_window_steps": cfg.watchdog_window}
 
 
 def new_run_id(preset: str | None) -> str:
@@ -94,6 +127,9 @@ class Run:
         self.path = Path(out_dir) / f"{self.id}.mcap" if self.record else None
         self.state = "created"
         self.reason: str | None = None
+        self.verdict = "created"
+        self.cause: str | None = None
+        self._operator_events: list[tuple] = []   # (kind, message, values) from other threads, for the drain
         self.events: list[dict] = []
         self.metrics: dict = {}
         self.started_at: str | None = None
@@ -153,8 +189,10 @@ class Run:
         """The run as it stands: state, progress, the latest values, the
         realtime health (``timing``), metrics and events."""
         end = self._t_end if self._t_end is not None else time.monotonic()
+        verdict, cause, reason = self._live_verdict()
         return {
-            "id": self.id, "preset": self.config.preset, "state": self.state, "reason": self.reason,
+            "id": self.id, "preset": self.config.preset, "state": self.state, "reason": reason,
+            "verdict": verdict, "cause": cause,
             "progress": self.progress, "steps": self.steps_done, "n_steps": self.config.n_steps,
             "simulated_s": self.steps_done * self.config.dt,
             "elapsed_s": (end - self._t_start) if self._t_start else 0.0,
@@ -163,6 +201,28 @@ class Run:
             "metrics": self.metrics, "events": list(self.events),
             "recording": str(self.path) if self.path else None,
         }
+
+    def _live_verdict(self) -> tuple[str, str | None, str | None]:
+        """verdict, cause and reason now: a running run whose loop has
+        entered its safe state is ``safe-state``, with why (read from the
+        loop's state, so it shows before the drain brings the event)."""
+        state, p = self.state, self._parts
+        if state != "running" or p is None:
+            return self.verdict if state != "running" else "running", self.cause, self.reason
+        ls = p.lp.state
+        if ls[loop.L_SAFE] == 0:
+            return "running", None, None
+        end = int(ls[loop.L_END])
+        why = self._end_reason(ls, end) or "safe state"
+        if ls[loop.L_EMERGENCY] != 0 and end == loop.END_STOP:
+            why += "; emergency stop"
+        return "safe-state", self._cause_of(ls, end), why
+
+    def acknowledge(self, message: str, values: dict) -> None:
+        """An operator's acknowledgement of the run's alarms, from any
+        thread: into its events (and recording) at the next drain."""
+        with self._lock:
+            self._operator_events.append(("acknowledge", message, values))
 
     # --- building ----------------------------------------------------------
     def _build(self) -> _Parts:
@@ -247,13 +307,7 @@ class Run:
         }
 
     def _watchdog(self) -> dict | None:
-        """The realtime watchdog's limits in force (None in fast mode)."""
-        cfg = self.config
-        if cfg.mode != "realtime":
-            return None
-        return {"max_consecutive_overruns": cfg.watchdog_consecutive,
-                "max_overrun_fraction": cfg.max_overrun_fraction,
-                "overrun_window_steps": cfg.watchdog_window}
+        return watchdog_limits(self.config)
 
     # --- running -----------------------------------------------------------
     def execute(self) -> dict:
@@ -274,6 +328,7 @@ class Run:
         cfg = self.config
         n = cfg.n_steps
         self.kept = {name: np.zeros(n) for name in _KEPT}  # grown by _drain for a safe state
+        self._parts = parts
         self.started_at = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
         writer = None
         if self.record:
@@ -306,7 +361,7 @@ class Run:
             finally:
                 finished.set()
 
-        self.state = "running"
+        self.state = self.verdict = "running"
         self._t_start = time.monotonic()
         worker = threading.Thread(target=work, name=f"eadc-loop-{self.id}", daemon=True)
         drained_events = 0
@@ -332,7 +387,7 @@ class Run:
                     writer.close("failed", reason, self.metrics)
                 except OSError:
                     pass
-            self.state, self.reason = "failed", reason
+            self.state, self.reason, self.verdict, self.cause = "failed", reason, "failed", "error"
             raise
         return self.status()
 
@@ -440,6 +495,11 @@ class Run:
             ctrl[loop.RING_CONSUMED] = written
             self._keep(block, consumed, written, p)
             pending += [(e[0], e) for e in self._check_stability(p, block, consumed, written)]
+        if self._operator_events:
+            with self._lock:
+                operator, self._operator_events = self._operator_events, []
+            t_now = self.steps_done * self.config.dt
+            pending += [(t_now, (t_now, *e, "info")) for e in operator]
         for _, event in sorted(pending, key=lambda item: item[0]):
             writer = self._add_event(event[0], writer, *event[1:])
         if writer is not None:
@@ -579,6 +639,9 @@ class Run:
             # JSON has no NaN: a non-finite reading becomes None
             event = {"t": row, "kind": kind, "severity": severity or events.SEVERITY.get(kind, "warning"),
                      "message": message, "values": jsonable(values or {})}
+        # the wall clock when the event reached the run (within a drain
+        # period of its step): what an operator compares with the room's clock
+        event["wall"] = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
         self.events.append(event)
         if writer is not None:
             try:
@@ -641,17 +704,57 @@ class Run:
             reason = self._late_summary()
         if self._write_error is not None and state != "failed":  # the closing events met a full disk
             state, reason = "failed", f"the recording could not be written: {self._write_error}"
+        verdict, cause, reason = self._verdict(state, reason, ls, cause)
         if writer is not None:
             try:
-                writer.close(state, reason, self.metrics)
+                # the verdict rides in the end record's metrics (docs/recording.md), not in the run's:
+                # those are numbers, one column each in a campaign's results
+                writer.close(state, reason, {**self.metrics, "verdict": verdict, "cause": cause})
             except OSError as exc:  # the disk filled up at the very end
                 self._write_error = exc
                 state, reason = "failed", f"the recording could not be written: {exc}"
+                verdict, cause = "failed", "recording-write"
         if not self._keep_signals:
             self.kept = {name: np.zeros(0) for name in _KEPT}  # the file holds the rest
         # the final state is shown only once the file is finished, so whoever
         # sees "completed" can take the recording at once
+        self.verdict, self.cause = verdict, cause
         self.state, self.reason = state, reason
+
+    def _verdict(self, state: str, reason: str | None, ls, end: int) -> tuple[str, str | None, str | None]:
+        """The verdict, cause and reason of a run that ended ``state``
+        (``end``: the END_* code that began its safe state)."""
+        if state == "failed":
+            return "failed", "recording-write" if self._write_error is not None else "error", reason
+        if state == "stopped":
+            emergency = end == loop.END_EMERGENCY or ls[loop.L_EMERGENCY] != 0
+            return ("emergency-stopped" if emergency else "stopped"), \
+                ("emergency-stop" if emergency else "stop"), reason
+        if state == "aborted":
+            return "aborted", "network" if int(ls[loop.L_END]) == loop.END_NETWORK else self._cause_of(ls, end), reason
+        m = self.metrics
+        if self.config.mode != "realtime" or "overrun_pct" not in m:
+            return "completed", None, reason
+        late = m["overrun_pct"] > NOT_REALTIME_LATE_PCT
+        stretched = m["stretched_pct"] > NOT_REALTIME_STRETCH_PCT
+        if not (late or stretched):
+            return "completed", None, reason
+        which = [f"{m['overrun_pct']:.3g} % of the steps late (limit {NOT_REALTIME_LATE_PCT:g} %)"] if late else []
+        if stretched:
+            which.append(f"stretched by {m['stretched_s']:.3g} s, {m['stretched_pct']:.3g} % of the test "
+                         f"(limit {NOT_REALTIME_STRETCH_PCT:g} %)")
+        cause = "+".join(name for name, on in (("late-steps", late), ("stretched", stretched)) if on)
+        return "completed-not-realtime", cause, f"not real time ({'; '.join(which)}): {self._late_summary()}"
+
+    def _cause_of(self, ls, end: int) -> str | None:
+        """The short tag of the rule that began the safe state (END_* ``end``)."""
+        if end == loop.END_TRIP:
+            return f"interlock:{_TRIP_LIMITS.get(int(ls[loop.L_TRIP]), 'trip')}"
+        return {loop.END_STOP: "stop", loop.END_EMERGENCY: "emergency-stop",
+                loop.END_OVERRUNS: "watchdog:max_consecutive_overruns",
+                loop.END_LATE_FRACTION: "watchdog:max_overrun_fraction", loop.END_RING_FULL: "recorder",
+                loop.END_WRITE_ERROR: "recording-write", loop.END_STABILITY: "interlock:min_stability_margin",
+                loop.END_NETWORK: "network"}.get(end)
 
     def _timing_metrics(self, parts: _Parts, n: int) -> dict:
         """Realtime and network figures of the whole run."""

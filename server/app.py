@@ -32,7 +32,7 @@ from engine.jsonable import jsonable
 from .docs import STATIC, add_docs
 from .errors import InvalidConfig, ServiceError, echo
 from .guard import Guard
-from .routers import campaigns, presets, recordings, runs, stream
+from .routers import alarms, campaigns, presets, recordings, runs, stream
 from .services import Services
 from .settings import Settings
 
@@ -125,6 +125,7 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     app.include_router(stream.router)
     app.include_router(recordings.router)
     app.include_router(campaigns.router)
+    app.include_router(alarms.router)
 
     app.openapi = lambda: app.openapi_schema or _as_sent(FastAPI.openapi(app), settings)
 

@@ -127,7 +127,13 @@ class RunStatus(BaseModel):
     id: str
     preset: str | None
     state: str = Field(description="created, running, completed, stopped, aborted or failed")
-    reason: str | None = Field(None, description="why the run ended, where it did not complete")
+    reason: str | None = Field(None, description="why the run ended, where it did not complete; during a "
+                               "safe state, why it began")
+    verdict: str = Field("running", description="what the rig does or did (engine.run.VERDICTS): running, "
+                         "safe-state, completed, completed-not-realtime, stopped, emergency-stopped, aborted "
+                         "or failed; a refinement of state (docs/server.md)")
+    cause: str | None = Field(None, description="the rule behind the verdict: interlock:<limit>, "
+                              "watchdog:<limit>, stop, emergency-stop, late-steps, stretched, network, ...")
     progress: float = Field(description="0-1")
     steps: int = Field(description="steps done")
     n_steps: int = Field(description="steps planned")
@@ -171,6 +177,17 @@ class RunRequest(BaseModel):
         None, description="a full run config (schema: GET /api/config/schema); missing keys take defaults")
 
 
+class RunPlan(BaseModel):
+    """What a run would hold to, computed by the engine's rules before it starts."""
+
+    mode: str
+    rig: str
+    safety: SafetyLimits
+    stop_plan: StopPlan
+    watchdog: dict[str, Any] | None = Field(None, description="the realtime watchdog's limits (null: fast mode)")
+    has_force: bool
+
+
 class Preset(BaseModel):
     name: str
     description: str
@@ -195,6 +212,29 @@ class Health(BaseModel):
     figures: list[str] = Field(description="report figures available for recordings")
     stream_clients: int = Field(0, description="WebSocket stream clients connected now")
     max_stream_clients: int = Field(description="stream clients at once (eadc serve --max-stream-clients)")
+    alarms_latched: bool = Field(False, description="a trip waits for POST /api/alarms/ack (GET /api/alarms)")
+    alarms_unacknowledged: int = Field(0, description="trips not acknowledged yet")
+
+
+class AlarmState(BaseModel):
+    """The station's latch (``server.services.alarms``)."""
+
+    latched: bool = Field(description="a trip (aborted or emergency-stopped run) follows the last "
+                          "acknowledgement: the console keeps Start disabled")
+    unacknowledged: int = Field(description="trips not acknowledged yet")
+    pending: list[dict[str, Any]] = Field(description="those trips, oldest first: wall, run_id, verdict, "
+                                          "cause, reason, t (run time of the first alarm, s)")
+    entries: list[dict[str, Any]] = Field(description="the newest lines of the alarm log, newest first "
+                                          "(kind trip or ack)")
+    log: str = Field(description="the alarm log's file on the server")
+
+
+class AlarmAck(AlarmState):
+    kind: Literal["ack"] = "ack"
+    wall: str = Field(description="when the acknowledgement was recorded, ISO 8601 UTC")
+    client: str | None = Field(None, description="the address the acknowledgement came from")
+    live_run: str | None = Field(None, description="the run on the rig then (the ack is in its events)")
+    acknowledged: list[str | None] = Field(description="run ids of the trips acknowledged")
 
 
 class RecordingSummary(BaseModel):
@@ -209,6 +249,9 @@ class RecordingSummary(BaseModel):
     state: str = Field(description="completed, stopped, aborted, failed, incomplete (cut file), "
                        "running (being written) or unreadable")
     reason: str | None = None
+    verdict: str | None = Field(None, description="the run's verdict (as RunStatus.verdict; a file from "
+                                "before verdicts: its state)")
+    cause: str | None = Field(None, description="the rule behind the verdict (as RunStatus.cause)")
     duration_s: float | None = Field(None, description="simulated time recorded, s")
     n_steps: int = 0
     n_events: int = 0

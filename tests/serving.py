@@ -70,10 +70,11 @@ class Server:
         self.log.close()
         return out
 
-    def wait_for(self, run_id: str, states=FINAL, timeout: float = 60.0) -> dict:
+    def wait_for(self, run_id: str, states=FINAL, timeout: float = 60.0, key: str = "state") -> dict:
+        """The run's status once its ``key`` (state, or verdict) is one of ``states``."""
         deadline = time.monotonic() + timeout
         while True:
             s = self.http.get(f"/api/runs/{run_id}").json()
-            if s["state"] in states or time.monotonic() > deadline:
+            if s[key] in states or time.monotonic() > deadline:
                 return s
             time.sleep(0.05)

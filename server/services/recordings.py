@@ -326,7 +326,7 @@ class RecordingService:
         except (Forbidden, Conflict):
             out["notes"] = None       # GET .../notes says what is wrong with the file
         if self.writer_of(self.folder / f"{s['id']}.mcap"):
-            out["state"] = "running"
+            out["state"] = out["verdict"] = "running"
         return out
 
 
@@ -351,14 +351,17 @@ def _read_summary(path: Path, st: os.stat_result) -> dict:
     cfg = s.get("config") or {}
     info = s.get("info") or {}
     dt = cfg.get("dt")
+    metrics = dict(s.get("metrics") or {})
+    verdict, cause = metrics.pop("verdict", None), metrics.pop("cause", None)   # engine.run: in the end record
     return {
         "id": path.stem, "run_id": s["run_id"], "preset": s.get("preset") or None,
         "start_time": s.get("start_time"), "state": s["state"], "reason": s.get("reason"),
+        "verdict": verdict or s["state"], "cause": cause,
         "duration_s": s["n_steps"] * dt if dt else None, "n_steps": s["n_steps"],
         "n_events": s["n_events"], "mode": cfg.get("mode"), "dt": dt,
         "rig": (cfg.get("rig") or {}).get("kind"), "compensator": (cfg.get("compensator") or {}).get("kind"),
         "alpha": (cfg.get("compensator") or {}).get("alpha"), "excitation": info.get("excitation"),
-        "metrics": s.get("metrics") or {}, "complete": s["complete"],
+        "metrics": metrics, "complete": s["complete"],
         "size_bytes": s["size_bytes"], "recovered_note": s.get("recovered_note"),
         "config": cfg, "info": info, "_start_ns": s.get("start_ns") or 0,
         "_signal_bytes": s["signal_bytes"],

@@ -28,7 +28,7 @@ from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
 from engine.rigs import reports_force
 from engine.rigs.simulated import KIND_CODES
-from engine.run import FINAL_STATES, Run
+from engine.run import FINAL_STATES, Run, watchdog_limits
 
 from ..errors import (Conflict, InsufficientStorage, InvalidConfig, NotFound, Unavailable, field_errors,
                       refusal)
@@ -103,6 +103,7 @@ class RunService:
         self._active: RunEntry | None = None
         self._clients = 0
         self.campaign_running = lambda: None   # Services sets it: the id of a running campaign, or None
+        self.alarms = None                     # Services sets it: the AlarmLog a latching end goes to
 
     def close(self) -> None:
         """Stop the running test and wait for its safe state to complete and
@@ -154,6 +155,12 @@ class RunService:
         tree = copy.deepcopy(tree)
         tree.setdefault("rig", {})["kind"] = kind
         return tree
+
+    def plan(self, cfg: RunConfig) -> dict:
+        """What a run of ``cfg`` would hold to before it starts (POST /api/config/plan)."""
+        return jsonable({"mode": cfg.mode, "rig": cfg.rig.kind, "safety": safety_limits(cfg),
+                         "stop_plan": stop_plan(cfg, None), "watchdog": watchdog_limits(cfg),
+                         "has_force": reports_force(cfg.rig.model_dump(mode="json"))})
 
     def presets(self) -> list[dict]:
         return [{"name": name, "description": DESCRIPTIONS.get(name, ""),
@@ -215,6 +222,12 @@ class RunService:
             self.recordings.end_writing(run.path)
             if run.state == "created":   # refused while building, or its file could not be made
                 self.recordings.discard(run.path)   # ours: the id was free when the run was made
+            elif self.alarms is not None:
+                # before done: whoever sees the final state sees the latch too
+                try:
+                    self.alarms.run_ended(run.status())
+                except Exception:   # the log must never keep a run from ending
+                    log.exception("run %s: the alarm log failed", run.id)
             entry.done.set()
 
     def realtime_live(self) -> str | None:
@@ -275,13 +288,16 @@ class RunService:
         s = run.status()
         if s["state"] in FINAL_STATES and not entry.done.is_set():
             s["state"] = "running"
+            # the file is being finished: an end through the safe state still shows it
+            s["verdict"] = "safe-state" if s["verdict"] in ("stopped", "emergency-stopped", "aborted") else "running"
         elif s["state"] not in FINAL_STATES and entry.done.is_set():
             # execute() is over without a final state: refused while building
             # (after POST answered), or an error it could not record (a full disk)
             err = entry.error
             s["reason"] = (f"refused before it started: {err}" if s["state"] == "created"
                            else f"{type(err).__name__}: {err}" if err is not None else "ended without a final state")
-            s["state"] = "failed"
+            s["state"] = s["verdict"] = "failed"
+            s["cause"] = "error"
         path = run.path
         s["recording_id"] = path.stem if path is not None and path.is_file() else None
         s["mode"] = cfg.mode
@@ -313,6 +329,17 @@ class RunService:
         if not entry.done.is_set():
             entry.run.emergency_stop("emergency stop by the operator")
             entry.done.wait(min(max_wait, stop_wait_s(entry.run, emergency=True)))
+        return entry
+
+    def acknowledge(self, client: str | None) -> dict:
+        """An operator acknowledges the alarms: into the alarm log, and into
+        the live run's events (and recording) if a run is on the rig."""
+        live = self.active_run()
+        entry = self.alarms.acknowledge(client, live)
+        if live is not None:
+            active = self._active
+            active.run.acknowledge(f"alarms acknowledged by the operator at {entry['wall']} from {client or '?'}",
+                                   {"client": client, "wall": entry["wall"]})
         return entry
 
     def active_run(self) -> str | None:
