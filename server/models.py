@@ -253,6 +253,8 @@ class RecordingSummary(BaseModel):
                                 "before verdicts: its state)")
     cause: str | None = Field(None, description="the rule behind the verdict (as RunStatus.cause)")
     duration_s: float | None = Field(None, description="simulated time recorded, s")
+    metrics_start: float | None = Field(None, description="the run's metrics_start, s: a run that ended "
+                                        "before it has metrics of its start-up only")
     n_steps: int = 0
     n_events: int = 0
     mode: str | None = None

@@ -65,7 +65,11 @@ def page(browser):
     assert not errors, f"JavaScript errors on the page: {errors}"
 
 
-def open_dashboard(page: Page, server: Server, preset: str = "sim3") -> None:
+def open_dashboard(page: Page, server: Server, preset: str = "sim3", acknowledge: bool = True) -> None:
+    """The console on ``preset``; ``acknowledge``: a trip an earlier test left latched is
+    acknowledged first, so Start is free (tests of the latch pass False)."""
+    if acknowledge:
+        server.http.post("/api/alarms/ack")
     page.goto(server.url + "/")
     page.wait_for_selector("body[data-ready=true]", timeout=15_000)
     page.select_option("[data-testid=preset]", preset)

@@ -55,7 +55,8 @@ def margin(page: Page, key: str):
 
 
 def wait_state(page: Page, state: str, timeout: float = 30_000) -> None:
-    expect(page.get_by_test_id("run-state")).to_have_text(state, timeout=timeout)
+    """The run's state (created ... failed); its badge shows the verdict, which refines it."""
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", state, timeout=timeout)
 
 
 def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
@@ -405,7 +406,7 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
             field(pg, "mode").select_option("realtime")
             no_watchdog(pg)
             pg.get_by_test_id("start").click()
-            expect(pg.get_by_test_id("run-state")).to_have_text("completed", timeout=30_000)
+            expect(pg.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=30_000)
             with pg.context.expect_page() as opened:
                 link.click()
             viewer = opened.value

@@ -37,13 +37,13 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
     }""")
     page.get_by_test_id("start").click()
 
-    expect(page.get_by_test_id("run-state")).to_have_text("running", timeout=10_000)
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "running", timeout=10_000)
     expect(page.get_by_test_id("start")).to_be_disabled()
     expect(page.get_by_test_id("stop")).to_be_enabled()
     expect(page.get_by_test_id("tau-hat")).not_to_have_text("–", timeout=5_000)
 
     expect(page.get_by_test_id("progress-pct")).to_have_text("100 %", timeout=20_000)
-    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=10_000)
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=10_000)
     expect(page.get_by_test_id("progress")).to_have_attribute("aria-valuenow", "100")
     expect(page.get_by_test_id("stop")).to_be_disabled()
     expect(page.get_by_test_id("start")).to_be_enabled()
@@ -167,11 +167,11 @@ def test_busy_rig_is_explained_and_its_run_can_be_stopped_from_the_page(page: Pa
         expect(banner).to_contain_text(other_id)
 
         expect(page.get_by_test_id("run-id")).to_have_attribute("data-run-id", other_id)
-        expect(page.get_by_test_id("run-state")).to_have_text("running")
+        expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "running")
         expect(page.get_by_test_id("start")).to_be_disabled()
         expect(page.get_by_test_id("stop")).to_be_enabled()
         page.get_by_test_id("stop").click()
-        expect(page.get_by_test_id("run-state")).to_have_text("stopped", timeout=10_000)
+        expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "stopped", timeout=10_000)
         expect(page.get_by_test_id("run-reason")).to_contain_text("stopped by the operator")
         expect(page.get_by_test_id("stop")).to_be_disabled()
         expect(page.get_by_test_id("start")).to_be_enabled()
@@ -211,7 +211,7 @@ def test_server_with_a_token_asks_for_it_and_runs_once_given(page: Page, tmp_pat
         page.locator("#token-save").click()
         assert page.evaluate("localStorage.getItem('eadc-lab.token')") == "lab-secret"
         page.get_by_test_id("start").click()
-        expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=20_000)
+        expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=20_000)
         assert len(srv.runs()) == 1
     finally:
         srv.close()
@@ -224,7 +224,7 @@ def test_rths_run_shows_its_stability_margin(page: Page, server: Server):
     open_dashboard(page, server, "case1")
     field(page, "duration").fill("3")
     page.get_by_test_id("start").click()
-    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=60_000)
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=60_000)
     status = server.http.get(f"/api/runs/{server.runs()[0]['id']}").json()
     s = status["stability"]
     row = page.get_by_test_id("margin-stability_margin")
@@ -235,5 +235,5 @@ def test_rths_run_shows_its_stability_margin(page: Page, server: Server):
     open_dashboard(page, server, "sim3")
     field(page, "duration").fill("1")
     page.get_by_test_id("start").click()
-    expect(page.get_by_test_id("run-state")).to_have_text("completed", timeout=60_000)
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=60_000)
     expect(row.locator(".margin-text")).to_have_text("–")

@@ -358,6 +358,7 @@ def _read_summary(path: Path, st: os.stat_result) -> dict:
         "start_time": s.get("start_time"), "state": s["state"], "reason": s.get("reason"),
         "verdict": verdict or s["state"], "cause": cause,
         "duration_s": s["n_steps"] * dt if dt else None, "n_steps": s["n_steps"],
+        "metrics_start": cfg.get("metrics_start"),
         "n_events": s["n_events"], "mode": cfg.get("mode"), "dt": dt,
         "rig": (cfg.get("rig") or {}).get("kind"), "compensator": (cfg.get("compensator") or {}).get("kind"),
         "alpha": (cfg.get("compensator") or {}).get("alpha"), "excitation": info.get("excitation"),

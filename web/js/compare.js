@@ -7,6 +7,7 @@ import uPlot from "../vendor/uplot/uPlot.esm.js";
 import {api, reportError} from "./api.js";
 import {$, compensatorLabel, el, fmtFixed, fmtTime} from "./format.js";
 import {fitWidth, PALETTE, timePlot} from "./plots.js";
+import {metricsVoid} from "./recordings.js";
 
 const POINTS = 1200;
 let plots = [];
@@ -52,7 +53,7 @@ export async function openCompare(recs) {
                                       value: (u, v) => v == null ? "–" : v.toFixed(3)}));
   const make = (id, title, unit, name, scale) => {
     const data = uPlot.join(bodies.map(b => envelope(b, name, scale)));
-    const plot = timePlot($(id), {title, axes: [{label: unit}], series, sync: "compare"});
+    const plot = timePlot($(id), {title, axes: [{label: title}], series, sync: "compare"});
     plot.setData(data);
     $(id).dataset.series = String(bodies.filter(b => b.signals[name]).length);
     $(id).dataset.points = String(Math.max(...bodies.map(b => b.signals[name] ? 2 * b.t.length : 0)));
@@ -65,16 +66,21 @@ export async function openCompare(recs) {
   fitWidth(plots);
   $("compare-body").replaceChildren(...recs.map((r, i) => {
     const m = bodies[i].metrics || {};
+    const why = metricsVoid(r);
+    const mc = why ? "r void" : "r";
     const swatch = el("i", {cls: "sw-box"});
     swatch.style.background = PALETTE[i % PALETTE.length];
     return el("tr", {testid: "compare-row", "data-id": r.id},
       el("td", {}, swatch, label(r)), el("td", {text: r.mode || "–"}), el("td", {text: r.rig || "–"}),
       el("td", {text: compensatorLabel(r)}),
-      el("td", {cls: "r", text: fmtFixed(m.delay_ms, 2), testid: "compare-j1"}),
-      el("td", {cls: "r", text: fmtFixed(m.nrms_pct, 2), testid: "compare-j2"}),
-      el("td", {cls: "r", text: fmtFixed(m.peak_pct, 2), testid: "compare-j3"}),
-      el("td", {cls: "r", text: m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–"}),
-      el("td", {cls: "r", text: fmtFixed(m.k_hat, 4)}));
+      el("td", {testid: "compare-state", title: r.reason || ""},
+         el("span", {cls: `badge verdict-${r.verdict || r.state}`, text: r.verdict || r.state})),
+      el("td", {text: r.cause || "", testid: "compare-cause", title: r.reason || ""}),
+      el("td", {cls: mc, text: fmtFixed(m.delay_ms, 2), testid: "compare-j1", title: why}),
+      el("td", {cls: mc, text: fmtFixed(m.nrms_pct, 2), testid: "compare-j2", title: why}),
+      el("td", {cls: mc, text: fmtFixed(m.peak_pct, 2), testid: "compare-j3", title: why}),
+      el("td", {cls: mc, text: m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–", title: why}),
+      el("td", {cls: mc, text: fmtFixed(m.k_hat, 4), title: why}));
   }));
   view.scrollIntoView({behavior: "smooth", block: "start"});
 }

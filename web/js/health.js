@@ -29,7 +29,8 @@ export function buildMargins() {
 
 /* ``status``: the run's (its ``safety`` limits, ``has_force``); ``samples``:
  * the stream's peaks (``stream.Samples``), or null before any. */
-export function renderMargins(status, samples, active) {
+export function renderMargins(status, samples, active, plan = null) {
+  if (!status && plan) status = {safety: plan.safety, has_force: plan.has_force};   // before any run: the form's
   const limits = (status && status.safety) || {};
   for (const m of MARGINS) {
     const row = $("margins").querySelector(`[data-testid="margin-${m.key}"]`);
@@ -46,7 +47,7 @@ export function renderMargins(status, samples, active) {
     } else if (limit === null || limit === undefined) {
       text = `${fmtSig(shown == null ? null : shown * m.scale)} ${m.unit} · no limit set (rig.safety.${m.limit})`;
     } else if (shown === null || shown === undefined || !Number.isFinite(shown)) {
-      text = `limit ${fmtSig(limit * m.scale)} ${m.unit}`;
+      text = `limit ${m.lower ? "at least " : ""}${fmtSig(limit * m.scale)} ${m.unit}`;
     } else {
       // the fraction of the way to the trip: value / limit, or limit / value for a margin
       fraction = m.lower ? limit / shown : shown / limit;
@@ -80,8 +81,21 @@ function tile(id, label, value, level, hint) {
   node.dataset.state = level;
 }
 
-/* ``dt``: the run's control period, s (a step is late past it). */
-export function renderHealth(status, dt) {
+/* What the watchdog will hold a run of the form to (POST /api/config/plan). */
+function plannedWatchdog(plan) {
+  const w = plan && plan.watchdog;
+  if (!plan) return "";
+  if (!w) return " This run is in fast mode: no deadlines to keep.";
+  const parts = [w.max_consecutive_overruns ? `${w.max_consecutive_overruns} late steps in a row` : null,
+                 w.max_overrun_fraction < 1 ? `${fmtFixed(w.max_overrun_fraction * 100, 1)} % of `
+                   + `${fmtInt(w.overrun_window_steps)} steps late` : null].filter(Boolean);
+  return parts.length ? ` The realtime watchdog will end it at ${parts.join(" or ")}.`
+    : " The realtime watchdog is off for this run.";
+}
+
+/* ``dt``: the run's control period, s (a step is late past it); ``plan``:
+ * what a run of the form would hold to, shown before any run. */
+export function renderHealth(status, dt, plan = null) {
   const panel = $("health");
   const t = (status && status.timing) || {};
   const m = (status && status.metrics) || {};
@@ -91,7 +105,7 @@ export function renderHealth(status, dt) {
   panel.dataset.state = "none";
   if (!timed) {
     $("health-off").textContent = status ? "Fast mode on a simulated rig: no deadlines to keep. The health panel "
-      + "follows realtime runs and real rigs." : "No run yet.";
+      + "follows realtime runs and real rigs." : "No run yet." + plannedWatchdog(plan);
     return;
   }
   const ended = !ACTIVE_STATES.has(status.state);
@@ -116,7 +130,11 @@ export function renderHealth(status, dt) {
          levelOf(t.rtt_p99_us / dtUs), "p50 / p99 of the last second");
   }
   const window = t.overrun_window_steps;
-  tile("health-watchdog", "watchdog", watchdogOn ? "on" : "off", watchdogOn ? "ok" : "info",
+  const tripped = String(status.cause || "").startsWith("watchdog:");
+  if (tripped) {
+    // the watchdog ended (or is ending) the run: the tile says so, not "on"
+    tile("health-watchdog", "watchdog", "TRIPPED", "alarm", `${status.cause.slice(9)}: ${status.reason || ""}`);
+  } else tile("health-watchdog", "watchdog", watchdogOn ? "on" : "off", watchdogOn ? "ok" : "info",
        watchdogOn ? [t.max_consecutive_overruns ? `${t.max_consecutive_overruns} late in a row` : null,
                      fractionLimit < 1 ? `${fmtFixed(fractionLimit * 100, 1)} % of ${fmtInt(window)} steps` : null]
                       .filter(Boolean).join(" or ") + " end the run"
@@ -126,26 +144,39 @@ export function renderHealth(status, dt) {
 }
 
 /* --- alarm log ------------------------------------------------------------- */
+function wallTime(iso) {
+  if (!iso) return "–";
+  const d = new Date(iso);
+  return Number.isNaN(d.getTime()) ? iso : d.toLocaleTimeString("en-GB");
+}
+
 export function renderAlarms(events) {
-  const alarms = events.filter(e => e.severity === "warning" || e.severity === "alarm");
+  // an acknowledgement covers every alarm before it: those are shown acknowledged
+  const lastAck = events.map(e => e.kind).lastIndexOf("acknowledge");
+  const alarms = events.map((e, i) => ({...e, acked: i < lastAck}))
+    .filter(e => e.severity === "warning" || e.severity === "alarm" || e.kind === "acknowledge");
   const counts = {warning: 0, alarm: 0};
-  for (const e of alarms) counts[e.severity]++;
+  for (const e of alarms) if (e.severity in counts) counts[e.severity]++;
   $("alarm-count").textContent = `${counts.alarm} alarm${counts.alarm === 1 ? "" : "s"}, `
     + `${counts.warning} warning${counts.warning === 1 ? "" : "s"}`;
   $("alarm-log").dataset.state = counts.alarm ? "alarm" : counts.warning ? "warn" : "ok";
   $("alarm-empty").hidden = alarms.length > 0;
   $("alarm-list").replaceChildren(...alarms.slice().reverse().map(e => el("li",
-    {cls: `alarm severity-${e.severity}`, testid: "alarm-item", "data-severity": e.severity, "data-kind": e.kind},
-    el("span", {cls: "alarm-t", text: `${fmtFixed(e.t, 3)} s`}),
+    {cls: `alarm severity-${e.severity}${e.acked ? " acked" : ""}`, testid: e.kind === "acknowledge" ? "alarm-ack" : "alarm-item",
+     "data-severity": e.severity, "data-kind": e.kind, "data-acked": String(e.acked)},
+    el("span", {cls: "alarm-wall", text: wallTime(e.wall), title: e.wall || "no wall-clock time (an older run)"}),
+    el("span", {cls: "alarm-t", text: `${fmtFixed(e.t, 3)} s`, title: "test time"}),
     el("span", {cls: `sev sev-${e.severity}`, text: e.severity}),
     el("span", {cls: "alarm-kind", text: e.kind}),
     el("span", {cls: "alarm-msg", text: e.message}))));
 }
 
 /* --- what Stop will do ------------------------------------------------------- */
-export function renderStopPlan(status, presetConfig) {
+export function renderStopPlan(status, presetConfig, planned = null) {
   let stop, emergency;
-  const plan = status && status.stop_plan;
+  // a live run's plan from where its command is; before a run, the form's from rest (the engine's rules)
+  const plan = (status && status.stop_plan) || (planned && planned.stop_plan);
+  if (!status && planned) status = {safety: planned.safety};
   if (plan) {
     const mm = fmtSig(plan.r_hold * 1e3);
     const total = plan.hold_s + plan.ramp_s;

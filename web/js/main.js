@@ -24,17 +24,41 @@ import {buildForm, currentPreset, fillForm, onFormChange} from "./form.js";
 import {buildMargins} from "./health.js";
 import {LivePlots} from "./plots.js";
 import {initRecordings, refreshRecordings} from "./recordings.js";
-import {followActive, initRun, updateButtons} from "./run.js";
+import {followActive, formChanged, initRun, updateButtons} from "./run.js";
+import {refreshAlarms} from "./station.js";
 import {app, isActive} from "./state.js";
+import {runRequest} from "./form.js";
 
 const POLL_MS = 3000;              // health and recordings, while no run is live
+const PLAN_MS = 250;               // the form's plan, this long after the last change
 let pollTimer = null;
+let planTimer = null;
+let planAsked = 0;
 let healthDown = false;
+
+/* What a run of the form would hold to (limits, stop plan, watchdog), from
+ * the engine's own rules (POST /api/config/plan): shown before any run. */
+function schedulePlan() {
+  clearTimeout(planTimer);
+  planTimer = setTimeout(async () => {
+    const asked = ++planAsked;
+    let plan = null;
+    try {
+      plan = await api("POST", "/api/config/plan", runRequest());
+    } catch (err) {
+      plan = null;      // an invalid form: its fields say why; no plan until it is valid
+    }
+    if (asked !== planAsked) return;
+    app.plan = plan;
+    formChanged();
+  }, PLAN_MS);
+}
 
 /* --- tabs ------------------------------------------------------------------ */
 function showTab(name) {
   for (const b of document.querySelectorAll("nav.tabs [data-tab]")) {
     b.setAttribute("aria-selected", String(b.dataset.tab === name));
+    b.tabIndex = b.dataset.tab === name ? 0 : -1;     // one tab stop; the arrows move within (WAI-ARIA tabs)
   }
   for (const p of document.querySelectorAll("[data-tab-panel]")) p.hidden = p.dataset.tabPanel !== name;
   document.body.dataset.tab = name;
@@ -52,6 +76,8 @@ async function checkHealth() {
     $("recordings-folder").textContent = h.recordings || "";
     renderViewerLink(h.viewer);
     if (h.token_required) showTokenBox(false);
+    if (!app.alarms || app.alarms.latched !== h.alarms_latched
+        || app.alarms.unacknowledged !== h.alarms_unacknowledged) await refreshAlarms();
     if (healthDown && $("banner").classList.contains("network")) hideBanner();
     healthDown = false;
     // a run on the rig (started from here before a reload, or by another client)
@@ -113,9 +139,20 @@ function poll() {
 
 /* --- start-up ------------------------------------------------------------------ */
 async function init() {
-  for (const b of document.querySelectorAll("nav.tabs [data-tab]")) b.addEventListener("click", () => showTab(b.dataset.tab));
-  $("reset").addEventListener("click", () => { fillForm(currentPreset()); updateButtons(); });
-  $("preset").addEventListener("change", () => { fillForm(currentPreset()); updateButtons(); });
+  const tabs = [...document.querySelectorAll("nav.tabs [data-tab]")];
+  for (const b of tabs) b.addEventListener("click", () => showTab(b.dataset.tab));
+  document.querySelector("nav.tabs").addEventListener("keydown", ev => {
+    const i = tabs.indexOf(document.activeElement);
+    if (i < 0) return;
+    const j = {ArrowRight: i + 1, ArrowLeft: i - 1, Home: 0, End: tabs.length - 1}[ev.key];
+    if (j === undefined) return;
+    ev.preventDefault();
+    const next = tabs[(j + tabs.length) % tabs.length];
+    showTab(next.dataset.tab);
+    next.focus();
+  });
+  $("reset").addEventListener("click", () => { fillForm(currentPreset()); updateButtons(); schedulePlan(); });
+  $("preset").addEventListener("change", () => { fillForm(currentPreset()); updateButtons(); schedulePlan(); });
   $("banner-close").addEventListener("click", hideBanner);
   $("token-box").addEventListener("submit", saveToken);
   $("viewer-embed").addEventListener("click", () => toggleViewer($("viewer-panel").hidden));
@@ -127,7 +164,7 @@ async function init() {
   initRecordings(recs => { showTab("recordings"); openCompare(recs); });
   initCompare();
   initCampaigns();
-  onFormChange(updateButtons);
+  onFormChange(() => { updateButtons(); schedulePlan(); });
   showTab("test");
 
   try {
@@ -145,6 +182,7 @@ async function init() {
   if (wanted && app.presets.some(p => p.name === wanted)) select.value = wanted;
   fillForm(currentPreset());
   updateButtons();
+  schedulePlan();
   await checkHealth();
   campaignsReady();
   await refreshRecordings();

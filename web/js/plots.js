@@ -16,6 +16,7 @@ export const COLORS = {
 export const PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2"];
 
 const HEIGHT = 170;
+const AXIS_SIZE = 64;     // px of each y axis, left and right, so the time axes line up
 const DRAW_MS = 200;      // live plots redraw at most 5 times a second: the loop's machine may be this one
 
 /* One uPlot in ``container``, as wide as it; ``series``: [{label, stroke,
@@ -24,7 +25,11 @@ export function timePlot(container, {title, series, axes, sync, onZoom}) {
   const opts = {
     title, width: Math.max(200, container.clientWidth), height: HEIGHT,
     cursor: {sync: sync ? {key: sync, setSeries: false} : undefined, drag: {x: true, y: false}},
-    scales: {x: {time: false}},
+    // an empty plot still draws its axes: a range before there is data
+    scales: {x: {time: false, range: (u, min, max) => min == null || max == null ? [0, 1] : [min, max]},
+             ...Object.fromEntries([...new Set(axes.map(a => a.scale || "y"))].map(k => [k, {
+               range: (u, min, max) => min == null || max == null ? [0, 1]
+                 : uPlot.rangeNum(min, max, 0.1, true)}]))},
     legend: {live: true},
     series: [{label: "t (s)", value: (u, v) => v == null ? "–" : v.toFixed(3)}, ...series.map(s => ({
       label: s.label, stroke: s.stroke, width: s.width || 1.5, dash: s.dash, scale: s.scale || "y",
@@ -33,8 +38,11 @@ export function timePlot(container, {title, series, axes, sync, onZoom}) {
     }))],
     axes: [
       {label: "t (s)", size: 34, labelSize: 16, values: (u, ticks) => ticks.map(v => `${+v.toFixed(3)}`)},
-      ...axes.map(a => ({scale: a.scale || "y", label: a.label, side: a.side === "right" ? 1 : 3, size: 56,
-                        labelSize: 16, grid: {show: a.side !== "right"}})),
+      ...axes.map(a => ({scale: a.scale || "y", label: a.label, side: a.side === "right" ? 1 : 3, size: AXIS_SIZE,
+                        labelSize: 16, grid: {show: a.side !== "right"}, ...(a.values ? {values: a.values} : {})})),
+      // a blank right axis where a plot has none: every plot's time axis then spans the same width
+      ...(axes.some(a => a.side === "right") ? [] : [{scale: axes[0].scale || "y", side: 1, size: AXIS_SIZE,
+        grid: {show: false}, ticks: {show: false}, values: (u, ticks) => ticks.map(() => "")}]),
     ],
     hooks: {setSelect: [u => {
       if (u.select.width > 2 && onZoom) {
@@ -62,14 +70,15 @@ export class LivePlots {
   constructor() {
     const zoom = (a, b) => this.zoom(a, b);
     const ms = {value: (u, v) => v == null ? "–" : v.toFixed(2)};
-    this.tau = timePlot($("plot-tau"), {title: "τ̂ (ms)", sync: "live", onZoom: zoom, axes: [{label: "ms"}], series: [
+    this.tau = timePlot($("plot-tau"), {title: "τ̂ (ms)", sync: "live", onZoom: zoom, axes: [{label: "τ̂ (ms)"}], series: [
       {label: "tau_hat", stroke: COLORS.est, ...ms}, {label: "tau true", stroke: COLORS.truth, dash: [6, 4], ...ms}]});
-    this.k = timePlot($("plot-k"), {title: "k̂", sync: "live", onZoom: zoom, axes: [{label: "–"}], series: [
+    this.k = timePlot($("plot-k"), {title: "k̂ (dimensionless)", sync: "live", onZoom: zoom, axes: [{label: "k̂ (1)"}], series: [
       {label: "k_hat", stroke: COLORS.est}, {label: "k true", stroke: COLORS.truth, dash: [6, 4]}]});
     this.err = timePlot($("plot-error"), {title: "tracking error y − d (mm)", sync: "live", onZoom: zoom,
-      axes: [{label: "mm"}], series: [{label: "y − d", stroke: COLORS.err, ...ms}]});
+      axes: [{label: "y − d (mm)"}], series: [{label: "y − d", stroke: COLORS.err, ...ms}]});
     this.dry = timePlot($("plot-dry"), {title: "d, r, y (mm) and F (kN)", sync: "live", onZoom: zoom,
-      axes: [{label: "mm"}, {scale: "F", label: "kN", side: "right"}], series: [
+      axes: [{label: "d, r, y (mm)"}, {scale: "F", label: "F (kN)", side: "right",
+              values: (u, ticks) => ticks.map(v => this.force === false ? "" : String(+v.toPrecision(4)))}], series: [
         {label: "d desired", stroke: COLORS.d, width: 3, ...ms}, {label: "r command", stroke: COLORS.r, ...ms},
         {label: "y measured", stroke: COLORS.y, ...ms}, {label: "F", stroke: COLORS.F, scale: "F", ...ms}]});
     this.all = [this.tau, this.k, this.err, this.dry];
@@ -99,7 +108,9 @@ export class LivePlots {
     this.tau.setSeries(2, {show: simulated});
     this.k.setSeries(2, {show: simulated});
     this.dry.setSeries(4, {show: force});
-    this.dry.axes[2].show = force;
+    // the axis keeps its width (the time axes line up); without a force it is blank
+    this.force = force;
+    this.dry.axes[2].label = force ? "F (kN)" : "";
     this.draw(true);
   }
 

@@ -84,6 +84,17 @@ function cell(text, cls = "", title = "") {
   return el("td", {cls, text, title});
 }
 
+/* Why a run's metrics describe no test (it ended before metrics_start), or "". */
+export function metricsVoid(rec) {
+  const m = rec.metrics || {};
+  const start = rec.metrics_start;
+  const steps = m.test_steps != null ? m.test_steps : rec.n_steps;
+  if (start == null || !rec.dt || steps == null) return "";
+  const end = steps * rec.dt;
+  return end < start ? `the test ended at ${fmtFixed(end, 3)} s, before metrics_start = ${start} s: `
+    + "these metrics cover only the start-up" : "";
+}
+
 function row(rec, canReplay) {
   const m = rec.metrics || {};
   const writing = rec.state === "running";
@@ -99,14 +110,22 @@ function row(rec, canReplay) {
     if (pick.checked) selected.add(rec.id); else selected.delete(rec.id);
     render();
   });
-  const badge = el("span", {cls: `badge state-${rec.state}`, text: rec.state, testid: "recording-state"});
+  const verdict = rec.verdict || rec.state;
+  const badge = el("span", {cls: `badge verdict-${verdict}`, text: verdict, testid: "recording-state"});
+  badge.dataset.state = rec.state;
   const state = el("td", {title: rec.reason || rec.error || ""}, badge);
+  const cause = el("td", {cls: "cause", testid: "recording-cause", text: rec.cause || "",
+                          title: rec.reason || rec.error || ""});
+  const voidWhy = metricsVoid(rec);
+  const metricCls = voidWhy ? "r void" : "r";
   const notes = el("td", {cls: "notes-cell", testid: "recording-notes", title: rec.notes || ""},
                    rec.notes ? el("span", {cls: "note-text", text: rec.notes}) : "");
   tr.append(el("td", {}, pick), cell(fmtTime(rec.start_time), "time", rec.id), cell(rec.preset || "custom"),
             cell(rec.mode || "–", "", "", ), cell(rec.rig || "–"), cell(compensatorLabel(rec)), state,
-            cell(fmtFixed(rec.duration_s, 2), "r"), cell(fmtFixed(m.nrms_pct, 2), "r"), cell(fmtFixed(m.delay_ms, 1), "r"),
-            cell(m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–", "r"), cell(fmtFixed(m.k_hat, 4), "r"), notes);
+            cell(fmtFixed(rec.duration_s, 2), "r"), cell(fmtFixed(m.nrms_pct, 2), metricCls, voidWhy),
+            cell(fmtFixed(m.delay_ms, 1), metricCls, voidWhy),
+            cell(m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–", metricCls, voidWhy),
+            cell(fmtFixed(m.k_hat, 4), metricCls, voidWhy), cause, notes);
   tr.children[3].dataset.testid = "recording-mode";
   tr.children[5].dataset.testid = "recording-compensator";
   tr.children[7].dataset.testid = "recording-duration";

@@ -6,6 +6,7 @@ import {$, el, fmtFixed, fmtInt, fmtSigned} from "./format.js";
 import {clearFieldErrors, clearFormError, currentPreset, invalidFields, runRequest, setLocked, showFieldErrors,
         showRunConfig} from "./form.js";
 import {renderAlarms, renderHealth, renderMargins, renderStopPlan} from "./health.js";
+import {initStation, latched, refreshAlarms, renderStation, unacknowledged, verdictOf} from "./station.js";
 import {ACTIVE_STATES, app, isActive} from "./state.js";
 import {openStream, Samples} from "./stream.js";
 
@@ -21,6 +22,7 @@ export function initRun(livePlots, ended) {
   $("start").addEventListener("click", startRun);
   $("stop").addEventListener("click", () => stopRun(false));
   $("emergency-stop").addEventListener("click", () => stopRun(true));
+  initStation(() => stopRun(true), updateButtons);
   renderRun();
 }
 
@@ -34,6 +36,8 @@ export async function startRun() {
   try {
     const status = await api("POST", "/api/runs", runRequest());
     attach(status, true);
+    // Start is disabled now: the focus goes to Stop, in the station bar, never to <body>
+    if (document.activeElement === $("start") || document.activeElement === document.body) $("stop").focus();
   } catch (err) {
     if (err instanceof ApiError && err.status === 422 && Array.isArray(err.detail)) {
       showFieldErrors(err.detail);
@@ -57,6 +61,7 @@ async function stopRun(emergency) {
   if (!app.run || !isActive()) return;
   if (emergency ? app.stopping === "emergency" : app.stopping) return;
   app.stopping = emergency ? "emergency" : "stop";
+  if (emergency) renderStation("safe-state");   // at once: the answer comes once the rig is at rest
   updateButtons();
   const id = app.run.id;
   try {
@@ -152,38 +157,50 @@ function updateRun(status, allEvents) {
   if (status.recording_id) app.freshRecording = status.recording_id;
   renderRun(full || added || !same);
   updateButtons();
-  if (same && ACTIVE_STATES.has(prev.state) && !ACTIVE_STATES.has(status.state)) onEnded();
+  if (same && ACTIVE_STATES.has(prev.state) && !ACTIVE_STATES.has(status.state)) {
+    onEnded();
+    refreshAlarms();       // a trip latches: the server logged it before the run showed ended
+  }
+}
+
+/* The form changed (its plan, its validity): the views that show it. */
+export function formChanged() {
+  updateButtons();
+  renderRun(false);
 }
 
 /* ``eventsChanged``: the alarm log and the events list are built again only
  * then (most stream statuses bring no event). */
 function renderRun(eventsChanged = true) {
   const r = app.run;
-  renderStopPlan(isActive() ? r : null, currentPreset() && currentPreset().config);
-  renderHealth(r, app.runConfig && app.runConfig.dt);
+  renderStopPlan(isActive() ? r : null, currentPreset() && currentPreset().config, app.plan);
+  renderHealth(r, app.runConfig && app.runConfig.dt, app.plan);
   if (eventsChanged) renderEvents();
   const active = isActive();
   setLocked(active, active && r ? `Showing the config of run ${r.id}${app.mine ? "" : ", started by another client"}; `
     + "it cannot be changed while the run is on the rig." : "");
   if (!r) {
-    renderMargins(r, samples, active);   // renderLive draws them once a run is followed
+    renderMargins(r, samples, active, app.plan);   // renderLive draws them once a run is followed
+    renderStation();
     return;
   }
   $("run-id").textContent = `${r.preset || "custom"} · ${r.id}`;
   $("run-id").dataset.runId = r.id;
   $("run-id").dataset.recordingId = r.recording_id || "";
+  const verdict = verdictOf(r);
   const badge = $("run-state");
-  badge.textContent = r.state;
-  badge.className = `badge state-${r.state}`;
+  badge.textContent = verdict;
+  badge.className = `badge verdict-${verdict}`;
+  badge.dataset.state = r.state;
   const reason = $("run-reason");
   reason.textContent = r.reason ? r.reason : "";
   reason.hidden = !r.reason;
-  reason.className = `run-reason ${r.state === "completed" ? "" : "state-text-" + r.state}`;
+  reason.className = `run-reason ${verdict === "completed" ? "" : "state-text-" + r.state}`;
 
   const p = Math.max(0, Math.min(1, Number(r.progress) || 0));
   const pct = r.state === "completed" ? 100 : Math.floor(p * 100);
   $("progress-fill").style.width = `${(r.state === "completed" ? 1 : p) * 100}%`;
-  $("progress-fill").className = `progress-fill state-${r.state}`;
+  $("progress-fill").className = `progress-fill state-${r.state} verdict-${verdict}`;
   $("progress").setAttribute("aria-valuenow", String(pct));
   $("progress-pct").textContent = `${pct} %`;
   $("progress-pct").classList.toggle("on-bar", pct >= 50);
@@ -209,6 +226,7 @@ function renderEvents() {
 /* The numbers that change with every message. */
 function renderLive() {
   const r = app.run;
+  renderStation();
   if (!r) return;
   const latest = r.latest || {};
   const m = r.metrics || {};
@@ -231,11 +249,15 @@ export function updateButtons() {
   if (!active) app.stopping = null;
   const invalid = active ? [] : invalidFields();
   const start = $("start");
-  start.disabled = active || app.posting || !currentPreset() || invalid.length > 0;
+  const latch = !active && latched();
+  start.disabled = active || app.posting || !currentPreset() || invalid.length > 0 || latch;
   start.textContent = app.posting ? "Starting…" : active ? "Running…" : "Start";
   start.title = invalid.length ? `fix the marked field${invalid.length > 1 ? "s" : ""} first: ${invalid.join(", ")}` : "";
+  $("start-why").textContent = latch ? `A trip is latched (${unacknowledged()} unacknowledged): acknowledge it in `
+    + "the station bar before the next run." : "";
+  start.dataset.latched = String(latch);
   $("stop").disabled = !active || Boolean(app.stopping);
   $("stop").textContent = app.stopping === "stop" ? "Stopping…" : "Stop";
   $("emergency-stop").disabled = !active || app.stopping === "emergency";
-  $("emergency-stop").textContent = app.stopping === "emergency" ? "Emergency stopping…" : "Emergency stop";
+  $("emergency-stop").firstChild.textContent = app.stopping === "emergency" ? "Emergency stopping… " : "Emergency stop ";
 }

@@ -11,6 +11,8 @@ export const app = {
   posting: false,
   stopping: null,      // id of the run a Stop or Emergency stop was sent to, until it ends
   freshRecording: null,
+  alarms: null,        // GET /api/alarms: the station's latch
+  plan: null,          // POST /api/config/plan of the form: limits, stop plan, watchdog before a run
 };
 
 export function isActive() {
