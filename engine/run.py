@@ -218,6 +218,10 @@ class Run:
             why += "; emergency stop"
         return "safe-state", self._cause_of(ls, end), why
 
+    def status_verdict(self) -> str:
+        """The verdict now, cheaply (a stream checks it between messages)."""
+        return self._live_verdict()[0]
+
     def acknowledge(self, message: str, values: dict) -> None:
         """An operator's acknowledgement of the run's alarms, from any
         thread: into its events (and recording) at the next drain."""

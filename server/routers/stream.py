@@ -49,6 +49,7 @@ from ..services.runs import TooManyClients
 from ..tap import COLUMNS, DERIVED, INDEX, Windows, json_list
 
 _MAX_PER_MESSAGE = 2000
+_VERDICT_POLL_S = 0.01   # how often a waiting stream looks for a new verdict
 _FULL = "too many stream clients"
 
 router = APIRouter(tags=["runs"])
@@ -122,4 +123,10 @@ async def _push(websocket: WebSocket, runs: RunService, entry, rate: float, peak
             await websocket.close(code=1000)
             return
         period = 1.0 / runs.stream_rate(rate)
-        await asyncio.sleep(max(0.0, period - (loop.time() - tick)))
+        # wait for the next message, but a change of verdict (a trip: the
+        # safe state began) goes out at once, not up to a period later
+        verdict = status["verdict"]
+        while (left := period - (loop.time() - tick)) > 0:
+            await asyncio.sleep(min(left, _VERDICT_POLL_S))
+            if entry.run.status_verdict() != verdict:
+                break

@@ -89,6 +89,8 @@ async function acknowledge() {
 /* ``pending``: an emergency stop was just sent (shown before the answer). */
 export function renderStation(pending = null) {
   const r = app.run;
+  // an emergency stop sent and not yet seen by the loop: the bar says so, not "running"
+  if (!pending && app.stopping === "emergency" && isActive() && verdictOf(r) === "running") pending = "safe-state";
   const verdict = pending || verdictOf(r);
   const box = $("station-state");
   box.textContent = verdictLabel(verdict);
