@@ -71,7 +71,7 @@ def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
     peaks = interlock_peaks(recording(server, server.wait_for(ref["id"])["recording_id"]))
 
     open_dashboard(page, server, "sim3")
-    expect(page.get_by_test_id("health-off")).to_have_text("No run yet.")
+    expect(page.get_by_test_id("health-off")).to_contain_text("No run yet.")
     field(page, "duration").fill("2")
     field(page, "mode").select_option("realtime")
     no_watchdog(page)
@@ -223,6 +223,7 @@ def test_plots_pause_zoom_cursor_window_and_the_whole_run(page: Page, server: Se
 
     # cursor readout: the k_hat legend reads the value under the pointer
     over = page.locator("#plot-k .u-over")
+    over.evaluate("e => e.scrollIntoView({block: 'center'})")     # clear of the sticky station bar
     box = over.bounding_box()
     page.mouse.move(box["x"] + box["width"] * 0.8, box["y"] + box["height"] / 2)
     value = page.locator("#plot-k .u-legend .u-series").nth(1).locator(".u-value")

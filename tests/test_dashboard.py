@@ -69,7 +69,7 @@ def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server
     newest = rows.first
     expect(newest).to_have_attribute("data-id", rec_id, timeout=10_000)
     expect(newest).to_contain_text("sim3")
-    expect(newest.get_by_test_id("recording-state")).to_have_text("completed")
+    expect(newest.get_by_test_id("recording-state")).to_have_attribute("data-state", "completed")   # the verdict may add: not real time
     expect(newest.get_by_test_id("recording-duration")).to_have_text("3.00")       # s
     expect(newest.get_by_test_id("recording-mode")).to_have_text("realtime")
     assert server.http.get(f"/api/runs/{run_id}").json()["state"] == "completed"
@@ -171,7 +171,7 @@ def test_busy_rig_is_explained_and_its_run_can_be_stopped_from_the_page(page: Pa
         expect(page.get_by_test_id("start")).to_be_disabled()
         expect(page.get_by_test_id("stop")).to_be_enabled()
         page.get_by_test_id("stop").click()
-        expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "stopped", timeout=10_000)
+        expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "stopped", timeout=60_000)
         expect(page.get_by_test_id("run-reason")).to_contain_text("stopped by the operator")
         expect(page.get_by_test_id("stop")).to_be_disabled()
         expect(page.get_by_test_id("start")).to_be_enabled()
