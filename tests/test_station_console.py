@@ -12,14 +12,13 @@ from __future__ import annotations
 import os
 import signal
 import time
-from datetime import datetime
-
 import warnings
+from datetime import datetime
 
 import numpy as np
 from browser import Page, Server, browser, expect, field, no_watchdog, open_dashboard, page, server  # noqa: F401
-
-from engine.recording import load  # noqa: E402
+from engine.recording import load
+from test_console import shot
 
 LONG = 120_000   # ms: a loaded 2-core machine, a cold numba cache
 
@@ -136,6 +135,7 @@ def test_bar_shows_safe_state_within_200_ms_of_the_trip(page: Page, server: Serv
     page.get_by_test_id("start").click()
     expect(station(page)).to_have_attribute("data-verdict", "safe-state", timeout=LONG)
     expect(page.get_by_test_id("station-reason")).to_contain_text("rig.safety.max_y")
+    shot(page.get_by_test_id("station"), "station-bar.png")
     expect(station(page)).to_have_attribute("data-verdict", "aborted", timeout=LONG)
     run = server.http.get(f"/api/runs/{server.runs()[0]['id']}").json()
     trip = next(e for e in run["events"] if e["kind"] == "interlock")

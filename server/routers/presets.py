@@ -28,7 +28,7 @@ def get_config_schema() -> dict:
     return RunConfig.model_json_schema()
 
 
-@router.post("/config/plan", response_model=RunPlan, responses=answers(413, 422))
+@router.post("/config/plan", response_model=RunPlan, responses=answers(400, 413, 422))
 async def plan_run(body: RunRequest, services: Services = Depends(get_services)):
     """What a run of this request would hold to, before it starts: its
     interlock limits (derived defaults filled in), what Stop and Emergency
