@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
-__all__ = ["Viewer", "ViewerError", "rerun_executable"]
+__all__ = ["Viewer", "ViewerError", "rerun_executable", "web_viewer_url"]
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
@@ -67,6 +67,18 @@ def rerun_executable() -> str:
         return found
     raise ViewerError("the rerun binary was not found: install rerun-sdk 0.41 "
                       "(pip install 'rerun-sdk>=0.41,<0.42')")
+
+
+# ``notebook=1``: the web viewer sends no analytics (to tel.rerun.io) in a
+# notebook, and rerun 0.41's index.html reads the flag from the page's query
+# (rerun PR #3166; ``get_query_bool(query, "notebook")`` in the index.html
+# the binary serves).  A lab console must not call the internet.
+WEB_VIEWER_OPTIONS = "&notebook=1"
+
+
+def web_viewer_url(base: str, grpc_url: str) -> str:
+    """The web viewer at ``base`` connected to ``grpc_url``, analytics off."""
+    return f"{base}?url={quote(grpc_url, safe='')}{WEB_VIEWER_OPTIONS}"
 
 
 def _url_host(host: str) -> str:
@@ -148,7 +160,7 @@ class Viewer:
     def web_url(self) -> str:
         """The web viewer, opened connected to the gRPC server:
         ``http://HOST:WEB/?url=rerun%2Bhttp%3A%2F%2FHOST%3AGRPC%2Fproxy``."""
-        return f"http://{_url_host(self.host)}:{self.web_port}/?url={quote(self.grpc_url, safe='')}"
+        return web_viewer_url(f"http://{_url_host(self.host)}:{self.web_port}/", self.grpc_url)
 
     @property
     def running(self) -> bool:

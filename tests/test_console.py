@@ -389,7 +389,7 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
     try:
         health = srv.http.get("/api/health", headers={"Host": f"{name}:{srv.port}"}).json()
         assert health["viewer"]["web_url"] == (f"http://{name}:{web}/?url=rerun%2Bhttp%3A%2F%2F{name}%3A{grpc}"
-                                               "%2Fproxy")
+                                               "%2Fproxy&notebook=1")
         assert health["viewer"]["grpc_url"] == f"rerun+http://{name}:{grpc}/proxy"
         assert srv.http.get("/api/health").json()["viewer"]["web_url"].startswith(f"http://127.0.0.1:{web}/")
         # a browser of its own (the same playwright), which resolves the name to this machine

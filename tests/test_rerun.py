@@ -347,7 +347,7 @@ def test_viewer_binds_its_host_only_and_leaves_nothing_behind():
         assert sorted(addresses) == sorted([f"127.0.0.1:{grpc}", f"127.0.0.1:{web}"]), addresses
         assert viewer.grpc_url == f"rerun+http://127.0.0.1:{grpc}/proxy"
         assert viewer.web_url == (f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}"
-                                  "%2Fproxy")
+                                  "%2Fproxy&notebook=1")
 
         with pytest.raises(ViewerError, match=f"port {grpc} on 127.0.0.1 is taken") as err:
             Viewer("127.0.0.1", grpc, free_port()).start()

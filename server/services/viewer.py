@@ -13,14 +13,13 @@ import secrets
 import threading
 from collections import OrderedDict
 from datetime import datetime, timezone
-from urllib.parse import quote
 
 from ..errors import Unavailable
 from ..guard import host_names
 from ..rerun_log import LiveLogger, recording_name, replay
 from ..settings import Settings
 from ..tap import LiveTap
-from ..viewer import Viewer
+from ..viewer import Viewer, web_viewer_url
 from .recordings import RecordingService
 
 log = logging.getLogger("eadc.server")
@@ -83,7 +82,7 @@ class ViewerService:
         if host:
             name = f"[{host}]" if ":" in host else host
             grpc_url = f"rerun+http://{name}:{self.settings.grpc_port}/proxy"
-            web_url = f"http://{name}:{self.settings.web_port}/?url={quote(grpc_url, safe='')}"
+            web_url = web_viewer_url(f"http://{name}:{self.settings.web_port}/", grpc_url)
         return {"web_url": web_url, "grpc_url": grpc_url,
                 "web_port": self.settings.web_port, "grpc_port": self.settings.grpc_port}
 
