@@ -8,7 +8,7 @@ from starlette.concurrency import run_in_threadpool
 from engine import __version__, report
 from engine.config import RunConfig
 
-from ..deps import client_host, get_services
+from ..deps import client_host, get_services, require_token
 from ..models import Health, Preset, RunPlan, RunRequest, answers
 from ..services import Services
 
@@ -28,7 +28,9 @@ def get_config_schema() -> dict:
     return RunConfig.model_json_schema()
 
 
-@router.post("/config/plan", response_model=RunPlan, responses=answers(400, 413, 422))
+# a POST like every other (the token where one is set, the Origin check): its body is a run request
+@router.post("/config/plan", response_model=RunPlan, dependencies=[Depends(require_token)],
+             responses=answers(400, 401, 403, 413, 422))
 async def plan_run(body: RunRequest, services: Services = Depends(get_services)):
     """What a run of this request would hold to, before it starts: its
     interlock limits (derived defaults filled in), what Stop and Emergency
