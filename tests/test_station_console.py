@@ -195,7 +195,7 @@ def test_emergency_key_from_a_focused_field_of_another_tab(page: Page, server: S
     seen = [v for v, _ in page.evaluate("window.verdicts")]
     # at once, before the rig reached rest, and never "running" again
     assert "safe-state" in seen and "running" not in seen[seen.index("safe-state"):], seen
-    expect(page.get_by_test_id("filter-text")).to_be_focused()
+    expect(page.get_by_test_id("filter-text")).to_be_focused()      # the key moved no focus
     run = server.http.get(f"/api/runs/{server.runs()[0]['id']}").json()
     assert (run["verdict"], run["cause"]) == ("emergency-stopped", "emergency-stop")
     row = page.locator(f"[data-testid=recording-row][data-id='{run['recording_id']}']")

@@ -67,6 +67,12 @@ async function stopRun(emergency) {
   try {
     const status = await api("POST", `/api/runs/${encodeURIComponent(id)}/${emergency ? "emergency-stop" : "stop"}`);
     if (app.run && app.run.id === id) updateRun(status, true);
+    // the pressed button is disabled now: the focus goes where the operator goes next, never to <body>
+    await refreshAlarms();
+    if (document.activeElement === document.body || document.activeElement.disabled) {
+      const next = [$("ack"), $("start"), $("preset")].find(b => !b.hidden && !b.disabled);
+      if (next) next.focus();
+    }
   } catch (err) {
     app.stopping = null;
     reportError(err, emergency ? "Emergency stop" : "Stop");
