@@ -148,6 +148,8 @@ def test_the_form_follows_a_run_started_over_rest_and_the_emergency_stop_ends_it
         expect(margin(page, "abs_F")).to_contain_text("kN", timeout=10_000)        # the isolator's force
         page.get_by_test_id("emergency-stop").click()
         wait_state(page, "stopped")
+        # the button pressed is disabled now: the focus goes to Acknowledge (an emergency stop latches)
+        expect(page.get_by_test_id("ack")).to_be_focused()
     finally:
         server.http.post(f"/api/runs/{other_id}/stop")
     expect(page.get_by_test_id("run-reason")).to_have_text("emergency stop by the operator")
