@@ -56,7 +56,8 @@ def margin(page: Page, key: str):
 
 
 def wait_state(page: Page, state: str, timeout: float = 30_000) -> None:
-    expect(page.get_by_test_id("run-state")).to_have_text(state, timeout=timeout)
+    """The run's state (created ... failed); its badge shows the verdict, which refines it."""
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", state, timeout=timeout)
 
 
 def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
@@ -71,7 +72,7 @@ def test_health_panel_margin_bars_and_alarm_log(page: Page, server: Server):
     peaks = interlock_peaks(recording(server, server.wait_for(ref["id"])["recording_id"]))
 
     open_dashboard(page, server, "sim3")
-    expect(page.get_by_test_id("health-off")).to_have_text("No run yet.")
+    expect(page.get_by_test_id("health-off")).to_contain_text("No run yet.")
     field(page, "duration").fill("2")
     field(page, "mode").select_option("realtime")
     no_watchdog(page)
@@ -148,6 +149,8 @@ def test_the_form_follows_a_run_started_over_rest_and_the_emergency_stop_ends_it
         expect(margin(page, "abs_F")).to_contain_text("kN", timeout=10_000)        # the isolator's force
         page.get_by_test_id("emergency-stop").click()
         wait_state(page, "stopped")
+        # the button pressed is disabled now: the focus goes to Acknowledge (an emergency stop latches)
+        expect(page.get_by_test_id("ack")).to_be_focused()
     finally:
         server.http.post(f"/api/runs/{other_id}/stop")
     expect(page.get_by_test_id("run-reason")).to_have_text("emergency stop by the operator")
@@ -223,6 +226,7 @@ def test_plots_pause_zoom_cursor_window_and_the_whole_run(page: Page, server: Se
 
     # cursor readout: the k_hat legend reads the value under the pointer
     over = page.locator("#plot-k .u-over")
+    over.evaluate("e => e.scrollIntoView({block: 'center'})")     # clear of the sticky station bar
     box = over.bounding_box()
     page.mouse.move(box["x"] + box["width"] * 0.8, box["y"] + box["height"] / 2)
     value = page.locator("#plot-k .u-legend .u-series").nth(1).locator(".u-value")
@@ -384,7 +388,7 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
     try:
         health = srv.http.get("/api/health", headers={"Host": f"{name}:{srv.port}"}).json()
         assert health["viewer"]["web_url"] == (f"http://{name}:{web}/?url=rerun%2Bhttp%3A%2F%2F{name}%3A{grpc}"
-                                               "%2Fproxy")
+                                               "%2Fproxy&notebook=1")
         assert health["viewer"]["grpc_url"] == f"rerun+http://{name}:{grpc}/proxy"
         assert srv.http.get("/api/health").json()["viewer"]["web_url"].startswith(f"http://127.0.0.1:{web}/")
         # a browser of its own (the same playwright), which resolves the name to this machine
@@ -402,7 +406,7 @@ def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browse
             field(pg, "mode").select_option("realtime")
             no_watchdog(pg)
             pg.get_by_test_id("start").click()
-            expect(pg.get_by_test_id("run-state")).to_have_text("completed", timeout=30_000)
+            expect(pg.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=30_000)
             with pg.context.expect_page() as opened:
                 link.click()
             viewer = opened.value
