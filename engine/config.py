@@ -61,9 +61,11 @@ class ExcitationConfig(_Section):
 
 class SubstructureConfig(_Section):
     """The numerical substructure (NS).  ``base-isolated`` builds the two-DOF
-    building of the paper's Sect. 4 from periods; ``mdof`` takes M, C, K."""
+    building of the paper's Sect. 4 from periods; ``mdof`` takes M, C, K;
+    ``opensees`` serves an OpenSees model's genericClient element, which
+    integrates the structure and sends each target (docs/opensees.md)."""
 
-    kind: Literal["none", "base-isolated", "mdof"] = "none"
+    kind: Literal["none", "base-isolated", "mdof", "opensees"] = "none"
     isolated_period: float = Field(1.0, gt=0, le=10.0, description="rigid-body isolated period with isolator_stiffness, s")
     fixed_base_period: float = Field(0.4, gt=0, le=10.0, description="superstructure fixed-base period, s")
     damping_ratio: float = Field(0.02, ge=0, lt=1.0, description="superstructure damping ratio")
@@ -75,6 +77,31 @@ class SubstructureConfig(_Section):
     stiffness: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: K of the numerical part, N/m")
     interface_dof: int = Field(0, ge=0, lt=MAX_DOF,
                                description="mdof: DOF whose displacement is d and which receives F")
+    host: str = Field("127.0.0.1", min_length=1, max_length=255, pattern=r"^[A-Za-z0-9.:\-]+$",
+                      description="opensees: the address the run listens on for the genericClient element")
+    port: int = Field(8090, ge=0, le=65535, description="opensees: the port it listens on (0: any free port)")
+    n: int = Field(2, ge=2, le=MAX_DOF,
+                   description="opensees: the element's -dof entries over all its nodes (2: a spring from a "
+                   "fixed node to a mass)")
+    dof: int = Field(1, ge=0, lt=MAX_DOF,
+                     description="opensees: which of the n entries is the rig's DOF (its displacement is the "
+                     "target, its force F)")
+    reaction_dof: int | None = Field(
+        0, ge=0, lt=MAX_DOF,
+        description="opensees: the entry that gets the reaction -F (the fixed node's); d is the displacement "
+        "of dof relative to it; none: d is dof's displacement and the other entries get 0")
+    analysis_dt: float | None = Field(
+        None, gt=0, le=1.0,
+        description="opensees: OpenSees' analysis step, s, a whole multiple of dt (the loop runs "
+        "analysis_dt / dt steps per target); none: dt")
+    timeout: float = Field(10.0, gt=0, le=3600.0,
+                           description="opensees: s the connected client may stay silent before the run ends "
+                           "in its safe state")
+    connect_timeout: float = Field(600.0, gt=0, le=86400.0,
+                                   description="opensees: s the run waits for the client to connect")
+    tangent_stiffness: float = Field(
+        0.0, ge=0, le=1e12,
+        description="opensees: the specimen stiffness answered to getTangentStiff and getInitialStiff, N/m")
 
     @model_validator(mode="after")
     def _matrices(self):
@@ -91,7 +118,20 @@ class SubstructureConfig(_Section):
             if self.interface_dof >= len(self.mass):
                 raise ValueError(f"substructure.interface_dof = {self.interface_dof} is out of range: "
                                  f"allowed 0..{len(self.mass) - 1}")
+        if self.kind == "opensees":
+            for name in ("dof", "reaction_dof"):
+                v = getattr(self, name)
+                if v is not None and v >= self.n:
+                    raise ValueError(f"substructure.{name} = {v} is out of range: allowed 0..{self.n - 1} "
+                                     f"(substructure.n = {self.n} entries)")
+            if self.reaction_dof == self.dof:
+                raise ValueError(f"substructure.reaction_dof = {self.dof} is the rig's dof: "
+                                 "choose another entry, or none")
         return self
+
+    def substeps(self, dt: float) -> int:
+        """opensees: loop steps per OpenSees analysis step."""
+        return 1 if self.analysis_dt is None else int(round(self.analysis_dt / dt))
 
 
 class ScheduleStep(_Section):
@@ -396,7 +436,13 @@ class RunConfig(_Section):
         if ground and not has_ns:
             raise ValueError("excitation.kind = ground-motion needs a numerical substructure: "
                              "set substructure.kind to base-isolated or mdof")
-        if has_ns and not ground:
+        if self.substructure.kind == "opensees":
+            n = self.substructure.substeps(self.dt)
+            if self.substructure.analysis_dt is not None and (
+                    n < 1 or abs(n * self.dt - self.substructure.analysis_dt) > 1e-9 * self.substructure.analysis_dt):
+                raise ValueError(f"substructure.analysis_dt = {self.substructure.analysis_dt:g} s must be a whole "
+                                 f"multiple of dt = {self.dt:g} s (the loop steps per OpenSees step)")
+        elif has_ns and not ground:
             raise ValueError(f"substructure.kind = {self.substructure.kind} is driven by a ground motion: "
                              "set excitation.kind = ground-motion")
         c = self.compensator

@@ -65,7 +65,8 @@ END_NETWORK: the rig cannot be reached any more at step ``L_LINK_K`` (no
 safe state is possible then; ``L_END_BEFORE`` keeps what was under way).
 ``stop[0]``: STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR or
 STOP_STABILITY (the live stability margin fell below
-``rig.safety.min_stability_margin``, END_STABILITY) ask for the safe state
+``rig.safety.min_stability_margin``, END_STABILITY) or STOP_SUBSTRUCTURE
+(an external substructure, OpenSees, cannot go on: END_SUBSTRUCTURE) ask for the safe state
 at the next step; STOP_ABANDON (the owner is gone) ends at once.
 ``stop[1]``: with ``P_MARGIN_GATE`` (fast mode with the stability
 interlock), the loop waits before step ``stop[1]`` until the owner has
@@ -182,8 +183,9 @@ L_SAT_VELOCITY = 29  # ... for a command beyond rig.max_velocity
 N_LOOP_STATE = 30
 
 END_DONE, END_STOP, END_OVERRUNS, END_RING_FULL, END_TRIP, END_NETWORK = 0, 1, 2, 3, 4, 5
-END_LATE_FRACTION, END_EMERGENCY, END_WRITE_ERROR, END_STABILITY = 6, 7, 8, 9
-STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR, STOP_STABILITY, STOP_ABANDON = 1, 2, 3, 4, 9   # values of stop[0]
+END_LATE_FRACTION, END_EMERGENCY, END_WRITE_ERROR, END_STABILITY, END_SUBSTRUCTURE = 6, 7, 8, 9, 10
+STOP_REQUEST, STOP_EMERGENCY, STOP_WRITE_ERROR, STOP_STABILITY, STOP_SUBSTRUCTURE, STOP_ABANDON = \
+    1, 2, 3, 4, 5, 9   # values of stop[0]
 
 # begin_step's answers
 BEGIN_GO, BEGIN_WAIT, BEGIN_END = 0, 1, 2
@@ -487,6 +489,8 @@ def begin_step(k, lp, ring):
             enter_safe_state(k, END_WRITE_ERROR, lp, ring)
         elif stop[0] == STOP_STABILITY:
             enter_safe_state(k, END_STABILITY, lp, ring)
+        elif stop[0] == STOP_SUBSTRUCTURE:
+            enter_safe_state(k, END_SUBSTRUCTURE, lp, ring)
         elif par[P_MARGIN_GATE] != 0.0 and k >= stop[1]:
             return BEGIN_WAIT  # the owner has not checked the margin up to here yet
     elif stop[0] == STOP_EMERGENCY and ls[L_EMERGENCY] == 0:
@@ -618,3 +622,72 @@ def run_steps(k0, drive, est, ns, comp, rig, lp, ring):
         if end_step(k, lp, row, ring, rig_rtt(rig), tau_true, k_true, done):
             return k + 1
         k += 1
+
+
+# step_to's answers
+STEP_PENDING, STEP_ENDED, STEP_LINK_LOST = 0, 1, 2
+# the reading of a begun step, as step_to keeps it: y, F, tau_true, k_true, rig saturated
+N_PENDING = 5
+
+
+@njit(cache=True, nogil=True)
+def _begin_and_read(k, pending, rig, lp, ring):
+    """``begin_step`` (waiting while the ring is full or the gate shut), then
+    the rig's reading of step k into ``pending``.  Returns STEP_PENDING,
+    STEP_ENDED (begin_step ended the run) or STEP_LINK_LOST."""
+    while True:
+        code = begin_step(k, lp, ring)
+        if code == BEGIN_END:
+            return STEP_ENDED
+        if code == BEGIN_GO:
+            break
+        monotonic()  # an opaque call, so the ring's counters are read afresh
+    ok, y, F = rig_read(rig)
+    if not ok:
+        _link_lost(k, lp)
+        return STEP_LINK_LOST
+    tau_true, k_true = rig_truth(rig)
+    pending[0] = y
+    pending[1] = F
+    pending[2] = tau_true
+    pending[3] = k_true
+    pending[4] = 1.0 if rig_saturated(rig) else 0.0
+    return STEP_PENDING
+
+
+@njit(cache=True, nogil=True)
+def begin_first(pending, rig, lp, ring):
+    """Begin step 0 and read the rig: the reading an external substructure
+    (OpenSees) is answered with before its first target.  ``lp.state[L_END]``
+    starts as END_DONE, as in ``run_steps``."""
+    lp.state[L_END] = END_DONE
+    return _begin_and_read(0, pending, rig, lp, ring)
+
+
+@njit(cache=True, nogil=True)
+def step_to(k, k_end, pending, drive, est, ns, comp, rig, lp, ring):
+    """The steps of ``run_steps`` split at the reading, for a substructure
+    outside the loop (OpenSees): step k has begun and its reading is in
+    ``pending``; complete it (``guarded_step`` with d_{k+1} = drive.d[k+1],
+    write, ``end_step``), run the full steps up to k_end, then begin step
+    k_end and read it, so that its force answers the substructure before
+    the next target is known.  A safe state that begins on the way runs to
+    its end here.
+
+    Returns (k, answer): the begun step and STEP_PENDING, or the steps
+    completed and STEP_ENDED / STEP_LINK_LOST."""
+    cap = ring.rows.shape[0]
+    while True:
+        row = ring.rows[k % cap]
+        r, done = guarded_step(k, pending[0], pending[1], drive, est, ns, comp, lp, row, ring, pending[4] != 0.0)
+        if not rig_write(rig, r):
+            _link_lost(k, lp)
+            return k, STEP_LINK_LOST
+        if end_step(k, lp, row, ring, rig_rtt(rig), pending[2], pending[3], done):
+            return k + 1, STEP_ENDED
+        k += 1
+        answer = _begin_and_read(k, pending, rig, lp, ring)
+        if answer != STEP_PENDING:
+            return k, answer
+        if k >= k_end and lp.state[L_SAFE] == 0:
+            return k, STEP_PENDING

@@ -172,3 +172,35 @@ def decode(result: int, length: int) -> tuple[str, int]:
     if result < 0:
         return "error", -result
     return "closed", result
+
+
+@intrinsic
+def _setsockopt_int(typingctx, fd, level, name, value):
+    """setsockopt(2) with an int value: 0, or -1 on error."""
+    def codegen(context, builder, signature, args):
+        fd_, level_, name_, value_ = args
+        slot = cgutils.alloca_once(builder, _I32)
+        builder.store(builder.trunc(value_, _I32), slot)
+        fn = _libc(builder, "setsockopt", _I32, [_I32, _I32, _I32, _VOIDP, _I32])
+        n = builder.call(fn, [builder.trunc(fd_, _I32), builder.trunc(level_, _I32), builder.trunc(name_, _I32),
+                              builder.bitcast(slot, _VOIDP), ir.Constant(_I32, 4)])
+        return builder.sext(n, _I64)
+
+    return types.int64(types.int64, types.int64, types.int64, types.int64), codegen
+
+
+IPPROTO_TCP, TCP_QUICKACK = 6, 12   # Linux
+
+
+@njit(cache=True, nogil=True)
+def quickack(fd):
+    """ACK what was received at once (Linux clears the flag again by itself):
+    a peer that leaves Nagle on waits for that ACK before its next small
+    message, against up to 40 ms of delayed ACK (OpenSees' genericClient)."""
+    return _setsockopt_int(fd, IPPROTO_TCP, TCP_QUICKACK, 1)
+
+
+@njit(cache=True, nogil=True)
+def wait_readable(fd, deadline):
+    """Sleep in poll(2) until ``fd`` has data or ``deadline`` (monotonic s)."""
+    return _wait_ready(fd, POLLIN, deadline)

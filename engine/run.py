@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__, compensator, estimator, events, loop, metrics, safety, stability, substructure
+from . import __version__, compensator, estimator, events, loop, metrics, opensees_run, safety, stability, substructure
 from .config import RunConfig
 from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
@@ -78,6 +78,7 @@ class _Parts:
     comp: loop.Compensator
     lp: loop.Loop
     stability: stability.StabilityMonitor | None  # RTHS runs: the live margin
+    site: object = None   # engine.opensees.ElementSite: OpenSees integrates the structure
 
 
 class Run:
@@ -120,6 +121,8 @@ class Run:
         self._margin_value = math.nan                   # in the rows from the latest evaluation on
         self._next_check = 0                            # the step of the next evaluation
         self._stability_reason: str | None = None
+        self.waiting: str | None = None      # what the run waits for before its first step (OpenSees)
+        self.opensees: dict | None = None    # the OpenSees session's counts, once it ended
 
     # --- control -----------------------------------------------------------
     def stop(self, reason: str = "stop requested") -> None:
@@ -162,13 +165,18 @@ class Run:
             "stability": jsonable(self._margin.as_dict()) if self._margin else None,
             "metrics": self.metrics, "events": list(self.events),
             "recording": str(self.path) if self.path else None,
+            "waiting": self.waiting, "opensees": self.opensees,
         }
 
     # --- building ----------------------------------------------------------
     def _build(self) -> _Parts:
         cfg = self.config
         n = cfg.n_steps
-        exc = make_excitation(cfg.excitation, cfg.dt, n, self.data_dirs)
+        from_opensees = cfg.substructure.kind == "opensees"
+        # OpenSees integrates the structure with its own record: the targets
+        # it sends are written into the prescribed d as they come (engine.opensees_run)
+        exc = make_excitation(cfg.excitation, cfg.dt, n, self.data_dirs) if not from_opensees \
+            else opensees_run.Targets(n, cfg.substructure)
         structure = substructure.make_structure(cfg.substructure)
         if structure is not None:
             limit = substructure.stable_dt(structure)
@@ -192,6 +200,13 @@ class Run:
             rig.close()
             raise ValueError(f"loop_cpu = {cfg.loop_cpu} is not a CPU of this machine: allowed 0.."
                              f"{os.cpu_count() - 1} (Linux only), or none")
+        site = None
+        if from_opensees:
+            try:
+                site = opensees_run.listen(cfg.substructure, compiled_parts(rig))
+            except BaseException:
+                rig.close()
+                raise
         if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
             rig.set_reference_frequency(cfg.excitation.frequency)
         realtime = cfg.mode == "realtime"
@@ -214,7 +229,7 @@ class Run:
                              exc.d if exc.d is not None else np.zeros(0)),
             est=loop.Estimator(x0, P0, estimator.make_par(cfg.estimator, cfg.dt)),
             ns=loop.Substructure(ns_par, ns_state), comp=loop.Compensator(comp_par, comp_state), lp=lp,
-            stability=monitor)
+            stability=monitor, site=site)
 
     @staticmethod
     def _check_start(rig, safety_par: np.ndarray) -> None:
@@ -266,6 +281,8 @@ class Run:
         try:
             return self._execute(parts)
         finally:
+            if parts.site is not None:
+                parts.site.close()   # the port is free again after the run
             close = getattr(parts.rig, "close", None)
             if close:
                 close()
@@ -364,6 +381,18 @@ class Run:
         a loop of zero steps and on throwaway copies of the arrays."""
         lp = loop.new_loop(self.config.dt, 0, False, False, 0, 1, 1.0, p.lp.safety)
         ring = loop.new_ring(1, 1)
+        if p.site is not None:
+            # the split step (engine.opensees_run) on throwaway copies: step 0, then the end
+            rig = p.compiled._replace(state=p.compiled.state.copy(), rng=np.copy(p.compiled.rng))
+            est = loop.Estimator(p.est.x.copy(), p.est.P.copy(), p.est.par)
+            comp = loop.Compensator(p.comp.par, p.comp.state.copy())
+            ring = loop.new_ring(2, 1)
+            pending = np.zeros(loop.N_PENDING)
+            lp.par[loop.P_STEPS] = 1
+            loop.begin_first(pending, rig, lp, ring)
+            loop.step_to(0, 1, pending, p.drive, est, p.ns, comp, rig, lp, ring)
+            opensees_run.warm(pending, p.drive, est, p.ns, comp, rig, lp, ring)
+            return
         if p.compiled is not None:
             loop.run_steps(0, p.drive, p.est, p.ns, p.comp, p.compiled, lp, ring)
             return
@@ -375,6 +404,16 @@ class Run:
         loop.end_step(0, lp, ring.rows[0], ring, 0.0, math.nan, math.nan, True)
 
     def _loop(self, p: _Parts, ring: loop.Ring) -> None:
+        if p.site is not None:
+            self.waiting = f"waiting for OpenSees on {p.site.host}:{p.site.port}"
+            try:
+                self.opensees = opensees_run.serve(p, ring, self._stop, self._substructure_stop,
+                                                     self.config.substructure)
+            finally:
+                self.waiting = None
+            if p.lp.state[loop.L_END] == loop.END_NETWORK:
+                self._link_error = p.rig.link_error()
+            return
         loop.start_clock(p.lp, time.monotonic() + 0.001)
         if p.compiled is not None:
             loop.run_steps(0, p.drive, p.est, p.ns, p.comp, p.compiled, p.lp, ring)
@@ -382,6 +421,13 @@ class Run:
                 self._link_error = p.rig.link_error()
         else:
             self._python_loop(p, ring)
+
+    def _substructure_stop(self, reason: str) -> None:
+        """The external substructure cannot go on: the safe state, then
+        ``aborted`` with ``reason`` (a stop already asked for keeps its own)."""
+        if self._stop[0] == 0:
+            self._stop_reason = reason
+            self._stop[0] = loop.STOP_SUBSTRUCTURE
 
     def _python_loop(self, p: _Parts, ring: loop.Ring) -> None:
         """The skeleton of ``engine.loop.run_steps`` for a rig that lives in
@@ -707,4 +753,6 @@ class Run:
             return f"the recording could not be written: {self._write_error}"
         if end == loop.END_STABILITY:
             return self._stability_reason
+        if end == loop.END_SUBSTRUCTURE:
+            return self._stop_reason
         return None

@@ -57,7 +57,9 @@ def base_isolated(cfg: SubstructureConfig) -> Structure:
 
 
 def make_structure(cfg: SubstructureConfig) -> Structure | None:
-    if cfg.kind == "none":
+    """The structure the loop integrates; None where there is none in the
+    loop (no substructure, or OpenSees integrating it outside)."""
+    if cfg.kind in ("none", "opensees"):
         return None
     if cfg.kind == "base-isolated":
         return base_isolated(cfg)

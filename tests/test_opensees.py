@@ -1,0 +1,299 @@
+"""OpenSees drives the test: eadc-lab as the experimental site of a
+genericClient element (engine.opensees, engine.opensees_run).
+
+Against the real openseespy where it is installed (a test extra): case1's
+building in OpenSees with the isolator on eadc-lab's servo-hydraulic rig
+gives what eadc-lab's built-in case1 gives with the same record, structure
+and rig seed; one target per analysis step; an iterating algorithm is
+refused.  The faults (silence, a closed connection, malformed frames, a
+refused handshake) are driven by a plain socket client speaking the
+element's protocol, so they need no OpenSees."""
+from __future__ import annotations
+
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.presets import build_config
+from engine.recording import load
+from engine.run import Run
+from engine.signals import make_excitation
+from serving import free_port
+
+REPO = Path(__file__).resolve().parents[1]
+CASE1 = REPO / "docs" / "opensees" / "case1.py"
+DATA_SIZE = 256
+
+
+def _openseespy() -> bool:
+    try:
+        out = subprocess.run([sys.executable, "-c", "import openseespy.opensees"], capture_output=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        return False
+    return out.returncode == 0
+
+
+needs_opensees = pytest.mark.skipif(not _openseespy(), reason="openseespy is not importable (pip install "
+                                    "openseespy; Debian libblas3 liblapack3)")
+
+
+def nrms(a: np.ndarray, b: np.ndarray) -> float:
+    return 100.0 * float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
+
+
+def opensees_run(tmp_path, *sets: str, port: int | None = None) -> tuple[Run, threading.Thread, int]:
+    """A case1 run whose substructure is OpenSees, started in a thread and
+    listening; returns the run, its thread and the port."""
+    port = port or free_port()
+    cfg = build_config("case1", sets=["substructure.kind=opensees", f"substructure.port={port}",
+                                      "substructure.tangent_stiffness=800e3", "substructure.timeout=20", *sets])
+    run = Run(cfg, out_dir=tmp_path, keep_signals=True)
+    thread = threading.Thread(target=run.execute, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 120       # a cold numba cache compiles the split step first
+    while run.waiting is None and run.state not in ("failed",) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert run.waiting == f"waiting for OpenSees on 127.0.0.1:{port}", run.status()
+    return run, thread, port
+
+
+# --- the real OpenSees --------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def built_in(tmp_path_factory):
+    """eadc-lab's own case1 over 1 s, and its ground motion as a file for OpenSees."""
+    tmp = tmp_path_factory.mktemp("built-in")
+    cfg = build_config("case1", sets=["duration=1"])
+    run = Run(cfg, out_dir=tmp, keep_signals=True)
+    status = run.execute()
+    exc = make_excitation(cfg.excitation, cfg.dt, cfg.n_steps)
+    record = tmp / "record.txt"
+    np.savetxt(record, np.c_[np.arange(exc.xg_dd.size) * cfg.dt, exc.xg_dd])
+    return run, status, record
+
+
+@needs_opensees
+def test_case1_in_opensees_gives_the_built_in_case1(built_in, tmp_path):
+    base, base_status, record = built_in
+    run, thread, port = opensees_run(tmp_path, "duration=1.01")
+    out = tmp_path / "opensees.csv"
+    script = subprocess.run([sys.executable, str(CASE1), "--port", str(port), "--duration", "1",
+                             "--record", str(record), "--out", str(out)], capture_output=True, text=True,
+                            timeout=300)
+    thread.join(60)
+    status = run.status()
+    assert script.returncode == 0, script.stderr
+    assert status["state"] == "completed", status["reason"]     # DIE at wipe() completes the run
+    session = run.opensees
+    # one target per analysis step, and every step its N = 1 loop steps
+    assert session["analysis_steps"] == 10_000 and status["steps"] == 10_000
+    assert 0 < session["targets"] <= session["analysis_steps"]
+    assert session["frames"] == 6 * 10_000 + 3      # CentralDifference + Linear: 6 frames a step
+    # the isolator's displacement and the base acceleration: the same test
+    y_os, y_base = run.kept["y"], base.kept["y"]
+    assert nrms(y_os, y_base) < 2.0
+    acc = np.loadtxt(out, delimiter=",")
+    assert acc.shape[0] == 10_000
+    assert nrms(acc[:, 1], base.kept["a_abs"][:10_000]) < 2.0
+    j2_os, j2_base = status["metrics"]["nrms_pct"], base_status["metrics"]["nrms_pct"]
+    assert abs(j2_os - j2_base) <= 0.1 * j2_base
+    # the recording has the whole test, read back with the stock reader's layout
+    rec = load(status["recording"])
+    assert rec.state == "completed" and len(rec.signals["d"]) == 10_000
+
+
+@needs_opensees
+def test_newmark_steps_impose_one_target_each_over_their_substeps(built_in, tmp_path):
+    """Newmark + Linear sends the predictor (the last target) and then the
+    solution in every step: one target a step; with analysis_dt = 2 dt the
+    loop runs 2 steps per target, d ramping linearly between targets."""
+    _, _, record = built_in
+    run, thread, port = opensees_run(tmp_path, "duration=0.51", "substructure.analysis_dt=2e-4")
+    script = subprocess.run([sys.executable, str(CASE1), "--port", str(port), "--duration", "0.5", "--dt", "2e-4",
+                             "--record", str(record), "--integrator", "Newmark"], capture_output=True, text=True,
+                            timeout=300)
+    thread.join(60)
+    status = run.status()
+    assert script.returncode == 0, script.stderr
+    assert status["state"] == "completed", status["reason"]
+    assert run.opensees["analysis_steps"] == 2500 and status["steps"] == 5000
+    assert run.opensees["frames"] == 7 * 2500 + 3    # Newmark + Linear: 7 frames a step
+    d = run.kept["d"]
+    # d at odd steps is halfway between the targets at the even steps around it
+    assert np.allclose(d[1:-1:2], 0.5 * (d[0:-2:2] + d[2::2]), atol=1e-12, rtol=0)
+
+
+@needs_opensees
+def test_an_iterating_algorithm_is_refused_and_the_rig_goes_to_its_safe_state(built_in, tmp_path):
+    _, _, record = built_in
+    # Newton corrects a step's target where the specimen's force is not what
+    # the tangent said (0 here): at an analysis step of 10 ms the correction
+    # is microns, a second target in the step (at 0.1 ms it is below 1 nm,
+    # the same target: docs/opensees.md)
+    run, thread, port = opensees_run(tmp_path, "duration=1.01", "substructure.analysis_dt=0.01",
+                                     "substructure.tangent_stiffness=0")
+    script = subprocess.Popen([sys.executable, str(CASE1), "--port", str(port), "--duration", "1", "--dt", "0.01",
+                               "--record", str(record), "--integrator", "Newmark", "--algorithm", "Newton"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        thread.join(120)
+        status = run.status()
+        assert status["state"] == "aborted"
+        assert "moved the target twice in one analysis step" in status["reason"]
+        assert "algorithm('Linear')" in status["reason"]
+        assert status["metrics"].get("safe_state_steps", 0) > 0       # held, then ramped to rest
+        assert abs(run.kept["r"][-1]) < 1e-9
+    finally:
+        script.kill()       # OpenSees never times out: it would wait on the closed socket
+        script.wait()
+
+
+# --- the protocol's faults, from a plain client --------------------------------
+
+class Client:
+    """A genericClient element as OpenSees speaks it: handshake, then frames
+    of dataSize float64."""
+
+    def __init__(self, port: int, handshake=(2, 2, 2, 0, 1, 0, 0, 0, 2, 0, DATA_SIZE)):
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=30)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.sendall(struct.pack("=11i", *handshake))
+
+    def send(self, action: float, u=(0.0, 0.0), t: float = 0.0) -> None:
+        frame = np.zeros(DATA_SIZE)
+        frame[0] = action
+        frame[1:3] = u
+        frame[7] = t
+        self.sock.sendall(frame.tobytes())
+
+    def ask(self, action: int) -> np.ndarray:
+        self.send(action)
+        buf = b""
+        while len(buf) < 8 * DATA_SIZE:
+            chunk = self.sock.recv(8 * DATA_SIZE - len(buf))
+            assert chunk, "the site closed the connection"
+            buf += chunk
+        return np.frombuffer(buf)
+
+    def step(self, u: float, t: float) -> float:
+        """One CentralDifference-like step: trial, force, commit; the force."""
+        self.send(3, (0.0, u), t)
+        q = self.ask(10)
+        self.send(5)
+        return q
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def assert_port_free(port: int) -> None:
+    """The next run can listen on the port (as the site does, through the
+    TIME_WAIT of the connection just closed)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
+        s.listen(1)
+
+
+def finished(run: Run, thread: threading.Thread) -> dict:
+    thread.join(60)
+    assert not thread.is_alive()
+    return run.status()
+
+
+def test_die_completes_the_run_and_every_step_is_recorded(tmp_path):
+    run, thread, port = opensees_run(tmp_path, "duration=1")
+    c = Client(port)
+    targets = 1e-3 * np.sin(np.linspace(0, np.pi, 201))[1:]     # every one a new target
+    forces = [c.step(u, i * 1e-4) for i, u in enumerate(targets)]
+    stiff = c.ask(13)
+    c.send(99)
+    c.close()
+    status = finished(run, thread)
+    assert status["state"] == "completed" and status["reason"] is None
+    assert status["steps"] == 200 and run.opensees["analysis_steps"] == 200
+    # getForce answers the force measured once the target was reached, the
+    # reading that begins the next step (F_k+1 of step k's target): F at the
+    # node, the reaction at the fixed one
+    F = run.kept["F"]
+    answered = np.array([q[1] for q in forces])
+    assert np.array_equal(answered[:-1], F[1:])
+    assert np.array_equal(np.array([q[0] for q in forces]), -answered)
+    assert np.ptp(answered) > 100.0       # the isolator was moved: the forces are not all alike
+    assert np.allclose(stiff[:4], [800e3, -800e3, -800e3, 800e3])
+    assert np.allclose(run.kept["d"][1:], targets[:-1])       # d_k+1 is the step's target
+    rec = load(status["recording"])
+    assert rec.state == "completed" and len(rec.signals["t"]) == 200
+    assert_port_free(port)
+
+
+@pytest.mark.parametrize("fault, expect", [
+    ("silent", "silent for 1 s (substructure.timeout)"),
+    ("close", "closed the connection before DIE"),
+    ("action", "unknown action 42.0"),
+    ("nan", "not finite"),
+])
+def test_a_fault_ends_the_run_in_its_safe_state_with_its_reason(tmp_path, fault, expect):
+    run, thread, port = opensees_run(tmp_path, "duration=2", "substructure.timeout=1")
+    c = Client(port)
+    for i in range(300):
+        c.step(2e-3 * np.sin(i / 50), i * 1e-4)
+    if fault == "close":
+        c.close()
+    elif fault == "action":
+        c.send(42)
+    elif fault == "nan":
+        c.send(3, (0.0, float("nan")), 0.03)
+    status = finished(run, thread)
+    c.close()
+    assert status["state"] == "aborted", status
+    assert expect in status["reason"]
+    # nothing lost: every step recorded, then the hold and the ramp to rest
+    assert status["metrics"]["test_steps"] == 300 and status["metrics"]["safe_state_steps"] > 0
+    rec = load(status["recording"])
+    assert len(rec.signals["t"]) == status["steps"]
+    assert abs(rec.signals["r"][-1]) < 1e-12
+    assert rec.signals["r"][300] == pytest.approx(rec.signals["r"][299])   # held first, never a jump
+
+
+def test_a_wrong_handshake_is_refused_naming_the_element_command(tmp_path):
+    run, thread, port = opensees_run(tmp_path, "duration=1")
+    c = Client(port, handshake=(4, 4, 4, 0, 1, 0, 0, 0, 4, 0, DATA_SIZE))
+    status = finished(run, thread)
+    c.close()
+    assert status["state"] == "aborted"
+    assert "handshake [4, 4, 4, 0, 1, 0, 0, 0, 4, 0, 256] refused" in status["reason"]
+    assert f"element('genericClient', tag, '-node', i, j, '-dof', 1, '-dof', 1, '-server', {port}" in status["reason"]
+    assert status["steps"] == 0
+
+
+def test_a_run_waiting_for_opensees_can_be_stopped(tmp_path):
+    run, thread, port = opensees_run(tmp_path, "duration=1")
+    run.stop("operator")
+    status = finished(run, thread)
+    assert status["state"] == "stopped" and status["steps"] == 0 and status["waiting"] is None
+    assert_port_free(port)
+
+
+def test_a_port_in_use_is_refused_before_anything_moves(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        cfg = build_config("case1", sets=["substructure.kind=opensees", f"substructure.port={port}"])
+        with pytest.raises(ValueError, match=f"substructure.port = {port}: cannot listen"):
+            Run(cfg, out_dir=tmp_path).execute()
+    assert list(tmp_path.iterdir()) == []       # no file
+
+
+def test_analysis_dt_must_be_a_whole_multiple_of_dt():
+    from engine.config import ConfigError
+    with pytest.raises(ConfigError, match="substructure.analysis_dt = 0.00015 s must be a whole multiple"):
+        build_config("case1", sets=["substructure.kind=opensees", "substructure.analysis_dt=1.5e-4"])
