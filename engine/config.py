@@ -15,7 +15,7 @@ import typing
 from typing import Annotated, Literal
 
 from annotated_types import Ge, Gt, Le, Lt, MaxLen
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, model_validator
 
 
 MAX_STEPS = 50_000_000   # steps of one run (duration / dt)
@@ -270,7 +270,7 @@ class RigConfig(_Section):
     k: float = Field(0.97, gt=0, le=10.0, description="first-order: plant gain")
     noise_rms: float = Field(0.0, ge=0, le=0.1, description="white measurement noise on y, m")
     force_noise_rms: float = Field(0.0, ge=0, le=1e6, description="white measurement noise on F, N")
-    quantise: bool = Field(False, description="16-bit quantisation of y over +-stroke")
+    quantise: StrictBool = Field(False, description="16-bit quantisation of y over +-stroke")
     schedule: list[ScheduleStep] = Field(default_factory=list, max_length=MAX_SCHEDULE,
                                          description="first-order: plant changes mid-run")
     tau_amplitude_slope: float = Field(
@@ -296,7 +296,7 @@ class RigConfig(_Section):
     data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
     connect_timeout: float = Field(5.0, gt=0, le=120.0, description="openfresco-tcp: connect timeout, s")
     step_timeout: float = Field(0.5, gt=0, le=60.0, description="openfresco-tcp: per-step reply timeout, s")
-    poll: bool = Field(True, description="openfresco-tcp: wait for each reply by polling the socket in a loop "
+    poll: StrictBool = Field(True, description="openfresco-tcp: wait for each reply by polling the socket in a loop "
                        "(lowest round trip; the loop's core is busy anyway) rather than asleep in poll(2); "
                        "docs/real-rig.md")
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
@@ -333,7 +333,7 @@ class EstimatorConfig(_Section):
         10.0, ge=0, le=1e6,
         description="hold tau_hat and k_hat while |r| and |y| are both below this many sqrt(R) (the rig's motion "
         "is at the noise level, as at the start of a faded-in test); 0: learn from every sample, as the paper")
-    hold_on_saturation: bool = Field(
+    hold_on_saturation: StrictBool = Field(
         True, description="hold tau_hat and k_hat while the command is at the stroke, the rig reports saturation "
         "or the command asks for more than rig.max_velocity, and for saturation_hold after; false: learn from "
         "every sample, as the paper")
@@ -360,6 +360,25 @@ class CompensatorConfig(_Section):
     identified by bounded least squares over a moving window."""
 
     kind: Literal["eadc", "none", "model-based", "polynomial", "ats"] = "eadc"
+    inverse: Literal["eq19", "exact"] = Field(
+        "eq19", description="eadc: eq19, the paper's lead (tau s + 1) / (k (tau s / alpha + 1)); exact: the one-step "
+        "inverse of the EKF's discrete model, r_k = (d_k+1 - a d_k) / b (a, b from tau_hat and k_hat in the "
+        "estimator's own discretisation; no added pole, alpha unused)")
+    target_ahead: bool = Field(
+        True, description="eadc, inverse = exact: d_k+1 is known at step k (the excitation law and the "
+        "substructure's central difference give it: every target source of eadc-lab); false: the target for "
+        "t_k+1 is treated as arriving only then (an external master, an operator), and the inverse "
+        "extrapolates it from d_k, d_k-1, d_k-2")
+    feedback: Literal["none", "pi"] = Field(
+        "none", description="eadc: feedback on the tracking error d_k - y_k added to the feedforward command; pi: "
+        "gains from tau_hat and k_hat live (Kp = feedback_speed / k_hat, Ki = Kp / tau_hat), bounded by "
+        "feedback_limit, with anti-windup")
+    feedback_speed: float = Field(
+        1.0, gt=0, le=20.0, description="eadc feedback: the error's closed-loop time constant is tau_hat / this")
+    feedback_limit: float = Field(
+        0.005, gt=0, le=1.0, description="eadc feedback: |feedback term| <= this, m; its change per step is "
+        "also kept within half the command-rate limit (rig.safety.max_rate dt / 2) and the sum never "
+        "beyond the command limit (rig.stroke, rig.safety.max_r)")
     alpha: float = Field(10.0, gt=1.0, le=1000.0, description="eq. (19) pole/zero ratio, > 1")
     tau: float = Field(0.025, gt=0, le=10.0, description="model-based: fixed tau, s")
     k: float = Field(1.0, gt=0, le=10.0, description="model-based: fixed k")
@@ -392,6 +411,11 @@ class CompensatorConfig(_Section):
             if not (math.isfinite(lo) and math.isfinite(hi) and -top <= lo <= hi <= top):
                 raise ValueError(f"compensator.{name} = [{lo:g}, {hi:g}] must be two finite numbers "
                                  f"-{top:g} <= low <= high <= {top:g}")
+        if self.kind != "eadc":
+            for name, default in (("inverse", "eq19"), ("feedback", "none")):
+                if getattr(self, name) != default:
+                    raise ValueError(f"compensator.{name} = {getattr(self, name)} is a setting of the eadc: set "
+                                     f"compensator.kind = eadc, or leave compensator.{name} = {default}")
         if self.kind == "ats" and not self.a1_range[0] <= self.delay <= self.a1_range[1]:
             raise ValueError(f"compensator.delay = {self.delay:g} s is outside compensator.a1_range = "
                              f"[{self.a1_range[0]:g}, {self.a1_range[1]:g}] s: a1 starts at the delay")
@@ -454,6 +478,11 @@ class RunConfig(_Section):
             if not c.update_every <= window_steps <= 1_000_000:
                 raise ValueError(f"compensator.window = {c.window:g} s is {window_steps} steps at dt = {self.dt:g} s: "
                                  f"allowed from compensator.update_every ({c.update_every}) to 1,000,000 steps")
+        if c.feedback != "none":
+            max_error = self.rig.safety.max_error or 0.25 * self.rig.stroke
+            if c.feedback_limit >= max_error:
+                raise ValueError(f"compensator.feedback_limit = {c.feedback_limit:g} m must be below the tracking-error "
+                                 f"interlock rig.safety.max_error = {max_error:g} m, or the feedback alone could trip it")
         if self.n_steps > MAX_STEPS:
             raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most {MAX_STEPS:,}")
         return self

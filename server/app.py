@@ -27,12 +27,12 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from engine import __version__
-from engine.jsonable import jsonable
 
 from .docs import STATIC, add_docs
-from .errors import InvalidConfig, ServiceError, echo
+from .errors import MAX_DEPTH, InvalidConfig, ServiceError, echo, safe, safe_text
 from .guard import Guard
-from .routers import campaigns, presets, recordings, runs, stream
+from .models import UNSAFE_BODY
+from .routers import campaigns, presets, recordings, replays, runs, stream
 from .services import Services
 from .settings import Settings
 
@@ -83,14 +83,15 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
                          title="eadc-lab", version=__version__, lifespan=lifespan,
                          generate_unique_id_function=operation_id,
                          description="Real-time hybrid simulation with the EKF-based adaptive compensator "
-                         "(EADC): start, watch and stop tests, and review their recordings.")
+                         "(EADC): start, watch and stop tests, and review their recordings.\n\n"
+                         + limits_text(settings))
     app.state.services = services
     app.add_middleware(Guard, settings=settings)
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):
         detail = exc.errors if isinstance(exc, InvalidConfig) else str(exc)
-        return JSONResponse({"detail": jsonable(detail)}, status_code=exc.status_code)
+        return JSONResponse({"detail": safe(detail)}, status_code=exc.status_code)
 
     @app.exception_handler(RequestValidationError)
     async def request_error(request: Request, exc: RequestValidationError):
@@ -101,13 +102,18 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
             msg = e.get("msg", "invalid")
             if e.get("type") == "extra_forbidden":
                 msg = "unknown key: the request bodies are described at /docs"
+            if e.get("type") == UNSAFE_BODY:   # a surrogate or deep nesting: its key, never its value
+                ctx = e.get("ctx") or {}
+                out.append({"key": ctx.get("key", "(body)"), "value": None, "message": ctx.get("message", msg)})
+                continue
             if e.get("type") == "json_invalid":   # loc is ("body", position)
                 why = (e.get("ctx") or {}).get("error", "JSON decode error")
                 out.append({"key": "(body)", "value": None, "message": f"the body is not valid JSON: {why} at "
                             f"character {loc[-1] if loc else 0}; send a JSON object, e.g. {{\"preset\": \"sim3\"}}"})
                 continue
-            out.append({"key": ".".join(loc)[:200] or "(body)", "value": echo(e.get("input")), "message": msg})
-        return JSONResponse({"detail": jsonable(out)}, status_code=422)
+            out.append({"key": ".".join(loc) or "(body)", "value": echo(e.get("input")), "message": msg})
+        return JSONResponse({"detail": safe([{**e, "key": safe_text(e["key"], 200)} for e in out])},
+                            status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException):
@@ -115,15 +121,15 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
         if exc.status_code == 405:   # Starlette names the methods of one route only
             headers["Allow"] = ", ".join(allowed_methods(app, request.url.path))
         if exc.status_code == 400 and detail == "There was an error parsing the body":   # FastAPI's words
-            detail = ("the request body cannot be read (not UTF-8 text): send a JSON object, e.g. "
-                      '{"preset": "sim3"}, with Content-Type: application/json')
-        return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=headers)
+            detail = unreadable_body(exc.__cause__)
+        return JSONResponse({"detail": safe(detail)}, status_code=exc.status_code, headers=headers)
 
     add_docs(app)
     app.include_router(presets.router)
     app.include_router(runs.router)
     app.include_router(stream.router)
     app.include_router(recordings.router)
+    app.include_router(replays.router)
     app.include_router(campaigns.router)
 
     app.openapi = lambda: app.openapi_schema or _as_sent(FastAPI.openapi(app), settings)
@@ -138,6 +144,34 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     else:
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def limits_text(settings: Settings) -> str:
+    """The bounds of this server, as its ``eadc serve`` flags set them, for
+    the OpenAPI description (each refusal names its flag too)."""
+    hosts = f"network rigs only to {', '.join(settings.rig_hosts)}" if settings.rig_hosts else "no network rigs"
+    return ("Limits of this server (eadc serve flags): "
+            f"request bodies up to {settings.max_body_kb} KiB (--max-body-kb, 413 above); "
+            f"{hosts} (--rig-host, 403 otherwise; a token is required); "
+            f"{settings.max_replays} replays at once (--max-replays, 429 above), "
+            f"none slower than {settings.min_replay_speed:g} x real time (--min-replay-speed, 422); "
+            f"campaigns of at most {settings.max_campaign_samples:,} samples (--max-campaign-samples) and "
+            f"{settings.max_campaign_hours:g} simulated hours (--max-campaign-hours), 422 above; "
+            f"{settings.max_stream_clients} stream clients (--max-stream-clients); "
+            f"runs need {settings.min_free_mb:g} MB free (--min-free-mb, 507).")
+
+
+def unreadable_body(cause: BaseException | None) -> str:
+    """Why the JSON parser could not read a body, from the exception it
+    raised (FastAPI's 400 says only "error parsing the body")."""
+    example = 'send a JSON object, e.g. {"preset": "sim3"}, with Content-Type: application/json'
+    if isinstance(cause, RecursionError):
+        return (f"the request body nests too deeply for the JSON reader (nesting of more than about "
+                f"{sys.getrecursionlimit()} levels); this server takes at most {MAX_DEPTH}: {example}")
+    if isinstance(cause, ValueError) and "integer string conversion" in str(cause):
+        return (f"the request body holds an integer of more than {sys.get_int_max_str_digits()} digits, "
+                f"which this server does not read; no field takes one: {example}")
+    return f"the request body cannot be read (not UTF-8 text): {example}"
 
 
 def operation_id(route: APIRoute) -> str:
@@ -165,6 +199,10 @@ def _as_sent(schema: dict, settings: Settings) -> dict:
                 answers.pop("401", None)
     for name in ("HTTPValidationError", "ValidationError"):
         components.get("schemas", {}).pop(name, None)
+    speed = components.get("schemas", {}).get("ReplayRequest", {}).get("properties", {}).get("speed")
+    if speed is not None:   # the bound this server enforces (--min-replay-speed), not the model's > 0
+        speed.pop("exclusiveMinimum", None)
+        speed["minimum"] = settings.min_replay_speed
     if settings.token is None:
         components.pop("securitySchemes", None)
     return schema

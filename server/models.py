@@ -5,7 +5,30 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
+from pydantic_core import PydanticCustomError
+
+from .errors import unsafe_text
+
+UNSAFE_BODY = "unsafe_body"
+
+
+class Body(BaseModel):
+    """A request body: strict (``{"fastest": 0}`` is no boolean), and
+    refused before validation where no answer could quote it back: a string
+    or key holding a lone UTF-16 surrogate, or nesting deeper than
+    ``server.errors.MAX_DEPTH`` (the 422 names the key, never the value)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _quotable(cls, data: Any) -> Any:
+        found = unsafe_text(data)
+        if found:
+            key, message = found
+            raise PydanticCustomError(UNSAFE_BODY, "{message}", {"key": key, "message": message})
+        return data
 
 
 class FieldError(BaseModel):
@@ -25,9 +48,12 @@ class MessageResponse(BaseModel):
 
 
 _ANSWERS = {
-    400: "the body cannot be read: not UTF-8 text",
+    400: "the body cannot be read: not UTF-8 text, nested too deeply for the JSON reader, or an integer of "
+         "more than 4300 digits (the answer says which)",
     401: "this server has a token (eadc serve --token) and the request's was missing or wrong",
     403: "a cross-site request: its Origin is not this server's",
+    429: "the server runs as many of these at once as it allows (the answer names the eadc serve flag)",
+    502: "the network rig the run connects to failed: refused, timed out, or a bad handshake",
     404: "no such run or recording",
     409: "the state does not allow it now",
     413: "the request body is above the server's limit (eadc serve --max-body-kb)",
@@ -155,10 +181,14 @@ class RunStatus(BaseModel):
         None, description="the run's full config (GET and POST answers; not in the stream's status)")
 
 
-class RunRequest(BaseModel):
-    """Either a preset with overrides, or a full configuration."""
+class RunRequest(Body):
+    """Either a preset with overrides, or a full configuration: ``config``
+    goes with neither ``preset`` nor ``overrides`` (the schema says so with
+    ``not``; such a body is a 422 naming ``config``)."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={
+        "not": {"anyOf": [{"required": ["config", "preset"]}, {"required": ["config", "overrides"]}]},
+        "examples": [
         {"preset": "sim3"},
         {"preset": "case1", "overrides": {"mode": "realtime", "compensator": {"alpha": 20}}},
         {"config": {"duration": 5, "excitation": {"kind": "sine", "frequency": 1.0, "ramp": 0.5}}},
@@ -197,6 +227,16 @@ class Health(BaseModel):
     max_stream_clients: int = Field(description="stream clients at once (eadc serve --max-stream-clients)")
 
 
+class DamagedStretch(BaseModel):
+    """A part of a recording that cannot be read."""
+
+    offset: int = Field(description="byte of the file where it begins")
+    first_step: int = Field(description="the first step it lost")
+    resumed_at: int | None = Field(description="the first step after the lost ones (= first_step: none "
+                                   "lost; null: not known, the file ends unreadable)")
+    why: str = Field(description="what is wrong there (CRC mismatch, a decompression error, no record)")
+
+
 class RecordingSummary(BaseModel):
     """A run file, read from its MCAP metadata (no steps decoded)."""
 
@@ -207,6 +247,7 @@ class RecordingSummary(BaseModel):
     preset: str | None = None
     start_time: str | None = Field(None, description="ISO 8601, UTC")
     state: str = Field(description="completed, stopped, aborted, failed, incomplete (cut file), "
+                       "damaged (a chunk fails its CRC or decompression: first_bad_step, damage), "
                        "running (being written) or unreadable")
     reason: str | None = None
     duration_s: float | None = Field(None, description="simulated time recorded, s")
@@ -217,12 +258,20 @@ class RecordingSummary(BaseModel):
     rig: str | None = None
     compensator: str | None = Field(None, description="compensator kind (eadc, none, model-based, ...)")
     alpha: float | None = Field(None, description="eadc: the alpha of eq. (19)")
+    inverse: str | None = Field(None, description="eadc: eq19 or exact (compensator.inverse; none: a recording "
+                                "made before the setting, eq19)")
+    feedback: str | None = Field(None, description="eadc: none or pi (compensator.feedback)")
     excitation: str | None = None
     notes: str | None = Field(None, description="the operator's notes (<id>.notes.json beside the file)")
     metrics: dict[str, Any] = {}
     complete: bool = False
     size_bytes: int = 0
-    recovered_note: str | None = None
+    recovered_note: str | None = Field(None, description="a cut, damaged or recovered file: what was read "
+                                       "and what is lost")
+    first_bad_step: int | None = Field(None, description="damaged: the first step the damage lost")
+    end_state: str | None = Field(None, description="damaged: the state the run ended with (its end record)")
+    damage: list[DamagedStretch] = Field([], description="damaged: each unreadable stretch of the file "
+                                         "(`eadc recover` salvages the steps around them)")
     error: str | None = Field(None, description="why the file cannot be read (state unreadable)")
 
 
@@ -233,11 +282,11 @@ class RecordingDetail(RecordingSummary):
     replays: list[Replay] = Field([], description="replays into the viewer started by this server")
 
 
-class ReplayRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    speed: float = Field(1.0, gt=0, le=1000, description="times real time: 1 real time, 10 ten times faster")
-    fastest: bool = Field(False, description="as fast as possible (speed is then ignored)")
+class ReplayRequest(Body):
+    speed: float = Field(1.0, gt=0, le=1000, description="times real time: 1 real time, 10 ten times faster; "
+                         "at least eadc serve --min-replay-speed (default 0.1)")
+    fastest: StrictBool = Field(False, description="as fast as possible (speed is then ignored): true or "
+                                "false, not 0 or 1")
 
 
 class Replay(BaseModel):
@@ -247,10 +296,13 @@ class Replay(BaseModel):
     fastest: bool = Field(description="as fast as possible")
     display_rate: float = Field(description="Hz: the replay shows the steps the live view showed, "
                                             "at the server's --display-rate")
-    state: Literal["replaying", "done", "failed"]
+    state: Literal["replaying", "done", "stopped", "failed"] = Field(
+        description="stopped: by POST /api/replays/{id}/stop, what was sent stays in the viewer")
     rerun_recording_id: str | None = Field(
         None, description="id of the new recording in the Rerun viewer, known once the replay is done")
     error: str | None = None
+    warning: str | None = Field(None, description="a cut or damaged file: the replay shows its readable "
+                                "steps; this says which are lost")
 
 
 class ReplayStarted(Replay):
@@ -280,11 +332,11 @@ class RecordingSignals(BaseModel):
         description="tau_hat (s), k_hat, tau_true, k_true (simulated rigs), d, r, y, error = y - d (m), F (N, "
         "where the rig reports one)")
     metrics: dict[str, Any] = Field(description="the run's metrics: delay_ms (J1), nrms_pct (J2), peak_pct (J3)...")
+    warning: str | None = Field(None, description="a cut or damaged file: the buckets hold its readable steps "
+                                "(those of lost steps are null); this says which are lost")
 
 
-class Notes(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class Notes(Body):
     text: str = Field("", max_length=4000, description="the operator's notes on a recording")
 
 

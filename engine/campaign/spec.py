@@ -148,23 +148,37 @@ def parse_spec(tree: dict, base_dir: str | Path = ".") -> CampaignSpec:
         if not spec.rehearse.is_file():
             raise SpecError(f"campaign spec: rehearse = {tree['rehearse']!r}: no such recording "
                             f"({spec.rehearse}); paths are relative to the spec's folder")
-    spec.set = _flatten(tree.get("set", {}), lambda v: False)
+    spec.set = _flatten(_table(tree, "set"), lambda v: False)
     if "mode" in spec.set and spec.set["mode"] != "fast":
         raise SpecError(f"campaign spec: [set] mode = {spec.set['mode']!r}: campaign samples run headless "
                         "in fast mode; remove the key")
-    spec.grid = _flatten(tree.get("grid", {}), lambda v: False)
+    spec.grid = _flatten(_table(tree, "grid"), lambda v: False)
     for key, values in spec.grid.items():
         if not isinstance(values, list) or not values:
             raise SpecError(f"campaign spec: [grid] {key} = {values!r}: allowed a non-empty list of values "
                             "(a tuple key takes a list of lists, or use its _scale key)")
         if key == "preset" and any(v not in PRESETS for v in values):
             raise SpecError(f"campaign spec: [grid] preset = {values!r}: allowed presets {', '.join(PRESETS)}")
-    spec.random = _parse_random(tree.get("random", {}), spec)
+    spec.random = _parse_random(_table(tree, "random"), spec)
     both = (set(spec.grid) & set(spec.random)) | (set(spec.set) & set(spec.param_keys))
     if both:
         raise SpecError(f"campaign spec: {', '.join(sorted(both))} given twice ([set], [grid], [random]): "
                         "keep each key in one place")
     return spec
+
+
+_TABLE_EXAMPLES = {"set": '[set] duration = 2.0', "grid": '[grid] "compensator.alpha" = [10, 20]',
+                   "random": '[random] n = 8, "rig.tau" = { uniform = [0.02, 0.03] }'}
+
+
+def _table(tree: dict, name: str) -> dict:
+    """The [set], [grid] or [random] table of a spec ({} where absent), or
+    ``SpecError`` where it is not a table."""
+    table = tree.get(name, {})
+    if not isinstance(table, dict):
+        raise SpecError(f"campaign spec: {name} = {str(table)[:80]}: allowed a table of dotted keys, e.g. "
+                        f"{_TABLE_EXAMPLES[name]}")
+    return table
 
 
 def _parse_random(table: dict, spec: CampaignSpec) -> dict:
@@ -248,14 +262,59 @@ def _resolve(spec: CampaignSpec, point: dict, base: dict) -> RunConfig:
     return build_config(preset, tree) if scales else cfg
 
 
+def sample_count(spec: CampaignSpec) -> int:
+    """How many samples ``plan`` makes: grid combinations x random draws x
+    repeats, counted without making any (a bound is checked on it first)."""
+    n = spec.repeats * max(1, spec.random_n if spec.random else 1)
+    for values in spec.grid.values():
+        n *= len(values)
+    return n
+
+
+def longest_duration(spec: CampaignSpec) -> float:
+    """The longest ``duration`` a sample of ``spec`` can have, s, from the
+    spec alone (its grid or random range, ``[set]``, the base config, each
+    preset's own): with ``sample_count`` a bound on the simulated time a
+    campaign costs, known before anything is planned."""
+    if "duration" in spec.random:
+        return spec.random["duration"][2]
+    if "duration" in spec.grid:
+        values = spec.grid["duration"]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            raise SpecError(f"campaign spec: [grid] duration = {values!r}: allowed numbers (simulated seconds)")
+        return float(max(values))
+    base = copy.deepcopy(spec.config)
+    for key, value in spec.set.items():
+        set_dotted(base, key, value)
+    longest = 0.0
+    for preset in spec.grid.get("preset", [spec.preset]):
+        tree = _merge(copy.deepcopy(PRESETS[preset]) if preset in PRESETS else {}, base)
+        value = tree.get("duration", RunConfig.model_fields["duration"].default)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            longest = max(longest, float(value))
+        # else: not a number, which planning refuses with the key's own message
+    return longest
+
+
 def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
-    """Every sample of the campaign, configs resolved and validated.
+    """Every sample of the campaign (``iter_plan``), as a list."""
+    return list(iter_plan(spec, identified))
+
+
+def iter_plan(spec: CampaignSpec, identified=None):
+    """Every sample of the campaign, configs resolved and validated, one at
+    a time: a caller that sends each to a worker holds none of them.
 
     Parameters
     ----------
     spec : CampaignSpec
     identified : engine.identify.Identified, optional
         The rig identified from ``spec.rehearse``: every sample runs on it.
+
+    Yields
+    ------
+    Sample
+        In a fixed order: the same spec plans the same samples.
 
     Raises
     ------
@@ -267,10 +326,9 @@ def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
         set_dotted(base, key, value)
     if identified is not None:
         base = _merge(base, {"rig": identified.rig_overrides()})
-    combos = [dict(zip(spec.grid, values)) for values in itertools.product(*spec.grid.values())]
     draws = _draws(spec)   # seeded: the same points for every grid combination
-    samples = []
-    for combo in combos:
+    for values in itertools.product(*spec.grid.values()):
+        combo = dict(zip(spec.grid, values))
         for draw in draws:
             point = {**combo, **draw}
             try:
@@ -293,5 +351,4 @@ def plan(spec: CampaignSpec, identified=None) -> list[Sample]:
                 except ValidationError as err:
                     raise SpecError(f"campaign sample {json.dumps(point)}: {format_validation_error(err)}") from None
                 seed = tree["rig"]["seed"]
-                samples.append(Sample(key=sample_key(tree, seed), point=point, seed=seed, config=tree))
-    return samples
+                yield Sample(key=sample_key(tree, seed), point=point, seed=seed, config=tree)
