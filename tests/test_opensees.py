@@ -297,3 +297,31 @@ def test_analysis_dt_must_be_a_whole_multiple_of_dt():
     from engine.config import ConfigError
     with pytest.raises(ConfigError, match="substructure.analysis_dt = 0.00015 s must be a whole multiple"):
         build_config("case1", sets=["substructure.kind=opensees", "substructure.analysis_dt=1.5e-4"])
+
+
+# --- through the server ---------------------------------------------------------
+
+def test_a_rest_run_waits_for_opensees_says_so_and_can_be_stopped(tmp_path):
+    from serving import Server
+
+    srv = Server(tmp_path / "recordings")
+    try:
+        port = free_port()
+        body = {"preset": "case1", "overrides": {"substructure": {"kind": "opensees", "port": port}}}
+        # a port that other machines could reach needs the operator's --rig-host
+        refused = srv.http.post("/api/runs", json={"preset": "case1", "overrides": {
+            "substructure": {"kind": "opensees", "host": "0.0.0.0", "port": port}}})
+        assert refused.status_code == 403 and "--rig-host" in refused.json()["detail"]
+        started = srv.http.post("/api/runs", json=body, timeout=60)
+        assert started.status_code == 201, started.text
+        run_id = started.json()["id"]
+        status = srv.wait_for(run_id, states=("running",))
+        deadline = time.monotonic() + 60
+        while status.get("waiting") is None and time.monotonic() < deadline:
+            status = srv.http.get(f"/api/runs/{run_id}").json()
+            time.sleep(0.05)
+        assert status["waiting"] == f"waiting for OpenSees on 127.0.0.1:{port}"
+        stopped = srv.http.post(f"/api/runs/{run_id}/stop", timeout=30).json()
+        assert stopped["state"] == "stopped" and stopped["steps"] == 0
+    finally:
+        srv.close()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import errno
+import ipaddress
 import logging
 import math
 import threading
@@ -175,6 +176,12 @@ class RunService:
         --rig-host``, and only on a server with a token (the request has
         shown it: ``require_token``); else ``Forbidden``, before any
         connection is tried."""
+        sub = cfg.substructure
+        if sub.kind == "opensees" and not (_loopback(sub.host) or
+                                           rig_host_allowed(self.settings.rig_hosts, sub.host, sub.port)):
+            raise Forbidden(f"substructure.host = {sub.host}: this server lets a run listen for OpenSees only on "
+                            f"a loopback address, or on one the operator allowed with eadc serve --rig-host "
+                            f"HOST[:PORT]; nothing was opened")
         rig = cfg.rig
         if rig.kind in SIMULATED_RIGS:
             return
@@ -382,3 +389,13 @@ class RunService:
     @property
     def stream_clients(self) -> int:
         return self._clients
+
+
+def _loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 or localhost: reachable from this machine only."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
