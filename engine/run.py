@@ -806,7 +806,7 @@ class Run:
                 loop.END_OVERRUNS: "watchdog:max_consecutive_overruns",
                 loop.END_LATE_FRACTION: "watchdog:max_overrun_fraction", loop.END_RING_FULL: "recorder",
                 loop.END_WRITE_ERROR: "recording-write", loop.END_STABILITY: "interlock:min_stability_margin",
-                loop.END_NETWORK: "network"}.get(end)
+                loop.END_NETWORK: "network", loop.END_SUBSTRUCTURE: "substructure:opensees"}.get(end)
 
     def _timing_metrics(self, parts: _Parts, n: int) -> dict:
         """Realtime and network figures of the whole run."""
