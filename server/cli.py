@@ -1,6 +1,6 @@
 """The ``eadc`` console script: the engine's commands (``presets``, ``run``,
-``report``, ``recover``) plus ``serve`` (and ``replay``, from
-``server.rerun_log``, where it is installed).
+``report``, ``recover``) plus ``serve`` and ``replay`` (``server.replay_cli``:
+the Rerun SDK is imported only when a replay runs).
 
 ``eadc serve`` binds the API's socket itself before anything else starts, so
 a taken port is a one-line message naming the flag that changes it, and the
@@ -157,7 +157,7 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
 def build_parser() -> argparse.ArgumentParser:
     """The engine's commands (presets, run, report, recover, rig-emulator)
     with ``serve`` and ``replay``."""
-    from .rerun_log import add_replay_parser
+    from .replay_cli import add_replay_parser
 
     return engine_cli.build_parser(add_serve_parser, add_replay_parser)
 
