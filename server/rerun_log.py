@@ -1,7 +1,7 @@
 """A run in Rerun: the blueprint, live logging and the replay of recordings.
 
 One Rerun recording per run (application ``eadc-lab``, recording id = run id,
-name = preset and start time), on a duration timeline ``t`` (simulated time,
+name = live or replay, preset and start time), on a duration timeline ``t`` (simulated time,
 s).  Signals go in columns (``send_columns``), in batches: a live run's from
 its ``server.tap.LiveTap`` (the display resolution, the same windows the
 WebSocket stream gets), a replay's from the file with the same windows; the
@@ -122,8 +122,10 @@ def blueprint(simulated: bool, window_s: float | None = WINDOW_S, force: bool = 
     )
 
 
-def recording_name(preset: str | None, start_time: str | None) -> str:
-    """``"<preset> <start time, UTC>"``, the name a run's recording shows."""
+def recording_name(preset: str | None, start_time: str | None, kind: str = "live") -> str:
+    """``"<kind> <preset> <start time, UTC>"``, the name a run's recording
+    shows: what it is comes first (``live``, ``replay x10``), because the
+    viewer's recordings panel cuts long names at their end."""
     when = start_time or ""
     try:
         stamp = datetime.fromisoformat(when)
@@ -132,7 +134,7 @@ def recording_name(preset: str | None, start_time: str | None) -> str:
         when = stamp.strftime("%Y-%m-%d %H:%M:%S UTC")
     except ValueError:
         pass
-    return f"{preset or 'custom'} {when}".strip()
+    return f"{kind} {preset or 'custom'} {when}".strip()
 
 
 # --------------------------------------------------------------------------
@@ -366,7 +368,7 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     recording_id = f"{rec.run_id}-replay-{stamp}-{secrets.token_hex(2)}"
     label = "max" if math.isinf(factor) else f"x{factor:g}"
-    name = f"{recording_name(rec.info.get('preset'), rec.info.get('start_time'))} (replay {label})"
+    name = recording_name(rec.info.get("preset"), rec.info.get("start_time"), kind=f"replay {label}")
     stream = _open(recording_id, name, simulated, force, connect, save, window_s)
     try:
         t = rows[:, _I["t"]]

@@ -111,7 +111,9 @@ def test_replay_saves_rrd_with_decimated_samples(sim3_mcap, tmp_path, rate, expe
     [store] = RrdReader(out).recordings()
     assert store.application_id == APP_ID
     assert store.recording_id.startswith(f"{rec.run_id}-replay-")
-    assert rrd_property(out, "RecordingInfo:name").startswith("sim3 ")
+    # a replay says so first: the viewer's recordings panel cuts names at their end
+    assert rrd_property(out, "RecordingInfo:name").startswith("replay ")
+    assert " sim3 " in rrd_property(out, "RecordingInfo:name")
     assert RrdReader(out).blueprints(), "the .rrd carries no blueprint"
 
 
@@ -218,7 +220,7 @@ def test_live_logger_to_rrd_keeps_one_recording_per_run(tmp_path):
     assert max(calls) < 0.05, f"listener took {max(calls) * 1e3:.1f} ms"
     [store] = RrdReader(out).recordings()
     assert store.recording_id == run.id
-    assert rrd_property(out, "RecordingInfo:name") == "sim3 2026-12-14 10:00:00 UTC"
+    assert rrd_property(out, "RecordingInfo:name") == "live sim3 2026-12-14 10:00:00 UTC"
     rec_t = np.arange(1000) * 2e-3
     for entity in ("/tau/tau_hat", "/tau/tau_true", "/k/k_hat", "/displacement/y", "/error/y_minus_d"):
         t, _ = rrd_series(out, entity)
