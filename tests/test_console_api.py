@@ -203,7 +203,10 @@ def test_every_operation_has_a_short_id_and_every_field_one_json_type(server):
                 assert len({type(v) for v in node["enum"]}) == 1, (where, node["enum"])
             for key in ("anyOf", "oneOf"):
                 if key in node:
-                    types = [s.get("type", s.get("$ref")) for s in node[key] if s.get("type") != "null"]
+                    # the alternatives that are types; a bare constraint (the
+                    # "required" sets of RunRequest's not: preset or config) is none
+                    types = [s.get("type", s.get("$ref")) for s in node[key]
+                             if s.get("type") != "null" and ("type" in s or "$ref" in s)]
                     assert len(types) <= 1, (where, node[key])
             for k, v in node.items():
                 walk(v, f"{where}.{k}")

@@ -226,15 +226,19 @@ def test_the_watchdog_tile_says_tripped(page: Page, server: Server):
     open_dashboard(page, server, "sim3")
     field(page, "duration").fill("5")
     field(page, "mode").select_option("realtime")
-    field(page, "max_consecutive_overruns").fill("10")
+    # one late step in a window of 1000 trips the fraction watchdog: the
+    # stall below makes one on any machine (the schedule re-anchors after a
+    # stall, so the steps after it are on time and a streak limit would not
+    # be reached on a quiet machine)
+    field(page, "max_overrun_fraction").fill("0.0001")
     page.get_by_test_id("start").click()
     expect(station(page)).to_have_attribute("data-verdict", "running", timeout=LONG)
-    stall(server, 0.2)        # 200 steps of 1 ms late in a row: the watchdog ends the run
+    stall(server, 0.2)
     expect(station(page)).to_have_attribute("data-verdict", "aborted", timeout=LONG)
     tile = page.get_by_test_id("health-watchdog")
     expect(tile).to_contain_text("TRIPPED")
     expect(tile).to_have_attribute("data-state", "alarm")
     run = server.http.get(f"/api/runs/{server.runs()[0]['id']}").json()
-    # the stall, or on a loaded machine the late-step fraction before it
+    # the fraction; on a loaded machine perhaps a streak of late steps first
     assert run["cause"] in ("watchdog:max_consecutive_overruns", "watchdog:max_overrun_fraction"), run["cause"]
     expect(tile).to_contain_text(run["cause"].split(":")[1])
