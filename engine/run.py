@@ -45,7 +45,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__, compensator, estimator, events, loop, metrics, opensees_run, safety, stability, substructure
-from .config import RunConfig
+from .config import RigConfig, RunConfig
 from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
 from .rigs.compiled import parts as compiled_parts
@@ -443,8 +443,13 @@ class Run:
         lp = loop.new_loop(self.config.dt, 0, False, False, 0, 1, 1.0, p.lp.safety)
         ring = loop.new_ring(1, 1)
         if p.site is not None:
-            # the split step (engine.opensees_run) on throwaway copies: step 0, then the end
-            rig = p.compiled._replace(state=p.compiled.state.copy(), rng=np.copy(p.compiled.rng))
+            # the split step (engine.opensees_run) on throwaway copies: step 0, then the end.
+            # It reads and writes the rig, so a rig that may be real (the network
+            # rig) is stood in for by a simulated one: nothing reaches the controller
+            if isinstance(p.rig, SimulatedRig):
+                rig = p.compiled._replace(state=p.compiled.state.copy(), rng=np.copy(p.compiled.rng))
+            else:
+                rig = compiled_parts(make_rig(RigConfig(), self.config.dt))
             est = loop.Estimator(p.est.x.copy(), p.est.P.copy(), p.est.par)
             comp = loop.Compensator(p.comp.par, p.comp.state.copy())
             ring = loop.new_ring(2, 1)

@@ -325,3 +325,25 @@ def test_a_rest_run_waits_for_opensees_says_so_and_can_be_stopped(tmp_path):
         assert stopped["state"] == "stopped" and stopped["steps"] == 0
     finally:
         srv.close()
+
+
+def test_opensees_on_the_network_rig_sends_the_controller_only_the_tests_commands(tmp_path):
+    """OpenSees drives the real rig's controller (the emulator over
+    OpenFresco's protocol): every command the controller receives is one of
+    the run's recorded r, in order; the split step's warm-up reaches no
+    controller."""
+    from test_openfresco import started
+
+    with started({"case1": ["--preset", "case1"]}, tmp_path) as emus:
+        emu = emus["case1"]
+        run, thread, port = opensees_run(tmp_path, "duration=1", "rig.kind=openfresco-tcp", f"rig.port={emu.port}")
+        c = Client(port)
+        for i, u in enumerate(1e-3 * np.sin(np.linspace(0, np.pi, 101))[1:]):
+            c.step(u, i * 1e-4)
+        c.send(99)
+        c.close()
+        status = finished(run, thread)
+        assert status["state"] == "completed", status["reason"]
+        sent = emu.commands(emu.session_end())
+    assert status["steps"] == 100
+    np.testing.assert_array_equal(sent, load(status["recording"]).signals["r"])
