@@ -46,9 +46,6 @@ import time
 
 SET_TRIAL, COMMIT, GET_FORCE, GET_INITIAL_STIFF, GET_TANGENT_STIFF, GET_DAMP, GET_MASS, DIE = \
     3, 5, 10, 12, 13, 14, 15, 99
-ACTIONS = {SET_TRIAL: "setTrialResponse", COMMIT: "commitState", GET_FORCE: "getForce",
-           GET_INITIAL_STIFF: "getInitialStiff", GET_TANGENT_STIFF: "getTangentStiff", GET_DAMP: "getDamp",
-           GET_MASS: "getMass", DIE: "DIE"}
 # actions that OpenSees may send and expects no answer to, beside setTrial and commit
 SILENT_ACTIONS = (1, 2, 4, 6, 7, 8, 9, 11, 16, 17, 18, 19, 20, 98)
 HANDSHAKE = struct.Struct("=11i")
@@ -98,7 +95,6 @@ class ElementSite:
         self.port = self._listener.getsockname()[1]
         self._conn: socket.socket | None = None
         self.data_size = 0
-        self.received = 0   # frames read, for the status
 
     # --- connection ---------------------------------------------------------
     def accept(self, stopped, timeout: float) -> bool:

@@ -30,6 +30,7 @@ re-anchors the schedule and counts as the run's stretch, as any late step
 """
 from __future__ import annotations
 
+import os
 import time
 from types import SimpleNamespace
 
@@ -47,7 +48,7 @@ INTEGRATORS = ("algorithm('Linear') with integrator('Newmark', 0.5, 0.25), 'Cent
                "'AlphaOS' or 'ExplicitDifference'")
 
 
-def Targets(n_steps: int, cfg) -> SimpleNamespace:
+def targets(n_steps: int, cfg) -> SimpleNamespace:
     """The run's excitation stand-in: d filled by the session as targets
     come (``engine.loop.Drive.d``, n_steps + 1 values)."""
     return SimpleNamespace(xg_dd=None, d=np.zeros(n_steps + 1),
@@ -264,7 +265,6 @@ def _reason(out: int, sess: np.ndarray, s_cfg, dt: float, site) -> str | None:
     if out == OUT_CLOSED:
         return "OpenSees closed the connection before DIE (the script ended without wipe(), or it crashed)"
     if out == OUT_ERROR:
-        import os
         return f"the OpenSees connection failed ({os.strerror(int(sess[S_A]))})"
     if out == OUT_ACTION:
         return (f"OpenSees sent a frame with the unknown action {float(sess[S_A])!r}: not a genericClient element, or "

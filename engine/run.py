@@ -240,7 +240,7 @@ class Run:
         # OpenSees integrates the structure with its own record: the targets
         # it sends are written into the prescribed d as they come (engine.opensees_run)
         exc = make_excitation(cfg.excitation, cfg.dt, n, self.data_dirs) if not from_opensees \
-            else opensees_run.Targets(n, cfg.substructure)
+            else opensees_run.targets(n, cfg.substructure)
         structure = substructure.make_structure(cfg.substructure)
         if structure is not None:
             limit = substructure.stable_dt(structure)

@@ -19,7 +19,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 
 import httpx
 import pyarrow.parquet as pq
@@ -30,6 +29,7 @@ from engine.rehearse import rehearse
 from engine.signals import SignalFileError
 
 from serving import REPO, Server, free_port
+from test_campaign_api import _wait
 from test_openfresco import started
 
 TOKEN = "limits-secret"
@@ -78,18 +78,9 @@ def server(root):
         s.close()
 
 
-def _wait_campaign(server, cid, timeout=300.0):
-    end = time.monotonic() + timeout
-    while True:
-        c = server.http.get(f"/api/campaigns/{cid}").json()
-        if c["state"] != "running" or time.monotonic() > end:
-            return c
-        time.sleep(0.2)
-
-
 def _stop_campaign(server, cid):
     server.http.post(f"/api/campaigns/{cid}/stop", timeout=httpx.Timeout(60.0))
-    assert _wait_campaign(server, cid)["state"] != "running"
+    assert _wait(server, cid, timeout=300.0)["state"] != "running"
 
 
 def _same_answer(messages: dict[str, str]) -> str:
@@ -150,7 +141,7 @@ def test_a_rehearsed_campaign_confines_every_worker_and_its_results_hold_no_byte
     r = server.http.post("/api/campaigns", json={"spec": spec, "workers": 1})
     assert r.status_code == 201, r.text
     cid = r.json()["id"]
-    done = _wait_campaign(server, cid)
+    done = _wait(server, cid, timeout=300.0)
     assert done["state"] == "completed" and done["summary"]["failed"] == 2, done
     parquet = server.http.get(f"/api/campaigns/{cid}/files/results.parquet")
     assert parquet.status_code == 200
