@@ -12,12 +12,11 @@ import json
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 
 from .config import ConfigError
-from .files import FileRefused, read_user_file
 from .presets import DESCRIPTIONS, PRESETS, build_config
+from .toml_file import read_toml
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_STOPPED, EXIT_ABORTED = 0, 1, 2, 3, 4
 _EXIT = {"completed": EXIT_OK, "stopped": EXIT_STOPPED, "aborted": EXIT_ABORTED, "failed": EXIT_FAILED}
@@ -29,21 +28,9 @@ def _err(message: str) -> None:
 
 def load_config_file(path: str) -> dict:
     """A TOML file holding any part of the run config (and optionally
-    ``preset``): a regular file of at most ``MAX_FILE_BYTES``, UTF-8."""
-    try:
-        data, _ = read_user_file(path, key="--config")
-    except FileRefused as exc:
-        raise ConfigError(f"config file {path}: {exc.reason}") from None
-    try:
-        return tomllib.loads(data.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {path} is not UTF-8 text (byte {exc.start}): save it as UTF-8 "
-                          "TOML") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ConfigError(f"config file {path}: its arrays or tables are nested too deeply to be a run "
-                          "config") from None
+    ``preset``): read within the limits of ``engine.toml_file``, the one
+    reader of every TOML file a user names."""
+    return read_toml(path, what="config file", key="--config")
 
 
 def cmd_presets(args) -> int:

@@ -34,7 +34,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +44,7 @@ from pydantic import ValidationError
 from .. import __version__
 from ..config import ConfigError, RunConfig, format_validation_error
 from ..presets import PRESETS, _merge, build_config, set_dotted
+from ..toml_file import TomlFileError, read_toml
 
 SCALE_SUFFIX = "_scale"
 DISTRIBUTIONS = ("uniform", "log_uniform")
@@ -103,18 +103,20 @@ def _flatten(table: dict, is_leaf, prefix: str = "") -> dict[str, Any]:
 
 
 def load_spec(path: str | Path) -> CampaignSpec:
-    """Read and check a spec file (relative paths in it are from its folder)."""
+    """Read and check a spec file (relative paths in it are from its folder),
+    within the limits of ``engine.toml_file``."""
     p = Path(path)
-    try:
-        with p.open("rb") as f:
-            tree = tomllib.load(f)
-    except FileNotFoundError:
-        raise SpecError(f"campaign spec {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"campaign spec {path} is not valid TOML: {exc}") from None
-    spec = parse_spec(tree, p.parent)
+    spec = parse_spec(_read_toml(path, "campaign spec", "SPEC.toml"), p.parent)
     spec.source = str(p)
     return spec
+
+
+def _read_toml(name, what: str, key: str) -> dict:
+    """``engine.toml_file.read_toml``, its refusal a ``SpecError``."""
+    try:
+        return read_toml(name, what=what, key=key)
+    except TomlFileError as exc:
+        raise SpecError(str(exc)) from None
 
 
 def parse_spec(tree: dict, base_dir: str | Path = ".") -> CampaignSpec:
@@ -129,10 +131,8 @@ def parse_spec(tree: dict, base_dir: str | Path = ".") -> CampaignSpec:
     if spec.preset is not None and spec.preset not in PRESETS:
         raise SpecError(f"campaign spec: preset = {spec.preset!r} is unknown: allowed {', '.join(PRESETS)}")
     if "config" in tree:
-        from ..cli import load_config_file
-
         spec.config_file = str(base_dir / tree["config"])
-        spec.config = load_config_file(spec.config_file)
+        spec.config = _read_toml(spec.config_file, "config file", "the spec's config")
         spec.preset = spec.preset or spec.config.pop("preset", None)
         spec.config.pop("preset", None)
     repeats = tree.get("repeats", 1)

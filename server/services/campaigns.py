@@ -22,7 +22,6 @@ import secrets
 import stat
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -186,12 +185,11 @@ class CampaignService:
             raise InvalidConfig([{"key": "spec.config", "value": config, "message":
                                   "allowed: an inline config table, or the name of a TOML file in the "
                                   "server's data folders (eadc serve --data-dir)"}])
-        from engine.files import FileRefused, read_user_file
+        from engine.toml_file import TomlFileError, read_toml
 
         try:
-            data, _ = read_user_file(config, key="spec.config", data_dirs=self.settings.data_dirs)
-            return tomllib.loads(data.decode("utf-8"))
-        except (FileRefused, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            return read_toml(config, what="config file", key="spec.config", data_dirs=self.settings.data_dirs)
+        except TomlFileError as exc:
             raise InvalidConfig([{"key": "spec.config", "value": config, "message": str(exc)}]) from None
 
     def _recording(self, rec_id) -> Path:
