@@ -23,6 +23,7 @@ import numpy as np
 from ..config import RigConfig
 from ..noise import new_state
 from . import benchmark, first_order, identified, servo_hydraulic, simulated
+from .link import RigLinkError
 from .servo_hydraulic import equivalent_first_order
 from .simulated import (
     BENCHMARK,
@@ -40,20 +41,6 @@ __all__ = [
     "BENCHMARK", "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "RigLinkError", "SimulatedRig", "equivalent_first_order",
     "make_rig", "sim_read", "sim_response", "sim_truth", "sim_write",
 ]
-
-
-class RigLinkError(ConnectionError):
-    """The rig cannot be reached any more: a step timed out, the connection
-    was lost, or the peer's reply is not a reply.  No command can reach the
-    rig after this, so the run ends at once (no safe state).
-
-    The message names the rig (host and port) and what happened; ``values``
-    holds the same as data for the run's event (``host``, ``port``,
-    ``what``, ...)."""
-
-    def __init__(self, message: str, **values):
-        super().__init__(message)
-        self.values = values
 
 
 @runtime_checkable

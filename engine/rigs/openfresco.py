@@ -39,7 +39,8 @@ import time
 
 import numpy as np
 
-from . import RigLinkError, network
+from . import network
+from .link import RigLinkError
 
 # message codes, [0] of every message
 OPEN, SETUP, SET_TRIAL_RESPONSE, EXECUTE, COMMIT_STATE, GET_DAQ_RESPONSE = 1, 2, 3, 4, 5, 6
