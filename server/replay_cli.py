@@ -1,5 +1,5 @@
 """``eadc replay``: its arguments and its command.  The Rerun SDK is
-imported only when a replay runs (``server.rerun_log``), so every other
+imported only when a replay runs (``server.replay``), so every other
 ``eadc`` command starts without it."""
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def cmd_replay(args) -> int:
     """``eadc replay FILE.mcap [--speed 1|10|max] [--connect URL | --save FILE.rrd] [--rate HZ]``"""
     from engine.recording import RecordingError
 
-    from .rerun_log import replay
+    from .replay import replay
 
     try:
         rid = replay(args.recording, speed=args.speed, connect=args.connect, save=args.save,

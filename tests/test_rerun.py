@@ -22,7 +22,10 @@ from engine.presets import build_config
 from engine.recording import load
 from engine.run import Run
 from engine.telemetry import COL, FIELDS
-from server.rerun_log import APP_ID, LiveLogger, add_replay_parser, recording_name, replay
+from server.replay import replay
+from server.replay_cli import add_replay_parser
+from server.rerun_blueprint import APP_ID, recording_name
+from server.rerun_live import LiveLogger
 from server.tap import LiveTap
 from server.viewer import Viewer, ViewerError
 from viewer_page import TIMEOUT_S, wait_for_tau_hat
@@ -128,7 +131,7 @@ def _view_names(view) -> list[str]:
 
 
 def test_blueprint_titles_name_the_dashboards_units_and_hide_panels_without_data():
-    from server.rerun_log import blueprint
+    from server.rerun_blueprint import blueprint
 
     names = _view_names(blueprint(simulated=True, force=True))
     assert names[:4] == ["tau_hat (ms)", "k_hat (-)", "d, r, y (mm)", "tracking error y - d (mm)"]
@@ -282,7 +285,7 @@ _CHURN = """
 import sys, threading
 import numpy as np
 from engine.telemetry import COL, FIELDS
-from server.rerun_log import LiveLogger
+from server.rerun_live import LiveLogger
 from server.tap import LiveTap
 
 url = sys.argv[1]
@@ -309,7 +312,7 @@ print("ok")
 
 def test_loggers_opening_and_freeing_streams_at_once_do_not_deadlock():
     """rerun-sdk 0.41 deadlocks a process that creates a stream while
-    another is freed (server.rerun_log._SDK says why); 6 threads x 120
+    another is freed (server.rerun_stream._SDK says why); 6 threads x 120
     loggers churn against a live viewer, in a child process so that a
     deadlock (which holds the GIL) fails this test instead of hanging it."""
     import sys

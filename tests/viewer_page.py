@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-TAU_HAT_RGB = (230, 80, 60)      # the tau_hat line's colour in server.rerun_log
+TAU_HAT_RGB = (230, 80, 60)      # the tau_hat line's colour in server.rerun_blueprint
 DRAWN = 200                      # pixels of that colour that make a drawn line
 TIMEOUT_S = 120.0                # generous for a loaded 2-core machine
 

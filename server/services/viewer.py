@@ -1,7 +1,7 @@
 """The Rerun viewer the server hosts (``server.viewer.Viewer``), the live
 logging of runs into it and the replays of recordings.
 
-Each live run gets one ``server.rerun_log.LiveLogger``: a consumer of the
+Each live run gets one ``server.rerun_live.LiveLogger``: a consumer of the
 run's tap with a thread of its own, which frees its Rerun stream once the
 run is sent.  Finished loggers are dropped from the table at the next
 start, so nothing of a run stays here.
@@ -16,7 +16,9 @@ from datetime import datetime, timezone
 
 from ..errors import InvalidConfig, NotFound, TooManyRequests, Unavailable
 from ..guard import host_names
-from ..rerun_log import LiveLogger, recording_name, replay
+from ..replay import replay
+from ..rerun_blueprint import recording_name
+from ..rerun_live import LiveLogger
 from ..settings import Settings
 from ..tap import LiveTap
 from ..viewer import Viewer, web_viewer_url

@@ -1,0 +1,111 @@
+"""A run's view in Rerun: the entities, their units and colours, the
+blueprint (``blueprint``) and the recording's name (``recording_name``).
+
+One Rerun recording per run (application ``eadc-lab``, recording id = run id,
+name = live or replay, preset and start time), on a duration timeline ``t``
+(simulated time, s).  ``server.rerun_stream`` opens a stream with this view
+and sends signals to these entities; ``server.rerun_live`` (a live run) and
+``server.replay`` (a recording) feed it.
+
+Entities, in the dashboard's units (ms, mm, kN), each panel's title
+naming its unit::
+
+    tau/tau_hat, tau/tau_true      ms
+    k/k_hat, k/k_true              -
+    displacement/d, /r, /y         mm
+    error/y_minus_d                mm
+    xy/r_y/points                  (r, y) mm
+    xy/d_y/points                  (d, y) mm
+    xy/F_y/points                  (y mm, F kN)
+
+A panel without data is left out: the true values on a real rig, the F-y
+diagram on a rig that reports no force (``engine.rigs.reports_force``).
+"""
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+import rerun.blueprint as rrb
+
+__all__ = ["APP_ID", "ERROR_SERIES", "FORCE_XY", "SERIES", "TIMELINE", "TRUE_SERIES", "WINDOW_S", "XY", "blueprint",
+           "recording_name"]
+
+APP_ID = "eadc-lab"
+TIMELINE = "t"
+WINDOW_S = 10.0          # the scrolling window of a live view, s of simulated time
+
+MS = MM = 1e3         # s -> ms, m -> mm
+KN = 1e-3             # N -> kN
+# entity -> (column, scale, legend name, colour); the true values only where simulated
+SERIES = {
+    "tau/tau_hat": ("tau_hat", MS, "tau_hat (ms)", (230, 80, 60)),
+    "tau/tau_true": ("tau_true", MS, "tau true (ms)", (160, 160, 160)),
+    "k/k_hat": ("k_hat", 1.0, "k_hat", (60, 140, 230)),
+    "k/k_true": ("k_true", 1.0, "k true", (160, 160, 160)),
+    "displacement/d": ("d", MM, "d desired (mm)", (120, 200, 90)),
+    "displacement/r": ("r", MM, "r command (mm)", (240, 180, 50)),
+    "displacement/y": ("y", MM, "y measured (mm)", (60, 140, 230)),
+}
+TRUE_SERIES = ("tau/tau_true", "k/k_true")
+ERROR_SERIES = ("error/y_minus_d", "y - d (mm)", (210, 70, 170))
+# entity -> (x column, x scale, y column, y scale, colour)
+XY = {
+    "xy/r_y/points": ("r", MM, "y", MM, (240, 180, 50)),
+    "xy/d_y/points": ("d", MM, "y", MM, (120, 200, 90)),
+    "xy/F_y/points": ("y", MM, "F", KN, (200, 120, 220)),
+}
+FORCE_XY = ("xy/F_y/points",)
+
+
+def blueprint(simulated: bool, window_s: float | None = WINDOW_S, force: bool = True) -> rrb.Blueprint:
+    """The run's view: tau_hat and k_hat (with the true values where the rig
+    is simulated), d / r / y, the tracking error y - d, and the XY diagrams
+    r-y, d-y and F-y (where the rig reports a ``force``); every view shows
+    the last ``window_s`` seconds before the time cursor (None: the whole
+    run)."""
+    window = None if window_s is None else rrb.VisibleTimeRange(
+        TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
+        end=rrb.TimeRangeBoundary.cursor_relative())
+
+    def series(origin, name, *entities):
+        return rrb.TimeSeriesView(origin=origin, name=name, contents=[f"$origin/{e}" for e in entities],
+                                  time_ranges=window, plot_legend=rrb.Corner2D.LeftTop)
+
+    def xy(origin, name):
+        return rrb.Spatial2DView(origin=origin, name=name, time_ranges=window)
+
+    true = simulated
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                series("/tau", "tau_hat (ms)", "tau_hat", *(["tau_true"] if true else [])),
+                series("/k", "k_hat (-)", "k_hat", *(["k_true"] if true else [])),
+                series("/displacement", "d, r, y (mm)", "d", "r", "y"),
+                series("/error", "tracking error y - d (mm)", "y_minus_d"),
+            ),
+            rrb.Vertical(
+                xy("/xy/r_y", "r-y (mm): y against r"),
+                xy("/xy/d_y", "d-y (mm): y against d"),
+                *([xy("/xy/F_y", "F-y: F (kN) against y (mm)")] if force else []),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
+    )
+
+
+def recording_name(preset: str | None, start_time: str | None, kind: str = "live") -> str:
+    """``"<kind> <preset> <start time, UTC>"``, the name a run's recording
+    shows: what it is comes first (``live``, ``replay x10``), because the
+    viewer's recordings panel cuts long names at their end."""
+    when = start_time or ""
+    try:
+        stamp = datetime.fromisoformat(when)
+        if stamp.tzinfo is not None:
+            stamp = stamp.astimezone(timezone.utc)
+        when = stamp.strftime("%Y-%m-%d %H:%M:%S UTC")
+    except ValueError:
+        pass
+    return f"{kind} {preset or 'custom'} {when}".strip()
