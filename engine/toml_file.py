@@ -13,7 +13,6 @@ and a parse error its line and column.
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Sequence
 
 from .config import ConfigError
@@ -61,6 +60,8 @@ def read_toml(name: str | os.PathLike, *, what: str, key: str,
         reason), not UTF-8, not TOML (with its line and column), or nested
         deeper than ``MAX_DEPTH``.
     """
+    import tomllib   # here: a run without --config reads no TOML, and `eadc run` starts without it
+
     shown = os.fspath(name) if isinstance(name, (str, os.PathLike)) else repr(name)
     try:
         data, _ = read_user_file(name, key=key, data_dirs=data_dirs, max_bytes=max_bytes)

@@ -128,12 +128,20 @@ def test_a_case1_run_imports_no_scipy_and_no_plotting():
 def test_eadc_run_imports_neither_the_rerun_sdk_nor_the_web_server():
     """What a user types, ``eadc run`` (server.cli.main), loads what the run
     needs: the replay command's parser no longer pulls in the Rerun SDK
-    (0.75 s a start), and serve's FastAPI and uvicorn wait for serve."""
+    (0.75 s a start), serve's FastAPI and uvicorn wait for serve, the
+    campaign's Dask, the export's Parquet and HDF5, the report's matplotlib,
+    the server's models and services wait for their commands, and a run
+    without --config reads no TOML."""
     probe = ("import sys, json, server.cli; code = server.cli.main(['run', '--preset', 'sim3', '--set', "
              "'duration=0.2', '--no-record', '--quiet']); print(json.dumps(sorted(sys.modules))); sys.exit(code)")
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
     modules = set(json.loads(proc.stdout.splitlines()[-1]))
-    heavy = {m for m in modules if m.split(".")[0] in ("rerun", "fastapi", "uvicorn", "starlette", "pyarrow")}
+    heavy = {m for m in modules if m.split(".")[0] in ("rerun", "rerun_bindings", "fastapi", "uvicorn", "starlette",
+                                                        "pyarrow", "dask", "distributed", "matplotlib", "filterpy",
+                                                        "h5py", "pandas", "httpx", "websockets", "tqdm", "tomllib")
+             or m.startswith(("scipy.signal", "scipy.linalg", "scipy.stats", "server.app", "server.models",
+                              "server.services", "server.rerun", "server.replay.", "engine.campaign"))
+             or m == "server.replay"}
     assert "engine.run" in modules and "server.replay_cli" in modules
     assert not heavy, sorted(heavy)[:10]
