@@ -39,23 +39,52 @@ def _drop_stale_kernels() -> None:
 
 
 def _numba_without_scipy_linalg() -> None:
-    """Load numba's array functions with scipy.linalg hidden from them.
+    """Have numba load its array functions with scipy.linalg hidden from them.
 
-    At its first compile numba imports scipy.linalg (0.15-0.3 s) only to
-    learn whether an inner product may call BLAS; no kernel of the engine
-    uses BLAS, and a run should not pay for it at start-up (``eadc run
-    --preset case1`` as a whole process must run at 8x real time).  Later
-    imports of scipy.linalg, and numba kernels that do use BLAS, work as
-    usual: the module is hidden only while numba looks."""
+    When it loads them (at the first kernel compiled or loaded from its
+    cache) numba imports scipy.linalg (0.15-0.3 s) only to learn whether an
+    inner product may call BLAS; no kernel of the engine uses BLAS, and a
+    run should not pay for it at start-up (``eadc run --preset case1`` as a
+    whole process must run at 8x real time).  Later imports of
+    scipy.linalg, and numba kernels that do use BLAS, work as usual: the
+    module is hidden only while numba looks.
+
+    The hiding waits for numba's own import of ``numba.np.arraymath`` (a
+    finder on ``sys.meta_path`` wraps that one module's loading), so a
+    command that runs no kernel (``eadc presets``, ``eadc export``, ...)
+    does not import numba at all."""
+    import importlib.util
     import sys
 
-    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+    if "numba.np.arraymath" in sys.modules:
         return
-    sys.modules["scipy.linalg.cython_blas"] = None  # an import of it raises ImportError
-    try:
-        import numba.np.arraymath  # noqa: F401
-    finally:
-        del sys.modules["scipy.linalg.cython_blas"]
+
+    class _HideBlas:
+        """Finds nothing itself: wraps the loading of numba.np.arraymath."""
+
+        @staticmethod
+        def find_spec(name, path=None, target=None):
+            if name != "numba.np.arraymath":
+                return None
+            sys.meta_path.remove(_HideBlas)
+            spec = importlib.util.find_spec(name)
+            if spec is None or spec.loader is None:
+                return spec
+            exec_module = spec.loader.exec_module
+
+            def exec_hidden(module):
+                if "scipy.linalg" in sys.modules:
+                    return exec_module(module)
+                sys.modules["scipy.linalg.cython_blas"] = None  # an import of it raises ImportError
+                try:
+                    return exec_module(module)
+                finally:
+                    del sys.modules["scipy.linalg.cython_blas"]
+
+            spec.loader.exec_module = exec_hidden
+            return spec
+
+    sys.meta_path.insert(0, _HideBlas)
 
 
 _drop_stale_kernels()

@@ -145,3 +145,20 @@ def test_eadc_run_imports_neither_the_rerun_sdk_nor_the_web_server():
              or m == "server.replay"}
     assert "engine.run" in modules and "server.replay_cli" in modules
     assert not heavy, sorted(heavy)[:10]
+
+
+@pytest.mark.parametrize("argv", [["presets"], ["retention", "{tmp}", "--older-than-days", "1", "--dry-run"]])
+def test_commands_that_run_no_kernel_start_without_numba(tmp_path, argv):
+    """``import engine`` no longer imports numba (0.5 s and more a start):
+    numba's array functions are still loaded with scipy.linalg hidden, when
+    a kernel first needs them (the case1 test above), so ``eadc presets``
+    or ``eadc retention`` start with neither."""
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    probe = (f"import sys, json, server.cli; code = server.cli.main({argv!r}); "
+             "print(json.dumps(sorted(sys.modules))); sys.exit(code)")
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    modules = set(json.loads(proc.stdout.splitlines()[-1]))
+    assert "engine" in modules and "engine.cli" in modules
+    heavy = {m for m in modules if m.split(".")[0] in ("numba", "llvmlite", "scipy", "rerun", "pyarrow")}
+    assert not heavy, sorted(heavy)[:10]
