@@ -194,3 +194,12 @@ def test_the_api_refuses_a_fifo_in_the_data_folder_at_once(server):
     r = server.http.post("/api/campaigns", json={"spec": {**SMALL_SPEC, "config": path.name}}, timeout=DEADLINE)
     assert r.status_code == 422, r.text
     assert "must name a regular file" in r.json()["detail"][0]["message"]
+
+
+@pytest.mark.parametrize("value", ["3", "[\"base.toml\"]", "{ duration = 1.0 }"])
+def test_a_spec_config_that_is_not_a_file_name_is_refused_by_name(tmp_path, value):
+    """``config = 3`` in a spec was a TypeError out of eadc campaign."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f'preset = "sim3"\nconfig = {value}\n')
+    with pytest.raises(SpecError, match=r"campaign spec: config = .*: allowed the name of a TOML file"):
+        load_spec(spec)

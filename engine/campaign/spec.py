@@ -131,6 +131,9 @@ def parse_spec(tree: dict, base_dir: str | Path = ".") -> CampaignSpec:
     if spec.preset is not None and spec.preset not in PRESETS:
         raise SpecError(f"campaign spec: preset = {spec.preset!r} is unknown: allowed {', '.join(PRESETS)}")
     if "config" in tree:
+        if not isinstance(tree["config"], str):
+            raise SpecError(f"campaign spec: config = {str(tree['config'])[:80]}: allowed the name of a TOML file, "
+                            "relative to the spec's folder (config = \"base.toml\"); put single keys under [set]")
         spec.config_file = str(base_dir / tree["config"])
         spec.config = _read_toml(spec.config_file, "config file", "the spec's config")
         spec.preset = spec.preset or spec.config.pop("preset", None)
