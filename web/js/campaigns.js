@@ -14,14 +14,7 @@ import {rangeText, schemaOf} from "./form.js";
 import {renderMarkdown} from "./markdown.js";
 import {app} from "./state.js";
 
-const POLL_MS = 500;               // a followed campaign's progress
-
-let followed = null;               // the campaign status shown in the progress card
-let pollTimer = null;
-let posting = false;
-let stopping = false;
-let reportShown = null;            // id whose report is on the page
-let built = {spec: {}, workers: null, problems: []};
+const camp = app.campaign;         // this tab's state (state.js)
 
 const DIST_LABELS = {uniform: "uniform", log_uniform: "log-uniform"};
 
@@ -56,28 +49,52 @@ export function campaignsReady() {
   followRunning();
 }
 
-/* The tab is shown: its lists are fetched fresh, and the list kept fresh
- * while the tab stays open (another client may start a campaign: it is
- * listed, and followed if this page follows none yet). */
-const LIST_MS = 3000;
-let listTimer = null;
-let listLoop = 0;            // one loop at a time: a tick of an older one ends it
-
+/* The tab is shown: its lists are fetched fresh, and kept fresh (the one
+ * loop below) while the tab stays open. */
 export function showCampaigns() {
   refreshRehearsals();
-  clearTimeout(listTimer);
-  const loop = ++listLoop;
-  const tick = async () => {
-    const panel = document.querySelector("[data-tab-panel=campaigns]");
-    if (loop !== listLoop || !panel || panel.hidden) return;   // replaced, or the tab was left: stop asking
+  wake(0, {list: true});
+}
+
+/* --- the one loop ------------------------------------------------------------- */
+/* One timer keeps the tab up to date: while a followed campaign runs, its
+ * status every POLL_MS (POLL_MS x 4 after a failed poll: the server is
+ * back later); while the tab is shown, the list every LIST_MS (another
+ * client may start a campaign: it is listed, and followed if this page
+ * follows none yet).  With neither, the loop stops until woken. */
+const POLL_MS = 500;
+const LIST_MS = 3000;
+const loop = {timer: null, turn: 0, listedAt: -Infinity, backoff: false};
+
+function tabShown() {
+  const panel = document.querySelector("[data-tab-panel=campaigns]");
+  return Boolean(panel && !panel.hidden);
+}
+
+/* The next tick in ``delay`` ms, replacing any pending one (``list``: the
+ * list is due then, however recent the last). */
+function wake(delay, {list = false} = {}) {
+  if (list) loop.listedAt = -Infinity;
+  clearTimeout(loop.timer);
+  const turn = ++loop.turn;
+  loop.timer = setTimeout(() => tick(turn), delay);
+}
+
+async function tick(turn) {
+  if (running()) await poll();
+  if (turn !== loop.turn) return;              // following another campaign woke a newer tick
+  if (tabShown() && performance.now() - loop.listedAt >= LIST_MS) {
+    loop.listedAt = performance.now();
     try {
       await listAndFollow();
     } catch (err) {
       if (err.status === 0) reportError(err, "Campaigns");
     }
-    if (loop === listLoop) listTimer = setTimeout(tick, LIST_MS);
-  };
-  tick();
+    if (turn !== loop.turn) return;
+  }
+  const delay = running() ? POLL_MS * (loop.backoff ? 4 : 1)
+    : tabShown() ? Math.max(0, LIST_MS - (performance.now() - loop.listedAt)) : null;
+  if (delay !== null) loop.timer = setTimeout(() => tick(turn), delay);
 }
 
 /* --- the form --------------------------------------------------------------- */
@@ -163,7 +180,7 @@ function keyHint(key) {
 /* Rebuild the spec from the form: its count, its text, its problems. */
 function preview() {
   const form = readForm();
-  built = buildSpec(form);
+  const built = camp.built = buildSpec(form);
   if (form.config) built.spec = {config: form.config, ...built.spec};
   const rows = {grid: [...$("camp-grid").children], random: [...$("camp-random").children]};
   for (const row of [...rows.grid, ...rows.random]) {
@@ -302,23 +319,24 @@ function showLoadProblems(problems) {
 
 /* --- starting, refusals ------------------------------------------------------- */
 function running() {
-  return Boolean(followed && followed.state === "running");
+  return Boolean(camp.followed && camp.followed.state === "running");
 }
 
 function updateButtons() {
   const start = $("camp-start");
-  start.disabled = posting || running() || built.problems.length > 0;
-  start.title = running() ? `campaign ${followed.id} is running: one at a time`
-    : built.problems.length ? "fix the form first" : "";
-  $("camp-stop").disabled = !running() || stopping;
-  $("camp-stop").textContent = stopping ? "Stopping…" : "Stop";
+  start.disabled = camp.posting || running() || camp.built.problems.length > 0;
+  start.title = running() ? `campaign ${camp.followed.id} is running: one at a time`
+    : camp.built.problems.length ? "fix the form first" : "";
+  $("camp-stop").disabled = !running() || camp.stopping;
+  $("camp-stop").textContent = camp.stopping ? "Stopping…" : "Stop";
 }
 
 async function startCampaign() {
   preview();
-  if (built.problems.length || posting || running()) return;
+  const built = camp.built;
+  if (built.problems.length || camp.posting || running()) return;
   clearRefusal();
-  posting = true;
+  camp.posting = true;
   updateButtons();
   try {
     const status = await api("POST", "/api/campaigns", requestBody(built.spec, built.workers));
@@ -330,7 +348,7 @@ async function startCampaign() {
       reportError(err, "Campaign start");
     }
   } finally {
-    posting = false;
+    camp.posting = false;
     updateButtons();
   }
 }
@@ -394,50 +412,48 @@ async function followRunning() {
  * the page) a running campaign followed, or else the newest one started
  * since the last list: a short campaign can start and end between two
  * lists, and its operator still wants its outcome on the card. */
-let listed = null;           // the ids of the last list, null before the first
-
 async function listAndFollow() {
   const list = await api("GET", "/api/campaigns");
   renderList(list);
-  if (!followed) {
-    const fresh = listed && list.find(c => !listed.has(c.id));
+  if (!camp.followed) {
+    const fresh = camp.listed && list.find(c => !camp.listed.has(c.id));
     const live = list.find(c => c.state === "running") || fresh;
     if (live) follow(live);
   }
-  listed = new Set(list.map(c => c.id));
+  camp.listed = new Set(list.map(c => c.id));
 }
 
 function follow(status) {
-  const fresh = !followed || followed.id !== status.id;
-  followed = status;
+  const fresh = !camp.followed || camp.followed.id !== status.id;
+  camp.followed = status;
   if (fresh) {
-    stopping = false;
-    reportShown = null;
+    camp.stopping = false;
+    camp.reportShown = null;
     $("camp-report").hidden = true;
   }
   renderProgress();
-  clearTimeout(pollTimer);
-  if (status.state === "running") pollTimer = setTimeout(poll, POLL_MS);
-  else if (reportShown !== status.id) loadReport(status);
+  loop.backoff = false;
+  if (status.state === "running") wake(POLL_MS);
+  else if (camp.reportShown !== status.id) loadReport(status);
 }
 
+/* The followed campaign's status, once (the loop's tick). */
 async function poll() {
-  if (!followed) return;
-  const id = followed.id;
+  const id = camp.followed.id;
   try {
     const status = await api("GET", `/api/campaigns/${encodeURIComponent(id)}`);
-    if (!followed || followed.id !== id) return;
+    if (!camp.followed || camp.followed.id !== id) return;
     const ended = status.state !== "running";
     follow(status);
     if (ended) refreshCampaigns();
   } catch (err) {
-    if (followed && followed.id === id) pollTimer = setTimeout(poll, POLL_MS * 4);  // the server is back later
+    if (camp.followed && camp.followed.id === id) loop.backoff = true;
     if (err.status === 0) reportError(err, "Campaign progress");
   }
 }
 
 function renderProgress() {
-  const c = followed;
+  const c = camp.followed;
   $("camp-live").dataset.campaignId = c ? c.id : "";
   $("camp-id").textContent = c ? c.id : "no campaign yet";
   const state = c ? c.state : "idle";
@@ -463,18 +479,18 @@ function renderProgress() {
 }
 
 async function stopCampaign() {
-  if (!running() || stopping) return;
-  stopping = true;
+  if (!running() || camp.stopping) return;
+  camp.stopping = true;
   updateButtons();
-  const id = followed.id;
+  const id = camp.followed.id;
   try {
     // answers once the samples under way have ended
     const status = await api("POST", `/api/campaigns/${encodeURIComponent(id)}/stop`);
-    if (followed && followed.id === id) follow(status);
+    if (camp.followed && camp.followed.id === id) follow(status);
   } catch (err) {
     reportError(err, "Campaign stop");
   } finally {
-    stopping = false;
+    camp.stopping = false;
     updateButtons();
   }
 }
@@ -486,7 +502,7 @@ function fileUrl(id, name) {
 
 async function loadReport(status) {
   const id = status.id;
-  reportShown = id;
+  camp.reportShown = id;
   const card = $("camp-report");
   card.hidden = false;
   card.dataset.campaignId = id;
@@ -502,12 +518,12 @@ async function loadReport(status) {
   try {
     report = await api("GET", `/api/campaigns/${encodeURIComponent(id)}/report`);
   } catch (err) {
-    if (reportShown !== id) return;
+    if (camp.reportShown !== id) return;
     $("camp-report-status").textContent = status.state === "failed" && err.status === 404
       ? "No report: the campaign failed before any sample ended." : `No report: ${err.message}`;
     return;
   }
-  if (reportShown !== id) return;
+  if (camp.reportShown !== id) return;
   const figures = new Set(report.figures);
   const body = renderMarkdown(report.markdown, {
     headingShift: 1, figureUrl: name => (figures.has(name) ? fileUrl(id, name) : null)});

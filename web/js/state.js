@@ -13,6 +13,14 @@ export const app = {
   freshRecording: null,
   alarms: null,        // GET /api/alarms: the station's latch
   plan: null,          // POST /api/config/plan of the form: limits, stop plan, watchdog before a run
+  campaign: {          // the Campaigns tab (campaigns.js)
+    followed: null,    // the campaign status on the progress card
+    built: {spec: {}, workers: null, problems: []},   // the spec the form makes (campaign-spec.js buildSpec)
+    posting: false,    // a POST /api/campaigns under way
+    stopping: false,   // a stop sent to the followed campaign, until it answers
+    reportShown: null, // id of the campaign whose report is on the page
+    listed: null,      // the ids of the last list, null before the first
+  },
 };
 
 export function isActive() {
