@@ -50,7 +50,7 @@ import numpy as np
 from numba import njit
 
 from . import ats
-from .config import CompensatorConfig
+from .config import CompensatorConfig, field_value
 from .estimator import DISCRETISATIONS, FORWARD
 
 NONE, EADC, MODEL_BASED, POLYNOMIAL, ATS = 0, 1, 2, 3, 4
@@ -94,24 +94,27 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str =
     model the exact inverse inverts; ``max_r`` (m), ``max_rate`` (m/s) and
     ``max_error`` (m) the rig's interlocks (``rig.safety``; None: the
     stroke, no rate limit, 0.25 stroke), which bound the feedback."""
-    m = max(1, round(cfg.delay / dt))
+    # a kind fills the slots of the fields it has; the others keep their
+    # defaults, which its branch of ``compensate`` never reads
+    v = lambda name: field_value(cfg, name)  # noqa: E731
+    m = max(1, round(v("delay") / dt))
     history = 3 * m + 1 if cfg.kind == "polynomial" else 1
     par = np.zeros(N_PAR)
     par[C_KIND] = KINDS[cfg.kind]
     par[C_DT] = dt
-    par[C_ALPHA] = cfg.alpha
-    par[C_TAU] = cfg.tau
-    par[C_K] = cfg.k
+    par[C_ALPHA] = v("alpha")
+    par[C_TAU] = v("tau")
+    par[C_K] = v("k")
     par[C_DELAY_STEPS] = m
     par[C_STROKE] = stroke
     par[C_HISTORY] = history
-    par[C_ADAPT_STEP] = cfg.max_adapt_rate * dt
-    par[C_INVERSE] = INVERSES[cfg.inverse]
+    par[C_ADAPT_STEP] = v("max_adapt_rate") * dt
+    par[C_INVERSE] = INVERSES[v("inverse")]
     par[C_METHOD] = DISCRETISATIONS[discretisation]
-    par[C_AHEAD] = 1.0 if cfg.target_ahead else 0.0
-    par[C_FEEDBACK] = FEEDBACKS[cfg.feedback]
-    par[C_FB_SPEED] = cfg.feedback_speed
-    par[C_FB_LIMIT] = cfg.feedback_limit
+    par[C_AHEAD] = 1.0 if v("target_ahead") else 0.0
+    par[C_FEEDBACK] = FEEDBACKS[v("feedback")]
+    par[C_FB_SPEED] = v("feedback_speed")
+    par[C_FB_LIMIT] = v("feedback_limit")
     # the feedback may use half the command-rate interlock's budget, so it
     # alone can never trip it
     par[C_FB_STEP] = np.inf if max_rate is None else 0.5 * max_rate * dt

@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 import re
 import typing
-from typing import Annotated, Literal
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 from annotated_types import Ge, Gt, Le, Lt, MaxLen
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, StrictBool, TypeAdapter, ValidationError,
+                      model_validator)
 
 
 MAX_STEPS = 50_000_000   # steps of one run (duration / dt)
@@ -25,6 +26,22 @@ SEED_MAX = 2**63 - 1     # seeds are int64 where the loop keeps them
 LONG_VALUE = 20          # a list longer than this is not echoed back in an error
 
 
+class ConfigError(ValueError):
+    """A configuration a user wrote is wrong; the message says which key, what
+    value and what is allowed.
+
+    ``key`` (dotted, e.g. ``rig.kp``; None: the config as a whole), ``value``
+    (the value refused) and ``rule`` (what is allowed, where the raiser
+    states it apart) are fields, so the REST API maps them to its 422 body
+    without reading the message; ``errors``: one entry per bad field
+    (``describe_validation_error``) where the error is a failed validation."""
+
+    def __init__(self, message: str, *, key: str | None = None, value: Any = None, rule: str | None = None,
+                 errors: list[dict] | None = None):
+        super().__init__(message)
+        self.key, self.value, self.rule, self.errors = key, value, rule, errors
+
+
 class _Section(BaseModel):
     # extra="forbid": a misspelt key is an error, never silently ignored;
     # allow_inf_nan=False: every float of the tree, in lists and tuples too,
@@ -32,23 +49,154 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
+class _KindSection(_Section):
+    """Base of a section whose fields depend on its ``kind`` (rig,
+    compensator, excitation, substructure): a tagged union.
+
+    The base holds the fields every kind has; each kind is its own model
+    (a subclass) with only the fields that kind reads, registered in
+    ``KINDS`` (``_kinds``), so a field given for another kind is refused
+    by name.  A section without ``kind`` is the section's default kind.
+    Calling the base, ``RigConfig(kind="benchmark", ...)``, builds the
+    model of that kind; ``isinstance(x, RigConfig)`` holds for every kind."""
+
+    SECTION: ClassVar[str] = ""
+    DEFAULT_KIND: ClassVar[str] = ""
+    KINDS: ClassVar[dict[str, type[_KindSection]]] = {}
+    UNION: ClassVar[Any] = None   # the discriminated union a RunConfig field holds
+
+    def __new__(cls, *args, **data):
+        if "KINDS" not in cls.__dict__:   # a kind's own model
+            return super().__new__(cls)
+        kind = data.get("kind", cls.DEFAULT_KIND)
+        model = cls.KINDS.get(kind) if isinstance(kind, str) else None
+        if model is None:   # not a kind of this section: pydantic says so, as for a REST body
+            TypeAdapter(cls.UNION).validate_python(data)
+        return super().__new__(model)
+
+    def check_run(self, run: RunConfig) -> None:
+        """Rules between this kind's fields and the rest of the run (dt, the
+        rig); ``ConfigError`` naming the key.  Most kinds have none."""
+
+
+def _kind(value: str, description: str | None = None):
+    """The ``kind`` field of one kind's model: that one value."""
+    return Field(value, description=description) if description else Field(value)
+
+
+def _kinds(base: type[_KindSection], *models: type[_KindSection]):
+    """Register ``models`` as the kinds of ``base`` (in order: the schema's
+    and the error messages' order) and return the union a ``RunConfig``
+    field holds: discriminated by ``kind``, with a missing ``kind`` read as
+    the section's default."""
+    base.KINDS = {m.model_fields["kind"].default: m for m in models}
+
+    def default_kind(value):
+        if isinstance(value, dict) and "kind" not in value:
+            return {"kind": base.DEFAULT_KIND, **value}
+        return value
+
+    base.UNION = Annotated[Union[models], Field(discriminator="kind"), BeforeValidator(default_kind)]
+    return base.UNION
+
+
+def kind_base(annotation) -> type[_KindSection] | None:
+    """The section base (``RigConfig``, ...) whose union ``annotation`` is, or None."""
+    if typing.get_origin(annotation) is not Union:
+        return None
+    args = typing.get_args(annotation)
+    for cls in args[0].__mro__ if isinstance(args[0], type) else ():
+        if isinstance(cls, type) and issubclass(cls, _KindSection) and "KINDS" in cls.__dict__ \
+                and all(a in cls.KINDS.values() for a in args):
+            return cls
+    return None
+
+
+def owners(base: type[_KindSection], name: str) -> list[str]:
+    """The kinds of ``base`` that have the field ``name``."""
+    return [kind for kind, model in base.KINDS.items() if name in model.model_fields]
+
+
+def field_value(section: _KindSection, name: str):
+    """``section.name``, or where this kind has no such field the default of
+    the kind that has it (a compiled kernel's parameter slot, which this
+    kind never reads)."""
+    if name in type(section).model_fields:
+        return getattr(section, name)
+    base = next(c for c in type(section).__mro__ if "KINDS" in c.__dict__)
+    return base.KINDS[owners(base, name)[0]].model_fields[name].get_default(call_default_factory=True)
+
+
+def stored_config(tree: dict) -> RunConfig:
+    """A config stored in a recording, a campaign's store or an export
+    (``model_dump`` of its time) as a ``RunConfig``.  Recordings made
+    before the sections became tagged unions hold every kind's fields in
+    each section: the fields the section's kind does not have are dropped
+    (that kind never read them), then the tree is validated as any other."""
+    return validate_config(drop_other_kinds(tree))
+
+
+def drop_other_kinds(tree: dict) -> dict:
+    """``tree`` (a config as a nested dict) with, in each kind section, the
+    fields of other kinds removed; unknown keys are kept, to be refused."""
+    if not isinstance(tree, dict):
+        return tree
+    out = dict(tree)
+    for name, base in KIND_SECTIONS.items():
+        section = out.get(name)
+        if isinstance(section, dict):
+            out[name] = section_for_kind(base, section, section.get("kind", base.DEFAULT_KIND))
+    return out
+
+
+def section_for_kind(base: type[_KindSection], section: dict, kind) -> dict:
+    """``section`` without the fields that another kind of ``base`` has and
+    ``kind`` has not (a ``kind`` that is no kind of ``base``: as it is)."""
+    model = base.KINDS.get(kind) if isinstance(kind, str) else None
+    if model is None:
+        return section
+    return {k: v for k, v in section.items() if k in model.model_fields or not owners(base, k)}
+
+
 # M, C or K of an mdof substructure: at most MAX_DOF rows of at most MAX_DOF numbers
 _Matrix = list[Annotated[list[float], Field(max_length=MAX_DOF)]]
 
 
-class ExcitationConfig(_Section):
+_EXCITATION_KIND = "sine or noise: d directly; ground-motion: xg_dd into the substructure"
+_RAMP = ("sine or noise: half-cosine fade-in of d over this time, s "
+         "(a command that starts at full speed or off zero jumps the actuator)")
+_SEED = "seed of the noise or of the synthetic accelerogram"
+
+
+class ExcitationConfig(_KindSection):
     """What drives the test: a displacement law for d, or a ground motion xg_dd
     that the numerical substructure turns into d."""
 
-    kind: Literal["sine", "noise", "ground-motion"] = Field(
-        "sine", description="sine or noise: d directly; ground-motion: xg_dd into the substructure")
+    SECTION: ClassVar[str] = "excitation"
+    DEFAULT_KIND: ClassVar[str] = "sine"
+    GROUND_MOTION: ClassVar[bool] = False   # drives a numerical substructure, not d
+    kind: Literal["sine", "noise", "ground-motion"] = Field("sine", description=_EXCITATION_KIND)
+
+
+class SineExcitation(ExcitationConfig):
+    kind: Literal["sine"] = _kind("sine", _EXCITATION_KIND)
     amplitude: float = Field(0.05, gt=0, le=1.0, description="sine amplitude, m")
     frequency: float = Field(2.0, gt=0, le=100.0, description="sine frequency, Hz")
+    ramp: float = Field(0.0, ge=0, le=60.0, description=_RAMP)
+
+
+class NoiseExcitation(ExcitationConfig):
+    kind: Literal["noise"] = _kind("noise", _EXCITATION_KIND)
     rms: float = Field(0.01, gt=0, le=1.0, description="band-limited noise rms, m")
     cutoff: float = Field(20.0, gt=0, le=1000.0, description="band-limited noise cut-off, Hz")
-    seed: int = Field(1, ge=0, le=SEED_MAX, description="seed of the noise or of the synthetic accelerogram")
-    ramp: float = Field(0.0, ge=0, le=60.0, description="sine or noise: half-cosine fade-in of d over this time, s "
-                        "(a command that starts at full speed or off zero jumps the actuator)")
+    seed: int = Field(1, ge=0, le=SEED_MAX, description=_SEED)
+    ramp: float = Field(0.0, ge=0, le=60.0, description=_RAMP)
+
+
+class GroundMotionExcitation(ExcitationConfig):
+    GROUND_MOTION: ClassVar[bool] = True
+    kind: Literal["ground-motion"] = _kind("ground-motion", _EXCITATION_KIND)
+    seed: int = Field(1, ge=0, le=SEED_MAX, description=_SEED)
     file: str | None = Field(
         None, max_length=4096, description="ground-motion file (.AT2, or text/CSV with one or two columns); "
         "none: the embedded synthetic accelerogram")
@@ -59,24 +207,69 @@ class ExcitationConfig(_Section):
         None, gt=0, le=3.0, description="scale the ground motion to this peak, g; none: as recorded")
 
 
-class SubstructureConfig(_Section):
+Excitation = _kinds(ExcitationConfig, SineExcitation, NoiseExcitation, GroundMotionExcitation)
+
+
+class SubstructureConfig(_KindSection):
     """The numerical substructure (NS).  ``base-isolated`` builds the two-DOF
     building of the paper's Sect. 4 from periods; ``mdof`` takes M, C, K;
     ``opensees`` serves an OpenSees model's genericClient element, which
     integrates the structure and sends each target (docs/opensees.md)."""
 
+    SECTION: ClassVar[str] = "substructure"
+    DEFAULT_KIND: ClassVar[str] = "none"
+    PRESENT: ClassVar[bool] = True          # a numerical substructure (none: not)
+    NEEDS_GROUND_MOTION: ClassVar[bool] = True   # the loop integrates it from xg_dd
     kind: Literal["none", "base-isolated", "mdof", "opensees"] = "none"
+
+
+class NoSubstructure(SubstructureConfig):
+    PRESENT: ClassVar[bool] = False
+    NEEDS_GROUND_MOTION: ClassVar[bool] = False
+    kind: Literal["none"] = "none"
+
+
+class BaseIsolatedSubstructure(SubstructureConfig):
+    kind: Literal["base-isolated"] = "base-isolated"
     isolated_period: float = Field(1.0, gt=0, le=10.0, description="rigid-body isolated period with isolator_stiffness, s")
     fixed_base_period: float = Field(0.4, gt=0, le=10.0, description="superstructure fixed-base period, s")
     damping_ratio: float = Field(0.02, ge=0, lt=1.0, description="superstructure damping ratio")
     isolator_stiffness: float = Field(800e3, gt=0, le=1e10,
                                       description="K_h,eq of the isolator used to size the mass, N/m")
     base_mass_fraction: float = Field(0.2, gt=0, lt=1.0, description="base-slab mass / total mass")
+
+
+class MdofSubstructure(SubstructureConfig):
+    kind: Literal["mdof"] = "mdof"
     mass: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: M, kg")
     damping: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: C, N s/m")
     stiffness: _Matrix | None = Field(None, max_length=MAX_DOF, description="mdof: K of the numerical part, N/m")
     interface_dof: int = Field(0, ge=0, lt=MAX_DOF,
                                description="mdof: DOF whose displacement is d and which receives F")
+
+    @model_validator(mode="after")
+    def _matrices(self):
+        for name in ("mass", "damping", "stiffness"):
+            m = getattr(self, name)
+            if m is None:
+                raise ConfigError(f"substructure.{name} is required when substructure.kind = mdof",
+                                  key=f"substructure.{name}")
+            n = len(m)
+            if any(len(row) != n for row in m):
+                raise ConfigError(f"substructure.{name} must be a square matrix (n lists of n numbers)",
+                                  key=f"substructure.{name}")
+        if not len(self.mass) == len(self.damping) == len(self.stiffness):
+            raise ConfigError("substructure.mass, damping and stiffness must have the same size")
+        if self.interface_dof >= len(self.mass):
+            raise ConfigError(f"substructure.interface_dof = {self.interface_dof} is out of range: "
+                              f"allowed 0..{len(self.mass) - 1}", key="substructure.interface_dof",
+                              value=self.interface_dof)
+        return self
+
+
+class OpenSeesSubstructure(SubstructureConfig):
+    NEEDS_GROUND_MOTION: ClassVar[bool] = False   # OpenSees integrates it, with its own record
+    kind: Literal["opensees"] = "opensees"
     host: str = Field("127.0.0.1", min_length=1, max_length=255, pattern=r"^[A-Za-z0-9.:\-]+$",
                       description="opensees: the address the run listens on for the genericClient element")
     port: int = Field(8090, ge=0, le=65535, description="opensees: the port it listens on (0: any free port)")
@@ -104,34 +297,32 @@ class SubstructureConfig(_Section):
         description="opensees: the specimen stiffness answered to getTangentStiff and getInitialStiff, N/m")
 
     @model_validator(mode="after")
-    def _matrices(self):
-        if self.kind == "mdof":
-            for name in ("mass", "damping", "stiffness"):
-                m = getattr(self, name)
-                if m is None:
-                    raise ValueError(f"substructure.{name} is required when substructure.kind = mdof")
-                n = len(m)
-                if any(len(row) != n for row in m):
-                    raise ValueError(f"substructure.{name} must be a square matrix (n lists of n numbers)")
-            if not len(self.mass) == len(self.damping) == len(self.stiffness):
-                raise ValueError("substructure.mass, damping and stiffness must have the same size")
-            if self.interface_dof >= len(self.mass):
-                raise ValueError(f"substructure.interface_dof = {self.interface_dof} is out of range: "
-                                 f"allowed 0..{len(self.mass) - 1}")
-        if self.kind == "opensees":
-            for name in ("dof", "reaction_dof"):
-                v = getattr(self, name)
-                if v is not None and v >= self.n:
-                    raise ValueError(f"substructure.{name} = {v} is out of range: allowed 0..{self.n - 1} "
-                                     f"(substructure.n = {self.n} entries)")
-            if self.reaction_dof == self.dof:
-                raise ValueError(f"substructure.reaction_dof = {self.dof} is the rig's dof: "
-                                 "choose another entry, or none")
+    def _entries(self):
+        for name in ("dof", "reaction_dof"):
+            v = getattr(self, name)
+            if v is not None and v >= self.n:
+                raise ConfigError(f"substructure.{name} = {v} is out of range: allowed 0..{self.n - 1} "
+                                  f"(substructure.n = {self.n} entries)", key=f"substructure.{name}", value=v)
+        if self.reaction_dof == self.dof:
+            raise ConfigError(f"substructure.reaction_dof = {self.dof} is the rig's dof: "
+                              "choose another entry, or none", key="substructure.reaction_dof", value=self.dof)
         return self
 
     def substeps(self, dt: float) -> int:
-        """opensees: loop steps per OpenSees analysis step."""
+        """Loop steps per OpenSees analysis step."""
         return 1 if self.analysis_dt is None else int(round(self.analysis_dt / dt))
+
+    def check_run(self, run: RunConfig) -> None:
+        n = self.substeps(run.dt)
+        if self.analysis_dt is not None and (
+                n < 1 or abs(n * run.dt - self.analysis_dt) > 1e-9 * self.analysis_dt):
+            raise ConfigError(f"substructure.analysis_dt = {self.analysis_dt:g} s must be a whole "
+                              f"multiple of dt = {run.dt:g} s (the loop steps per OpenSees step)",
+                              key="substructure.analysis_dt", value=self.analysis_dt)
+
+
+Substructure = _kinds(SubstructureConfig, NoSubstructure, BaseIsolatedSubstructure, MdofSubstructure,
+                      OpenSeesSubstructure)
 
 
 class ScheduleStep(_Section):
@@ -260,37 +451,82 @@ class IdentifiedModel(_Section):
         return self
 
 
-class RigConfig(_Section):
+class RigConfig(_KindSection):
     """The experimental testing system (ETS) behind the ``Rig`` protocol."""
 
+    SECTION: ClassVar[str] = "rig"
+    DEFAULT_KIND: ClassVar[str] = "first-order"
     kind: Literal["first-order", "servo-hydraulic", "benchmark", "identified", "openfresco-tcp"] = "first-order"
     stroke: float = Field(0.25, gt=0, le=5.0, description="command saturation |r| <= stroke, m")
-    # first-order: k/(tau s + 1), eq. (1)
-    tau: float = Field(0.025, gt=0, le=10.0, description="first-order: plant time constant, s")
-    k: float = Field(0.97, gt=0, le=10.0, description="first-order: plant gain")
-    noise_rms: float = Field(0.0, ge=0, le=0.1, description="white measurement noise on y, m")
-    force_noise_rms: float = Field(0.0, ge=0, le=1e6, description="white measurement noise on F, N")
-    quantise: StrictBool = Field(False, description="16-bit quantisation of y over +-stroke")
-    schedule: list[ScheduleStep] = Field(default_factory=list, max_length=MAX_SCHEDULE,
-                                         description="first-order: plant changes mid-run")
-    tau_amplitude_slope: float = Field(
-        0.0, ge=0, le=100.0, description="first-order: tau grows by this fraction per metre of |y|")
-    seed: int = Field(7, ge=0, le=SEED_MAX, description="seed of the measurement noise")
     max_velocity: float | None = Field(
         None, gt=0, le=100.0,
         description="the actuator's rated velocity, m/s: a step whose command asks the first-order model for "
         "more (|k_hat r - y| / tau_hat above it) is velocity saturation; none: not checked (a simulated "
         "servo-hydraulic rig reports its valve saturation itself)")
-    # servo-hydraulic
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+
+    @model_validator(mode="after")
+    def _rest_within_limits(self):
+        self._check_kind()
+        rest = abs(self.safety.rest_position)
+        limit = min(self.stroke, self.safety.max_r or self.stroke)
+        if rest > limit:
+            raise ConfigError(f"rig.safety.rest_position = {self.safety.rest_position} m is outside the command "
+                              f"limit: allowed within +-{limit:g} m (rig.stroke, rig.safety.max_r)",
+                              key="rig.safety.rest_position", value=self.safety.rest_position)
+        return self
+
+    def _check_kind(self) -> None:
+        """A kind's own rule, checked before the shared ones."""
+
+
+class SimulatedRigConfig(RigConfig):
+    """The fields of every rig the engine simulates (``engine.rigs.simulated``):
+    its measurement noise, quantisation and seed."""
+
+    noise_rms: float = Field(0.0, ge=0, le=0.1, description="white measurement noise on y, m")
+    force_noise_rms: float = Field(0.0, ge=0, le=1e6, description="white measurement noise on F, N")
+    quantise: StrictBool = Field(False, description="16-bit quantisation of y over +-stroke")
+    seed: int = Field(7, ge=0, le=SEED_MAX, description="seed of the measurement noise")
+
+
+class FirstOrderRig(SimulatedRigConfig):
+    # first-order: k/(tau s + 1), eq. (1)
+    kind: Literal["first-order"] = "first-order"
+    tau: float = Field(0.025, gt=0, le=10.0, description="first-order: plant time constant, s")
+    k: float = Field(0.97, gt=0, le=10.0, description="first-order: plant gain")
+    schedule: list[ScheduleStep] = Field(default_factory=list, max_length=MAX_SCHEDULE,
+                                         description="first-order: plant changes mid-run")
+    tau_amplitude_slope: float = Field(
+        0.0, ge=0, le=100.0, description="first-order: tau grows by this fraction per metre of |y|")
+
+
+class ServoHydraulicRig(SimulatedRigConfig):
+    kind: Literal["servo-hydraulic"] = "servo-hydraulic"
     kp: float = Field(800.0, gt=0, le=1e5, description="servo-hydraulic: proportional gain of the controller")
     specimen: Literal["spring", "bouc-wen"] = Field("bouc-wen", description="servo-hydraulic: specimen model")
     spring_stiffness: float = Field(800e3, gt=0, le=1e10, description="servo-hydraulic spring specimen, N/m")
-    # benchmark
+
+
+class BenchmarkRig(SimulatedRigConfig):
+    kind: Literal["benchmark"] = "benchmark"
     benchmark: BenchmarkPlantConfig = Field(default_factory=BenchmarkPlantConfig,
                                             description="benchmark: the RTHS benchmark plant's parameters")
-    # identified
+
+
+class IdentifiedRig(SimulatedRigConfig):
+    kind: Literal["identified"] = "identified"
     model: IdentifiedModel | None = Field(None, description="identified: the rig model (eadc rehearse fills it)")
-    # openfresco-tcp
+
+    def _check_kind(self) -> None:
+        if self.model is None:
+            raise ConfigError("rig.kind = identified needs rig.model (num, den, delay): "
+                              "`eadc rehearse RECORDING.mcap` identifies one from a recorded run",
+                              key="rig.kind", value="identified")
+
+
+class OpenFrescoTcpRig(RigConfig):
+    kind: Literal["openfresco-tcp"] = "openfresco-tcp"
     host: str = Field("127.0.0.1", max_length=253, description="openfresco-tcp: controller host")
     port: int = Field(8090, ge=1, le=65535, description="openfresco-tcp: controller port")
     data_size: int = Field(256, ge=2, le=65536, description="openfresco-tcp: doubles per message")
@@ -299,19 +535,9 @@ class RigConfig(_Section):
     poll: StrictBool = Field(True, description="openfresco-tcp: wait for each reply by polling the socket in a loop "
                        "(lowest round trip; the loop's core is busy anyway) rather than asleep in poll(2); "
                        "docs/real-rig.md")
-    safety: SafetyConfig = Field(default_factory=SafetyConfig)
 
-    @model_validator(mode="after")
-    def _rest_within_limits(self):
-        if self.kind == "identified" and self.model is None:
-            raise ValueError("rig.kind = identified needs rig.model (num, den, delay): "
-                             "`eadc rehearse RECORDING.mcap` identifies one from a recorded run")
-        rest = abs(self.safety.rest_position)
-        limit = min(self.stroke, self.safety.max_r or self.stroke)
-        if rest > limit:
-            raise ValueError(f"rig.safety.rest_position = {self.safety.rest_position} m is outside the command "
-                             f"limit: allowed within +-{limit:g} m (rig.stroke, rig.safety.max_r)")
-        return self
+
+Rig = _kinds(RigConfig, FirstOrderRig, ServoHydraulicRig, BenchmarkRig, IdentifiedRig, OpenFrescoTcpRig)
 
 
 class EstimatorConfig(_Section):
@@ -352,14 +578,29 @@ class EstimatorConfig(_Section):
         return self
 
 
-class CompensatorConfig(_Section):
+def _alpha():
+    return Field(10.0, gt=1.0, le=1000.0, description="eq. (19) pole/zero ratio, > 1")
+
+
+def _delay():
+    return Field(0.025, ge=0, le=1.0, description="polynomial: delay to extrapolate over; "
+                 "ats: the expected delay, a1's start value (a0 starts at 1, a2 at delay^2/2), s")
+
+
+class CompensatorConfig(_KindSection):
     """Eq. (19) and the baselines to compare it with on the same rig.
 
     ``ats`` is the adaptive time series compensator (Chae, Kazemibidokhti,
     Ricles 2013; ``engine.ats``): r = a0 d + a1 d' + a2 d'', the coefficients
     identified by bounded least squares over a moving window."""
 
+    SECTION: ClassVar[str] = "compensator"
+    DEFAULT_KIND: ClassVar[str] = "eadc"
     kind: Literal["eadc", "none", "model-based", "polynomial", "ats"] = "eadc"
+
+
+class EadcCompensator(CompensatorConfig):
+    kind: Literal["eadc"] = "eadc"
     inverse: Literal["eq19", "exact"] = Field(
         "eq19", description="eadc: eq19, the paper's lead (tau s + 1) / (k (tau s / alpha + 1)); exact: the one-step "
         "inverse of the EKF's discrete model, r_k = (d_k+1 - a d_k) / b (a, b from tau_hat and k_hat in the "
@@ -379,21 +620,47 @@ class CompensatorConfig(_Section):
         0.005, gt=0, le=1.0, description="eadc feedback: |feedback term| <= this, m; its change per step is "
         "also kept within half the command-rate limit (rig.safety.max_rate dt / 2) and the sum never "
         "beyond the command limit (rig.stroke, rig.safety.max_r)")
-    alpha: float = Field(10.0, gt=1.0, le=1000.0, description="eq. (19) pole/zero ratio, > 1")
+    alpha: float = _alpha()
+    max_adapt_rate: float = Field(
+        20.0, ge=0, le=1e6,
+        description="eadc: the tau and k that eq. (19) uses follow tau_hat and k_hat at most this fast, as a "
+        "relative change per second, 1/s (20: doubling takes 35 ms); 0: the estimates as they are, as the paper")
+
+    def check_run(self, run: RunConfig) -> None:
+        if self.feedback != "none":
+            max_error = run.rig.safety.max_error or 0.25 * run.rig.stroke
+            if self.feedback_limit >= max_error:
+                raise ConfigError(f"compensator.feedback_limit = {self.feedback_limit:g} m must be below the "
+                                  f"tracking-error interlock rig.safety.max_error = {max_error:g} m, or the "
+                                  "feedback alone could trip it", key="compensator.feedback_limit",
+                                  value=self.feedback_limit)
+
+
+class NoCompensator(CompensatorConfig):
+    kind: Literal["none"] = "none"
+
+
+class ModelBasedCompensator(CompensatorConfig):
+    kind: Literal["model-based"] = "model-based"
+    alpha: float = _alpha()
     tau: float = Field(0.025, gt=0, le=10.0, description="model-based: fixed tau, s")
     k: float = Field(1.0, gt=0, le=10.0, description="model-based: fixed k")
-    delay: float = Field(0.025, ge=0, le=1.0, description="polynomial: delay to extrapolate over; "
-                         "ats: the expected delay, a1's start value (a0 starts at 1, a2 at delay^2/2), s")
+
+
+class PolynomialCompensator(CompensatorConfig):
+    kind: Literal["polynomial"] = "polynomial"
+    delay: float = _delay()
+
+
+class AtsCompensator(CompensatorConfig):
+    kind: Literal["ats"] = "ats"
+    delay: float = _delay()
     window: float = Field(1.0, gt=0, le=60.0,
                           description="ats: length of the least-squares window, s")
     update_every: int = Field(16, ge=1, le=100_000, description="ats: steps between updates of a0, a1, a2")
     a0_range: tuple[float, float] = Field((0.9, 1.1), description="ats: bounds of a0")
     a1_range: tuple[float, float] = Field((0.0, 0.060), description="ats: bounds of a1, s")
     a2_range: tuple[float, float] = Field((0.0, 3.2e-3), description="ats: bounds of a2, s^2")
-    max_adapt_rate: float = Field(
-        20.0, ge=0, le=1e6,
-        description="eadc: the tau and k that eq. (19) uses follow tau_hat and k_hat at most this fast, as a "
-        "relative change per second, 1/s (20: doubling takes 35 ms); 0: the estimates as they are, as the paper")
     max_change: float = Field(0.01, gt=0, le=1.0,
                               description="ats: largest change of a coefficient per update, "
                               "as a fraction of its range")
@@ -409,17 +676,32 @@ class CompensatorConfig(_Section):
         for name, top in (("a0_range", 10.0), ("a1_range", 1.0), ("a2_range", 1.0)):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and -top <= lo <= hi <= top):
-                raise ValueError(f"compensator.{name} = [{lo:g}, {hi:g}] must be two finite numbers "
-                                 f"-{top:g} <= low <= high <= {top:g}")
-        if self.kind != "eadc":
-            for name, default in (("inverse", "eq19"), ("feedback", "none")):
-                if getattr(self, name) != default:
-                    raise ValueError(f"compensator.{name} = {getattr(self, name)} is a setting of the eadc: set "
-                                     f"compensator.kind = eadc, or leave compensator.{name} = {default}")
-        if self.kind == "ats" and not self.a1_range[0] <= self.delay <= self.a1_range[1]:
-            raise ValueError(f"compensator.delay = {self.delay:g} s is outside compensator.a1_range = "
-                             f"[{self.a1_range[0]:g}, {self.a1_range[1]:g}] s: a1 starts at the delay")
+                raise ConfigError(f"compensator.{name} = [{lo:g}, {hi:g}] must be two finite numbers "
+                                  f"-{top:g} <= low <= high <= {top:g}", key=f"compensator.{name}", value=[lo, hi])
+        if not self.a1_range[0] <= self.delay <= self.a1_range[1]:
+            raise ConfigError(f"compensator.delay = {self.delay:g} s is outside compensator.a1_range = "
+                              f"[{self.a1_range[0]:g}, {self.a1_range[1]:g}] s: a1 starts at the delay",
+                              key="compensator.delay", value=self.delay)
         return self
+
+    def check_run(self, run: RunConfig) -> None:
+        if self.filter_cutoff >= 0.5 / run.dt:
+            raise ConfigError(f"compensator.filter_cutoff = {self.filter_cutoff:g} Hz must be below the Nyquist "
+                              f"frequency 1/(2 dt) = {0.5 / run.dt:g} Hz", key="compensator.filter_cutoff",
+                              value=self.filter_cutoff)
+        window_steps = round(self.window / run.dt)
+        if not self.update_every <= window_steps <= 1_000_000:
+            raise ConfigError(f"compensator.window = {self.window:g} s is {window_steps} steps at dt = "
+                              f"{run.dt:g} s: allowed from compensator.update_every ({self.update_every}) to "
+                              "1,000,000 steps", key="compensator.window", value=self.window)
+
+
+Compensator = _kinds(CompensatorConfig, EadcCompensator, NoCompensator, ModelBasedCompensator,
+                     PolynomialCompensator, AtsCompensator)
+
+# the sections with kinds, by their key in the run config
+KIND_SECTIONS: dict[str, type[_KindSection]] = {
+    c.SECTION: c for c in (ExcitationConfig, SubstructureConfig, RigConfig, CompensatorConfig)}
 
 
 class RunConfig(_Section):
@@ -447,42 +729,24 @@ class RunConfig(_Section):
     overrun_window: float = Field(
         1.0, gt=0, le=3600.0,
         description="realtime watchdog: the window of max_overrun_fraction, s (at least 100 steps)")
-    excitation: ExcitationConfig = Field(default_factory=ExcitationConfig)
-    substructure: SubstructureConfig = Field(default_factory=SubstructureConfig)
-    rig: RigConfig = Field(default_factory=RigConfig)
+    excitation: Excitation = Field(default_factory=SineExcitation)
+    substructure: Substructure = Field(default_factory=NoSubstructure)
+    rig: Rig = Field(default_factory=FirstOrderRig)
     estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
-    compensator: CompensatorConfig = Field(default_factory=CompensatorConfig)
+    compensator: Compensator = Field(default_factory=EadcCompensator)
 
     @model_validator(mode="after")
     def _coherent(self):
-        ground = self.excitation.kind == "ground-motion"
-        has_ns = self.substructure.kind != "none"
-        if ground and not has_ns:
-            raise ValueError("excitation.kind = ground-motion needs a numerical substructure: "
-                             "set substructure.kind to base-isolated or mdof")
-        if self.substructure.kind == "opensees":
-            n = self.substructure.substeps(self.dt)
-            if self.substructure.analysis_dt is not None and (
-                    n < 1 or abs(n * self.dt - self.substructure.analysis_dt) > 1e-9 * self.substructure.analysis_dt):
-                raise ValueError(f"substructure.analysis_dt = {self.substructure.analysis_dt:g} s must be a whole "
-                                 f"multiple of dt = {self.dt:g} s (the loop steps per OpenSees step)")
-        elif has_ns and not ground:
-            raise ValueError(f"substructure.kind = {self.substructure.kind} is driven by a ground motion: "
-                             "set excitation.kind = ground-motion")
-        c = self.compensator
-        if c.kind == "ats":
-            if c.filter_cutoff >= 0.5 / self.dt:
-                raise ValueError(f"compensator.filter_cutoff = {c.filter_cutoff:g} Hz must be below the Nyquist "
-                                 f"frequency 1/(2 dt) = {0.5 / self.dt:g} Hz")
-            window_steps = round(c.window / self.dt)
-            if not c.update_every <= window_steps <= 1_000_000:
-                raise ValueError(f"compensator.window = {c.window:g} s is {window_steps} steps at dt = {self.dt:g} s: "
-                                 f"allowed from compensator.update_every ({c.update_every}) to 1,000,000 steps")
-        if c.feedback != "none":
-            max_error = self.rig.safety.max_error or 0.25 * self.rig.stroke
-            if c.feedback_limit >= max_error:
-                raise ValueError(f"compensator.feedback_limit = {c.feedback_limit:g} m must be below the tracking-error "
-                                 f"interlock rig.safety.max_error = {max_error:g} m, or the feedback alone could trip it")
+        ground = self.excitation.GROUND_MOTION
+        if ground and not self.substructure.PRESENT:
+            raise ConfigError("excitation.kind = ground-motion needs a numerical substructure: "
+                              "set substructure.kind to base-isolated or mdof", key="excitation.kind")
+        if self.substructure.NEEDS_GROUND_MOTION and not ground:
+            raise ConfigError(f"substructure.kind = {self.substructure.kind} is driven by a ground motion: "
+                              "set excitation.kind = ground-motion", key="substructure.kind")
+        # each kind's rules against dt and the rig (opensees' analysis_dt, ats' window, the eadc's feedback)
+        self.substructure.check_run(self)
+        self.compensator.check_run(self)
         if self.n_steps > MAX_STEPS:
             raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most {MAX_STEPS:,}")
         return self
@@ -505,42 +769,43 @@ class RunConfig(_Section):
         return max(100, int(round(self.overrun_window / self.dt)))
 
 
-class ConfigError(ValueError):
-    """A configuration a user wrote is wrong; the message says which key, what
-    value and what is allowed."""
-
-
-# "rig.kp = 3000 makes ..." or "excitation.kind = ground-motion needs ...":
-# the key a cross-field message is about
-LEADING_KEY = re.compile(r"^([a-z_]+(?:\.[a-zA-Z_0-9]+)*) (?:=|must|is)")
-
-
 def describe_validation_error(err: ValidationError, model: type[BaseModel] | None = None) -> list[dict]:
     """One entry per bad field: its dotted key, its value, and a sentence
     saying what is wrong and what is allowed (range and meaning of a number,
-    the choices, the known keys of a section for a misspelt one).  The CLI
-    and the REST API both speak through this."""
+    the choices, the known keys of a section for a misspelt one, the kinds
+    that have a field given for another kind).  The CLI and the REST API
+    both speak through this."""
     model = model or RunConfig
     out = []
     for e in err.errors():
-        loc = [str(p) for p in e["loc"]]
+        loc, section = _walk(model, [str(p) for p in e["loc"]])
         ctx = e.get("ctx") or {}
+        etype = e["type"]
         message = e["msg"].removeprefix("Value error, ")
+        value = e.get("input")
+        if etype == "union_tag_invalid":   # a kind that is none of the section's: as a bad choice
+            base = kind_base_at(model, loc)
+            loc, section, etype = [*loc, "kind"], base, "literal_error"
+            value = value.get("kind") if isinstance(value, dict) else value
+            ctx = {"expected": _choices(list(base.KINDS) if base else [])}
         if "expected" in ctx:
             message = f"allowed: {ctx['expected']}"
         key = ".".join(loc)
-        m = LEADING_KEY.match(message)
-        if e["type"] == "value_error" and m and (not key or m.group(1).startswith(key)):
-            key = m.group(1)  # a rule over several fields names its field first
-        allowed = _allowed(model, loc, e["type"])
-        if e["type"] == "too_long":
+        cause = ctx.get("error")
+        if etype == "value_error" and isinstance(cause, ConfigError) and cause.key:
+            key = cause.key  # a rule over several fields names its field
+        allowed = _allowed(section, loc, etype)
+        if etype == "extra_forbidden":
+            foreign = _foreign(section, loc)
+            if foreign:
+                message, allowed = foreign, None
+        if etype == "too_long":
             n = ctx.get("actual_length")
             message = f"{n} entries" if n is not None else "too many entries"
             allowed = allowed or f"allowed: at most {ctx.get('max_length')} entries"
         if allowed and allowed not in message:
             message = f"{message}; {allowed}"
-        value = e.get("input")
-        if isinstance(value, dict) and e["type"] != "extra_forbidden":
+        if isinstance(value, dict) and etype != "extra_forbidden":
             value = None  # a whole section: the key says which field
         if isinstance(value, (list, tuple)) and len(value) > LONG_VALUE:
             value = None  # a 1500x1500 matrix is not quoted back; the message gives its length
@@ -548,10 +813,68 @@ def describe_validation_error(err: ValidationError, model: type[BaseModel] | Non
     return out
 
 
-def _allowed(model: type[BaseModel], loc: list[str], kind: str) -> str | None:
+def _choices(values: list[str]) -> str:
+    """'a', 'b' or 'c', as pydantic words the choices of a Literal."""
+    quoted = [repr(v) for v in values]
+    return quoted[0] if len(quoted) == 1 else f"{', '.join(quoted[:-1])} or {quoted[-1]}"
+
+
+def _walk(model: type[BaseModel], loc: list[str]) -> tuple[list[str], type[BaseModel] | None]:
+    """A pydantic error location as the user's dotted key (the kind tags a
+    tagged union adds, ``rig.first-order.kp``, left out: ``rig.kp``) and the
+    section model the field is in (the kind's own), or None."""
+    shown, current = [], model
+    for i, part in enumerate(loc):
+        base = kind_base(current)
+        if base is not None and part in base.KINDS:
+            current = base.KINDS[part]
+            continue
+        shown.append(part)
+        if i == len(loc) - 1:
+            break
+        if part.isdigit():
+            args = typing.get_args(current)
+            current = args[0] if args else None
+        elif isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
+            current = current.model_fields[part].annotation
+        else:
+            current = None
+    section = current if isinstance(current, type) and issubclass(current, BaseModel) else None
+    return shown, section
+
+
+def kind_base_at(model: type[BaseModel], parts: list[str]) -> type[_KindSection] | None:
+    """The section base whose union the dotted location ``parts`` is (``["rig"]``: ``RigConfig``)."""
+    if not parts:
+        return None
+    parent = section_of(model, parts[:-1])
+    info = parent.model_fields.get(parts[-1]) if parent is not None else None
+    return kind_base(info.annotation) if info is not None else None
+
+
+def _foreign(section: type[BaseModel] | None, loc: list[str]) -> str | None:
+    """For a key this kind does not have but another kind of its section
+    does: 'rig.kp is a servo-hydraulic field; this rig is first-order: ...'."""
+    if section is None or not issubclass(section, _KindSection) or "KINDS" in section.__dict__:
+        return None
+    base = next(c for c in section.__mro__ if "KINDS" in c.__dict__)
+    name, dotted = loc[-1], ".".join(loc)
+    kinds = owners(base, name)
+    if not kinds:
+        return None
+    kind = section.model_fields["kind"].default
+    which = " or ".join(kinds)
+    article = "an" if which[0] in "aeio" or which.startswith("mdof") else "a"
+    to = f"= {kinds[0]}" if len(kinds) == 1 else f"to {which}"
+    return (f"{dotted} is {article} {which} field; this {base.SECTION} is {kind}: set {base.SECTION}.kind "
+            f"{to}, or remove {dotted}")
+
+
+def _allowed(section: type[BaseModel] | None, loc: list[str], kind: str) -> str | None:
     """'allowed: 0 < rig.tau <= 10 (first-order: plant time constant, s)' for
-    a number, the known keys of a section for a misspelt key."""
-    section, name = section_of(model, loc[:-1]), loc[-1] if loc else None
+    a number, the known keys of a section for a misspelt key.  ``loc``: the
+    dotted key's parts, ``section``: the model the field is in."""
+    name = loc[-1] if loc else None
     if section is None or name is None:
         return None
     if kind == "extra_forbidden":
@@ -586,9 +909,14 @@ def _number(x) -> str:
 
 
 def section_of(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | None:
-    """The section model a dotted location (list indexes included) ends in."""
+    """The section model a dotted location (list indexes included) ends in;
+    a tagged union's location ends in its base (``["rig"]``: ``RigConfig``)."""
     current = model
     for part in parts:
+        base = kind_base(current)
+        if base is not None:
+            current = base.KINDS.get(part)   # only a kind's tag goes on from a union
+            continue
         if part.isdigit():
             args = typing.get_args(current)
             current = args[0] if args else None
@@ -596,21 +924,31 @@ def section_of(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | No
             current = current.model_fields[part].annotation
         else:
             return None
+    current = kind_base(current) or current
     return current if isinstance(current, type) and issubclass(current, BaseModel) else None
 
 
 def validate_config(tree: dict) -> RunConfig:
     """A config tree as a RunConfig; ``ConfigError`` naming each bad key,
-    its value and what is allowed."""
+    its value and what is allowed (``errors``: every entry; ``key``,
+    ``value``, ``rule``: the first's)."""
     try:
         return RunConfig.model_validate(tree)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(err)) from err
+        raise config_error(err) from err
 
 
-def format_validation_error(err: ValidationError) -> str:
+def config_error(err: ValidationError) -> ConfigError:
+    """A failed validation as one ``ConfigError``."""
+    entries = describe_validation_error(err)
+    first = entries[0] if entries else {"key": None, "value": None, "message": ""}
+    return ConfigError(format_validation_error(err, entries), key=first["key"], value=first["value"],
+                       rule=first["message"], errors=entries)
+
+
+def format_validation_error(err: ValidationError, entries: list[dict] | None = None) -> str:
     lines = []
-    for e in describe_validation_error(err):
+    for e in entries if entries is not None else describe_validation_error(err):
         value = e["value"]
         # a rule over several fields quotes its values itself
         shown = "" if value is None or isinstance(value, dict) or e["message"].startswith(e["key"]) else f" = {value!r}"

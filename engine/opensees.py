@@ -89,8 +89,11 @@ class ElementSite:
             self._listener.bind((host, port))
         except OSError as exc:
             self._listener.close()
-            raise ValueError(f"substructure.port = {port}: cannot listen on {host}:{port} for OpenSees "
-                             f"({exc.strerror or exc}); choose a free port") from None
+            from .config import ConfigError
+
+            raise ConfigError(f"substructure.port = {port}: cannot listen on {host}:{port} for OpenSees "
+                              f"({exc.strerror or exc}); choose a free port", key="substructure.port",
+                              value=port) from None
         self._listener.listen(1)
         self.port = self._listener.getsockname()[1]
         self._conn: socket.socket | None = None

@@ -60,8 +60,11 @@ def listen(cfg, compiled) -> ElementSite:
     """Open the site's port before anything moves; a rig the compiled loop
     cannot drive is refused (the split step is compiled)."""
     if compiled is None:
-        raise ValueError("substructure.kind = opensees needs a rig the compiled loop drives (first-order, "
-                         "servo-hydraulic, benchmark, identified or openfresco-tcp)")
+        from .config import ConfigError
+
+        raise ConfigError("substructure.kind = opensees needs a rig the compiled loop drives (first-order, "
+                          "servo-hydraulic, benchmark, identified or openfresco-tcp)", key="substructure.kind",
+                          value="opensees")
     return ElementSite(cfg.host, cfg.port, cfg.n, cfg.timeout)
 
 

@@ -3,6 +3,16 @@
 A preset is a dictionary of overrides on the ``RunConfig`` defaults; a user's
 file and ``--set key=value`` overrides go on top, and the result is validated
 once, before anything moves.
+
+Layers and kinds (``apply_layer``): the rig, compensator, excitation and
+substructure sections are tagged unions on ``kind``, each kind with only
+its own fields.  When a later layer changes a section's kind (``--preset
+case1 --set rig.kind=benchmark``), the fields the earlier layers gave that
+the new kind does not have are dropped: they belonged to the kind that was
+replaced, which alone read them.  Fields given in the same layer as the
+kind, or in a later one, are checked strictly: one the kind does not have
+is refused by name ("rig.kp is a servo-hydraulic field; this rig is
+first-order").
 """
 from __future__ import annotations
 
@@ -10,7 +20,7 @@ import copy
 import json
 from typing import Any
 
-from .config import ConfigError, RunConfig, validate_config
+from .config import KIND_SECTIONS, ConfigError, RunConfig, section_for_kind, validate_config
 
 # Sect. 2.3: identification with a 20 Hz band-limited white noise as r
 # (no compensation, r = d), white noise on y, the EKF started at k=0.1, tau=0.01 s.
@@ -128,21 +138,52 @@ def set_dotted(tree: dict, dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def build_config(preset: str | None = None, overrides: dict | None = None,
+def apply_layer(tree: dict, layer: dict) -> dict:
+    """``layer`` merged over ``tree`` (both nested dictionaries; a new tree).
+
+    Where ``layer`` sets a section's ``kind`` to another kind than the one
+    ``tree`` has (its default where it gives none), the fields of ``tree``'s
+    section that the new kind does not have are dropped first: they were
+    the replaced kind's.  The layer's own fields are kept, to be checked
+    strictly."""
+    return _merge(drop_replaced(tree, layer), layer)
+
+
+def drop_replaced(tree: dict, layer: dict) -> dict:
+    """``tree`` without the fields of each section whose kind ``layer``
+    changes that the new kind does not have (a shallow copy where any go)."""
+    out = tree
+    for name, base in KIND_SECTIONS.items():
+        new, old = layer.get(name), tree.get(name)
+        if isinstance(new, dict) and "kind" in new and isinstance(old, dict) \
+                and new["kind"] != old.get("kind", base.DEFAULT_KIND):
+            out = dict(out) if out is tree else out
+            out[name] = section_for_kind(base, old, new["kind"])
+    return out
+
+
+def build_config(preset: str | None = None, overrides: dict | list[dict] | None = None,
                  sets: list[str] | None = None) -> RunConfig:
-    """Preset, then a nested ``overrides`` dictionary (a file or a REST body),
-    then ``key=value`` strings; validated once.  Raises ``ConfigError`` with a
-    message naming each bad key, its value and what is allowed."""
+    """Preset, then a nested ``overrides`` dictionary (a file or a REST body;
+    or a list of them, each a layer over the one before), then each
+    ``key=value`` string as a layer of its own; validated once (the layers'
+    rule on kinds: ``apply_layer``).  Raises ``ConfigError`` with a message
+    naming each bad key, its value and what is allowed."""
     if preset is not None and (not isinstance(preset, str) or preset not in PRESETS):
         raise ConfigError(f"unknown preset {preset!r}: allowed {', '.join(PRESETS)}")
     tree = copy.deepcopy(PRESETS[preset]) if preset else {}
-    if overrides:
-        tree = _merge(tree, overrides)
+    for layer in overrides if isinstance(overrides, list) else [overrides]:
+        if layer:
+            tree = apply_layer(tree, layer)
     for item in sets or []:
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ConfigError(f"--set {item!r}: expected dotted.key=value, e.g. compensator.alpha=50")
-        set_dotted(tree, key.strip(), parse_value(text.strip()))
+        key, value = key.strip(), parse_value(text.strip())
+        layer: dict = {}
+        set_dotted(layer, key, value)
+        tree = drop_replaced(tree, layer)
+        set_dotted(tree, key, value)
     if preset:
         tree["preset"] = preset
     return validate_config(tree)

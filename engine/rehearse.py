@@ -13,13 +13,13 @@ from pathlib import Path
 
 from .config import RunConfig, validate_config
 from .identify import Identified, identify
+from .presets import apply_layer
 
 
 def rehearsal_config(planned: RunConfig, identified: Identified) -> RunConfig:
     """The planned config with its rig replaced by the identified one, run fast."""
-    tree = planned.model_dump(mode="json")
-    tree["rig"].update(identified.rig_overrides())
-    tree["mode"] = "fast"
+    # a layer over the planned config: the planned rig's own kind's fields go
+    tree = apply_layer(planned.model_dump(mode="json"), {"rig": identified.rig_overrides(), "mode": "fast"})
     return validate_config(tree)
 
 

@@ -45,7 +45,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__, compensator, estimator, events, loop, metrics, opensees_run, safety, stability, substructure
-from .config import RigConfig, RunConfig
+from .config import ConfigError, RigConfig, RunConfig
 from .jsonable import jsonable
 from .rigs import RigLinkError, make_rig
 from .rigs.compiled import parts as compiled_parts
@@ -245,8 +245,8 @@ class Run:
         if structure is not None:
             limit = substructure.stable_dt(structure)
             if cfg.dt >= limit:
-                raise ValueError(f"dt = {cfg.dt} s is too large for central difference on this substructure: "
-                                 f"it must be below {limit:.3g} s (T_min / pi)")
+                raise ConfigError(f"dt = {cfg.dt} s is too large for central difference on this substructure: "
+                                  f"it must be below {limit:.3g} s (T_min / pi)", key="dt", value=cfg.dt)
             ns_par, ns_state = substructure.make(structure, cfg.dt)
         else:
             ns_par, ns_state = np.zeros(0), np.zeros(0)
@@ -264,8 +264,8 @@ class Run:
             raise
         if cfg.loop_cpu is not None and (not hasattr(os, "sched_setaffinity") or cfg.loop_cpu >= os.cpu_count()):
             rig.close()
-            raise ValueError(f"loop_cpu = {cfg.loop_cpu} is not a CPU of this machine: allowed 0.."
-                             f"{os.cpu_count() - 1} (Linux only), or none")
+            raise ConfigError(f"loop_cpu = {cfg.loop_cpu} is not a CPU of this machine: allowed 0.."
+                              f"{os.cpu_count() - 1} (Linux only), or none", key="loop_cpu", value=cfg.loop_cpu)
         site = None
         if from_opensees:
             try:

@@ -10,7 +10,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from engine.config import LEADING_KEY, RunConfig, describe_validation_error, section_of
+from engine.config import ConfigError, RunConfig, describe_validation_error
 from engine.jsonable import jsonable
 from engine.signals import SignalFileError
 
@@ -186,19 +186,13 @@ def field_errors(err: ValidationError) -> list[dict]:
 
 
 def refusal(exc: BaseException, cfg: RunConfig) -> list[dict]:
-    """The field entry for an error the engine raised while building a run
-    (after validation): the key the message starts with ("rig.kp = ...",
-    "dt = ..."), or ``(config)``."""
+    """The field entries for an error the engine raised while building a run
+    (after validation): a ``ConfigError``'s key and value as it carries
+    them (every entry of a failed validation), or ``(config)``."""
     if isinstance(exc, SignalFileError):
-        return [{"key": "excitation.file", "value": cfg.excitation.file, "message": str(exc)}]
-    message = str(exc)
-    m = LEADING_KEY.match(message)
-    if m:
-        parts = m.group(1).split(".")
-        section = section_of(RunConfig, parts[:-1])
-        if section is not None and parts[-1] in section.model_fields:
-            value: Any = cfg
-            for p in parts:
-                value = getattr(value, p)
-            return [{"key": m.group(1), "value": jsonable(value), "message": message}]
-    return [{"key": "(config)", "value": None, "message": message}]
+        return [{"key": "excitation.file", "value": getattr(cfg.excitation, "file", None), "message": str(exc)}]
+    if isinstance(exc, ConfigError) and exc.errors:
+        return list(exc.errors)
+    if isinstance(exc, ConfigError) and exc.key:
+        return [{"key": exc.key, "value": jsonable(exc.value), "message": str(exc)}]
+    return [{"key": "(config)", "value": None, "message": str(exc)}]

@@ -125,7 +125,7 @@ def test_lead_filter_does_not_wind_up_at_the_stroke(kind):
     dt, stroke = 1e-3, 0.1
     t = np.arange(3000) * dt
     d = 0.15 * np.sin(2 * np.pi * 0.5 * t) * (t < 1.0) + 0.05 * np.sin(2 * np.pi * 2.0 * t) * (t >= 1.0)
-    cfg = CompensatorConfig(kind=kind, tau=0.025, k=0.97)
+    cfg = CompensatorConfig(kind=kind, **({"tau": 0.025, "k": 0.97} if kind == "model-based" else {}))
     par, state = make(cfg, dt, stroke)
     ref_par, ref_state = make(cfg, dt, 10.0)
     out = np.array([compensate(par, state, di, 0.0, 0.025, 0.97) for di in d])

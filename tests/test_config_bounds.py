@@ -40,9 +40,10 @@ def test_non_finite_numbers_and_unbounded_integers_are_refused_naming_the_key(it
     assert line in refused(sets=[item])
 
 
-def float_and_int_fields(model: type[BaseModel], prefix: str = ""):
-    """Every (dotted key, annotation) of the config tree with a float or an
-    int in it, lists and tuples of them included."""
+def float_and_int_fields(model: type[BaseModel], prefix: str = "", kinds: tuple = ()):
+    """Every (dotted key, annotation, field, the kinds its sections need) of
+    the config tree with a float or an int in it, lists and tuples of them
+    included; a tagged union's every kind."""
     for name, info in model.model_fields.items():
         key = prefix + name
         ann = info.annotation
@@ -50,18 +51,20 @@ def float_and_int_fields(model: type[BaseModel], prefix: str = ""):
         inner = [a for a in typing.get_args(ann) if a is not type(None)] if union else [ann]
         for a in inner:
             if isinstance(a, type) and issubclass(a, BaseModel):
-                yield from float_and_int_fields(a, key + ".")
+                kind = a.model_fields.get("kind")
+                need = ((key + ".kind", kind.default),) if union and kind is not None else ()
+                yield from float_and_int_fields(a, key + ".", kinds + need)
             elif typing.get_origin(a) is list and isinstance(typing.get_args(a)[0], type) and \
                     issubclass(typing.get_args(a)[0], BaseModel):
-                yield from float_and_int_fields(typing.get_args(a)[0], key + ".0.")
+                yield from float_and_int_fields(typing.get_args(a)[0], key + ".0.", kinds)
             elif a in (float, int) or "float" in str(a):
-                yield key, a, info
+                yield key, a, info, kinds
 
 
 def test_every_float_refuses_nan_and_infinity_and_every_int_has_an_upper_bound():
     fields = list(float_and_int_fields(RunConfig))
     assert len(fields) > 50
-    for key, ann, info in fields:
+    for key, ann, info, kinds in fields:
         if ann is int:
             upper = [b for m in info.metadata for b in (getattr(m, "le", None), getattr(m, "lt", None))
                      if b is not None]
@@ -75,6 +78,9 @@ def test_every_float_refuses_nan_and_infinity_and_every_int_has_an_upper_bound()
                 overrides = _nested(section, [{name: value}])
             else:
                 overrides = _nested(key, value)
+            for kind_key, kind in kinds:   # the field's kind, where its section has kinds
+                section, _ = kind_key.rsplit(".", 1)
+                overrides.setdefault(section, {})["kind"] = kind
             with pytest.raises(ConfigError, match="finite number"):
                 build_config(None, overrides)
 

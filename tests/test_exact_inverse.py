@@ -298,9 +298,9 @@ def test_the_exact_inverse_runs_over_the_network(first_order_emulator):
 # ---- configuration ------------------------------------------------------------
 
 def test_settings_of_the_eadc_are_refused_for_another_kind():
-    with pytest.raises(ConfigError, match="compensator.inverse = exact is a setting of the eadc"):
+    with pytest.raises(ConfigError, match="compensator.inverse is an eadc field; this compensator is ats"):
         build_config("sim3", sets=["compensator.kind=ats", "compensator.inverse=exact"])
-    with pytest.raises(ConfigError, match="compensator.feedback = pi is a setting of the eadc"):
+    with pytest.raises(ConfigError, match="compensator.feedback is an eadc field; this compensator is none"):
         build_config("sim3", sets=["compensator.kind=none", "compensator.feedback=pi"])
 
 

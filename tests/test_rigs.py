@@ -171,8 +171,8 @@ def test_first_order_rig_has_no_reference_frequency_dependence():
 
 @pytest.mark.parametrize("kind", ["first-order", "servo-hydraulic", "benchmark"])
 def test_simulated_rig_matches_the_compiled_functions(kind):
-    cfg = RigConfig(kind=kind, noise_rms=1e-4, force_noise_rms=20.0, quantise=True,
-                    tau_amplitude_slope=1.0, schedule=[{"t": 0.1, "tau": 0.03}])
+    plant = {"tau_amplitude_slope": 1.0, "schedule": [{"t": 0.1, "tau": 0.03}]} if kind == "first-order" else {}
+    cfg = RigConfig(kind=kind, noise_rms=1e-4, force_noise_rms=20.0, quantise=True, **plant)
     wrapped, bare = make_rig(cfg, 1e-3), make_rig(cfg, 1e-3)
     assert isinstance(wrapped, Rig)
     assert wrapped.kind_code == {"first-order": FIRST_ORDER, "servo-hydraulic": SERVO_HYDRAULIC,

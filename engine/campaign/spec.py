@@ -243,8 +243,12 @@ def sample_key(config: dict, seed: int, version: str | None = None) -> str:
 
 
 def _resolve(spec: CampaignSpec, point: dict, base: dict) -> RunConfig:
+    """The config of one point: the preset, then ``base`` (its layers: the
+    spec's config, [set], the rehearsed rig), then the point's own values as
+    a layer over them, so an axis that changes a kind (``compensator.kind``)
+    drops the base's fields of the kind it replaces (``engine.presets``)."""
     preset = point.get("preset", spec.preset)
-    tree = copy.deepcopy(base)
+    layer: dict = {}
     scales = {}
     for key, value in point.items():
         if key == "preset":
@@ -252,15 +256,15 @@ def _resolve(spec: CampaignSpec, point: dict, base: dict) -> RunConfig:
         if key.endswith(SCALE_SUFFIX):
             scales[key[:-len(SCALE_SUFFIX)]] = value
         else:
-            set_dotted(tree, key, value)
-    cfg = build_config(preset, tree)
+            set_dotted(layer, key, value)
+    cfg = build_config(preset, [*base, layer])
     for key, factor in scales.items():
         value = _get(cfg, key)
         if not isinstance(value, (tuple, list)) or not isinstance(factor, (int, float)):
             raise SpecError(f"campaign spec: {key}{SCALE_SUFFIX} = {factor!r}: a _scale key takes numbers and "
                             f"applies to a tuple key (estimator.Q, estimator.P0); {key} is {value!r}")
-        set_dotted(tree, key, [v * factor for v in value])
-    return build_config(preset, tree) if scales else cfg
+        set_dotted(layer, key, [v * factor for v in value])
+    return build_config(preset, [*base, layer]) if scales else cfg
 
 
 def sample_count(spec: CampaignSpec) -> int:
@@ -322,11 +326,12 @@ def iter_plan(spec: CampaignSpec, identified=None):
     SpecError
         A sample whose config is invalid, or one on a network rig.
     """
-    base = copy.deepcopy(spec.config)
+    settings: dict = {}
     for key, value in spec.set.items():
-        set_dotted(base, key, value)
+        set_dotted(settings, key, value)
+    base = [copy.deepcopy(spec.config), settings]   # layers, in order (engine.presets.apply_layer)
     if identified is not None:
-        base = _merge(base, {"rig": identified.rig_overrides()})
+        base.append({"rig": identified.rig_overrides()})
     draws = _draws(spec)   # seeded: the same points for every grid combination
     for values in itertools.product(*spec.grid.values()):
         combo = dict(zip(spec.grid, values))

@@ -41,10 +41,10 @@ def run_sample(config: dict, keep_dir: str | None = None, data_dirs: list[str] |
     t0 = time.perf_counter()
     row = {"worker": f"{socket.gethostname()}:{os.getpid()}", "version": __version__}
     try:
-        from ..config import RunConfig
+        from ..config import stored_config
         from ..run import Run
 
-        cfg = RunConfig.model_validate(config)
+        cfg = stored_config(config)   # a store written before the tagged unions holds every kind's fields
         status = Run(cfg, out_dir=keep_dir, record=keep_dir is not None, data_dirs=data_dirs).execute()
         row.update(state=status["state"], reason=status["reason"], metrics=status["metrics"],
                    recording=status["recording"])

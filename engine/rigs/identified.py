@@ -128,7 +128,8 @@ def parameters(cfg: RigConfig, dt: float) -> np.ndarray:
     if m + 2 >= RING_SIZE:
         raise ConfigError(f"rig.model.delay = {model.delay:g} s is {m} steps at dt = {dt:g} s: "
                           f"the identified rig keeps {RING_SIZE - 2} steps of commands; "
-                          f"allowed a delay below {(RING_SIZE - 2) * dt:g} s at this dt")
+                          f"allowed a delay below {(RING_SIZE - 2) * dt:g} s at this dt",
+                          key="rig.model.delay", value=model.delay)
     phi, _ = _zoh_integral(A, B, dt)
     phi_late, gamma_late = _zoh_integral(A, B, (1.0 - f) * dt)
     _, gamma_early = _zoh_integral(A, B, f * dt)

@@ -248,7 +248,7 @@ def check_stable(cfg: RigConfig, p: np.ndarray) -> None:
         raise ConfigError(
             f"rig.kp = {cfg.kp:g} V/m makes the simulated servo-hydraulic loop unstable "
             f"(oil-column mode at {oil_column_frequency(p):.0f} Hz): allowed below "
-            f"{stability_limit(p):.0f} V/m; the paper's tests use 400 and 800")
+            f"{stability_limit(p):.0f} V/m; the paper's tests use 400 and 800", key="rig.kp", value=cfg.kp)
 
 
 def describe(cfg: RigConfig, p: np.ndarray) -> str:

@@ -86,8 +86,9 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
     nyquist = 0.5 / dt
     if cfg.kind == "sine":
         if cfg.frequency >= nyquist:
-            raise ValueError(f"excitation.frequency = {cfg.frequency:g} Hz is at or above the Nyquist frequency "
-                             f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.frequency or dt")
+            raise _config_error(f"excitation.frequency = {cfg.frequency:g} Hz is at or above the Nyquist "
+                                f"frequency 1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.frequency "
+                                "or dt", "excitation.frequency", cfg.frequency)
         d = fade_in(sine(cfg.amplitude, cfg.frequency, dt, n_steps + 1), dt, cfg.ramp)
         info = {"kind": "sine", "amplitude_m": cfg.amplitude, "frequency_hz": cfg.frequency,
                 "dt": dt, "n_samples": n_steps + 1}
@@ -95,8 +96,9 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
                           description=f"sine {cfg.amplitude:g} m at {cfg.frequency:g} Hz")
     if cfg.kind == "noise":
         if cfg.cutoff >= nyquist:
-            raise ValueError(f"excitation.cutoff = {cfg.cutoff:g} Hz is at or above the Nyquist frequency "
-                             f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.cutoff or dt")
+            raise _config_error(f"excitation.cutoff = {cfg.cutoff:g} Hz is at or above the Nyquist frequency "
+                                f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.cutoff or dt",
+                                "excitation.cutoff", cfg.cutoff)
         d = fade_in(band_limited_noise(cfg.rms, cfg.cutoff, dt, n_steps + 1, cfg.seed), dt, cfg.ramp)
         info = {"kind": "noise", "rms_m": cfg.rms, "cutoff_hz": cfg.cutoff, "seed": cfg.seed,
                 "filter": f"causal Butterworth low-pass, order {NOISE_FILTER_ORDER}, -3 dB at the cut-off",
@@ -107,6 +109,12 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
     if cfg.kind == "ground-motion":
         return _ground_motion_excitation(cfg, dt, n_steps, data_dirs)
     raise AssertionError(f"unknown excitation kind {cfg.kind!r}")  # config.py admits only the three
+
+
+def _config_error(message: str, key: str, value) -> ValueError:
+    from ..config import ConfigError   # here: the readers of this package need no pydantic
+
+    return ConfigError(message, key=key, value=value)
 
 
 def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,

@@ -153,10 +153,9 @@ class RunService:
         try:
             return build_config(preset, self._with_rig_default(overrides or {}))
         except ConfigError as err:
-            cause = err.__cause__
-            if isinstance(cause, ValidationError):
-                raise InvalidConfig(field_errors(cause)) from None
-            raise InvalidConfig([{"key": "(config)", "value": None, "message": str(err)}]) from None
+            if err.errors is not None:   # a failed validation: every bad field
+                raise InvalidConfig(err.errors) from None
+            raise InvalidConfig([{"key": err.key or "(config)", "value": err.value, "message": str(err)}]) from None
 
     def _with_rig_default(self, tree: dict) -> dict:
         kind = self.settings.rig
