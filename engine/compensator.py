@@ -98,7 +98,7 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str =
     # defaults, which its branch of ``compensate`` never reads
     v = lambda name: field_value(cfg, name)  # noqa: E731
     m = max(1, round(v("delay") / dt))
-    history = 3 * m + 1 if cfg.kind == "polynomial" else 1
+    history = _HISTORY.get(cfg.kind, lambda m: 1)(m)
     par = np.zeros(N_PAR)
     par[C_KIND] = KINDS[cfg.kind]
     par[C_DT] = dt
@@ -121,11 +121,23 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str =
     par[C_CMD_LIMIT] = stroke if max_r is None else min(stroke, max_r)
     par[C_ERR_LIMIT] = ERROR_SHARE * (0.25 * stroke if max_error is None else max_error)
     state = np.zeros(N_HEADER + history)
-    if cfg.kind == "ats":
-        block = ats.parameters(cfg, dt)
+    blocks = _BLOCKS.get(cfg.kind)
+    if blocks is not None:
+        block, block_state = blocks(cfg, dt)
         par = np.concatenate((par, block))
-        state = np.concatenate((state, ats.initial_state(block)))
+        state = np.concatenate((state, block_state))
     return par, state
+
+
+def _ats_blocks(cfg: CompensatorConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    block = ats.parameters(cfg, dt)
+    return block, ats.initial_state(block)
+
+
+# compensator kind -> the targets its state keeps, from the delay in steps (not listed: 1)
+_HISTORY = {"polynomial": lambda m: 3 * m + 1}
+# compensator kind -> its own par and state blocks after the shared ones (not listed: none)
+_BLOCKS = {"ats": _ats_blocks}
 
 
 def tustin_coefficients(tau: float, k: float, alpha: float, dt: float):

@@ -96,7 +96,9 @@ def _kinds(base: type[_KindSection], *models: type[_KindSection]):
             return {"kind": base.DEFAULT_KIND, **value}
         return value
 
-    base.UNION = Annotated[Union[models], Field(discriminator="kind"), BeforeValidator(default_kind)]
+    doc = " ".join((base.__doc__ or "").split())
+    base.UNION = Annotated[Union[models], Field(discriminator="kind", description=doc or None),
+                           BeforeValidator(default_kind)]
     return base.UNION
 
 
@@ -870,14 +872,14 @@ def _foreign(section: type[BaseModel] | None, loc: list[str]) -> str | None:
             f"{to}, or remove {dotted}")
 
 
-def _allowed(section: type[BaseModel] | None, loc: list[str], kind: str) -> str | None:
+def _allowed(section: type[BaseModel] | None, loc: list[str], error_type: str) -> str | None:
     """'allowed: 0 < rig.tau <= 10 (first-order: plant time constant, s)' for
     a number, the known keys of a section for a misspelt key.  ``loc``: the
     dotted key's parts, ``section``: the model the field is in."""
     name = loc[-1] if loc else None
     if section is None or name is None:
         return None
-    if kind == "extra_forbidden":
+    if error_type == "extra_forbidden":
         where = ".".join(p for p in loc[:-1] if not p.isdigit()) or "the run config"
         return f"unknown key: {where} takes {', '.join(section.model_fields)}"
     info = section.model_fields.get(name)
@@ -895,7 +897,7 @@ def _allowed(section: type[BaseModel] | None, loc: list[str], kind: str) -> str 
         elif isinstance(m, Le):
             hi = f" <= {_number(m.le)}"
     text = f"allowed: {lo}{dotted}{hi}" if (lo or hi) else None
-    if kind == "too_long":
+    if error_type == "too_long":
         limit = next((m.max_length for m in info.metadata if isinstance(m, MaxLen)), None)
         text = f"allowed: at most {limit} entries" if limit is not None else None
     if info.description:

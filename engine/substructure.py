@@ -59,12 +59,16 @@ def base_isolated(cfg: SubstructureConfig) -> Structure:
 def make_structure(cfg: SubstructureConfig) -> Structure | None:
     """The structure the loop integrates; None where there is none in the
     loop (no substructure, or OpenSees integrating it outside)."""
-    if cfg.kind in ("none", "opensees"):
-        return None
-    if cfg.kind == "base-isolated":
-        return base_isolated(cfg)
+    return _STRUCTURES[cfg.kind](cfg)
+
+
+def mdof(cfg: SubstructureConfig) -> Structure:
     M, C, K = (np.asarray(m, dtype=float) for m in (cfg.mass, cfg.damping, cfg.stiffness))
     return Structure(M, C, K, cfg.interface_dof, f"{len(M)}-DOF linear model, interface DOF {cfg.interface_dof}")
+
+
+# substructure kind -> the structure the loop integrates (none and opensees: none in the loop)
+_STRUCTURES = {"none": lambda cfg: None, "base-isolated": base_isolated, "mdof": mdof, "opensees": lambda cfg: None}
 
 
 def stable_dt(structure: Structure) -> float:

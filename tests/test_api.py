@@ -168,7 +168,8 @@ def test_bad_config_names_each_field(server):
     assert errors["dt"]["value"] == 5 and "1e-05 <= dt <= 0.1" in errors["dt"]["message"]
     assert "0 < rig.tau <= 10" in errors["rig.tau"]["message"]
     assert "1 < compensator.alpha" in errors["compensator.alpha"]["message"]
-    assert "unknown key" in errors["rig.tua"]["message"] and "kp" in errors["rig.tua"]["message"]
+    # the keys of this rig's kind (first-order): the misspelt one is tau
+    assert "unknown key" in errors["rig.tua"]["message"] and "tau" in errors["rig.tua"]["message"]
 
     r = server.http.post("/api/runs", json={"config": {"duration": -1, "excitation": {"kind": "square"}}})
     assert r.status_code == 422

@@ -87,13 +87,16 @@ def reports_force(rig: dict) -> bool:
     identified model only where its specimen has a stiffness or a damping;
     the others (a servo-hydraulic rig's isolator, the benchmark's specimen,
     a real rig's load cell) do."""
-    kind = rig.get("kind", "first-order")
-    if kind == "first-order":
-        return False
-    if kind == "identified":
-        model = rig.get("model") or {}
-        return bool(model.get("specimen_stiffness") or model.get("specimen_damping"))
-    return True
+    return _REPORTS_FORCE.get(rig.get("kind", "first-order"), lambda rig: True)(rig)
+
+
+def _identified_reports_force(rig: dict) -> bool:
+    model = rig.get("model") or {}
+    return bool(model.get("specimen_stiffness") or model.get("specimen_damping"))
+
+
+# rig kind -> whether a rig of that config measures a force (not listed: it does)
+_REPORTS_FORCE = {"first-order": lambda rig: False, "identified": _identified_reports_force}
 
 
 def make_rig(cfg: RigConfig, dt: float) -> Rig:
@@ -115,25 +118,40 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
         ``openfresco-tcp``: the controller cannot be reached, or it does not
         speak the protocol (``engine.rigs.openfresco.OpenFrescoError``).
     """
-    if cfg.kind == "openfresco-tcp":
-        from .openfresco import OpenFrescoRig
+    return _BUILDERS.get(cfg.kind, _simulated_rig)(cfg, dt)
 
-        return OpenFrescoRig.connect(cfg.host, cfg.port, data_size=cfg.data_size,
-                                     connect_timeout=cfg.connect_timeout, step_timeout=cfg.step_timeout,
-                                     poll=cfg.poll)
+
+def _openfresco_rig(cfg: RigConfig, dt: float) -> Rig:
+    from .openfresco import OpenFrescoRig
+
+    return OpenFrescoRig.connect(cfg.host, cfg.port, data_size=cfg.data_size,
+                                 connect_timeout=cfg.connect_timeout, step_timeout=cfg.step_timeout,
+                                 poll=cfg.poll)
+
+
+def _servo_hydraulic_text(cfg: RigConfig, block: np.ndarray) -> str:
+    servo_hydraulic.check_stable(cfg, block)
+    return servo_hydraulic.describe(cfg, block)
+
+
+def _benchmark_text(cfg: RigConfig, block: np.ndarray) -> str:
+    benchmark.check_stable(block)
+    return benchmark.describe(cfg, block)
+
+
+# simulated rig kind -> its check and one line for the recording, from its config and par block
+_DESCRIBE = {
+    "first-order": lambda cfg, block: first_order.describe(cfg),
+    "servo-hydraulic": _servo_hydraulic_text,
+    "benchmark": _benchmark_text,
+    "identified": lambda cfg, block: identified.describe(cfg),
+}
+
+
+def _simulated_rig(cfg: RigConfig, dt: float) -> Rig:
     kind = KIND_CODES[cfg.kind]
     par = simulated.parameters(cfg, dt)
-    block = par[simulated.PAR_HEADER:]
-    if kind == SERVO_HYDRAULIC:
-        servo_hydraulic.check_stable(cfg, block)
-        text = servo_hydraulic.describe(cfg, block)
-    elif kind == BENCHMARK:
-        benchmark.check_stable(block)
-        text = benchmark.describe(cfg, block)
-    elif cfg.kind == "identified":
-        text = identified.describe(cfg)
-    else:
-        text = first_order.describe(cfg)
+    text = _DESCRIBE[cfg.kind](cfg, par[simulated.PAR_HEADER:])
     extras = [f"dt = {dt:g} s"]
     if cfg.noise_rms > 0:
         extras.append(f"y noise {cfg.noise_rms:g} m rms")
@@ -145,3 +163,7 @@ def make_rig(cfg: RigConfig, dt: float) -> Rig:
     with np.errstate(over="ignore"):  # the seed hash wraps around in uint64 by design
         rng = new_state(cfg.seed)
     return SimulatedRig(kind, simulated.initial_state(kind), par, rng, f"{text}; {', '.join(extras)}")
+
+
+# rig kind -> the function that builds it (a simulated kind, not listed: ``_simulated_rig``)
+_BUILDERS = {"openfresco-tcp": _openfresco_rig}

@@ -100,7 +100,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..config import ConfigError, RigConfig
+from ..config import ConfigError, RigConfig, ServoHydraulicRig
 
 # ---- state block -----------------------------------------------------------
 Y, V, P_LOAD, SPOOL, SPOOL_RATE, Z, SATURATED = range(7)
@@ -289,7 +289,7 @@ def equivalent_first_order(cfg: RigConfig, dt: float, frequency: float) -> tuple
     k : float
         Equivalent gain.
     """
-    if cfg.kind != "servo-hydraulic":
+    if not isinstance(cfg, ServoHydraulicRig):
         raise ValueError(f"equivalent_first_order needs rig.kind = servo-hydraulic, not {cfg.kind}")
     return equivalent_at(parameters(cfg, dt), frequency)
 

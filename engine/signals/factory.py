@@ -83,32 +83,35 @@ def make_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
         above the Nyquist frequency).
     """
     check_grid(dt, n_steps)
+    return _BUILDERS[cfg.kind](cfg, dt, n_steps, data_dirs)
+
+
+def _sine_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int, data_dirs) -> Excitation:
     nyquist = 0.5 / dt
-    if cfg.kind == "sine":
-        if cfg.frequency >= nyquist:
-            raise _config_error(f"excitation.frequency = {cfg.frequency:g} Hz is at or above the Nyquist "
-                                f"frequency 1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.frequency "
-                                "or dt", "excitation.frequency", cfg.frequency)
-        d = fade_in(sine(cfg.amplitude, cfg.frequency, dt, n_steps + 1), dt, cfg.ramp)
-        info = {"kind": "sine", "amplitude_m": cfg.amplitude, "frequency_hz": cfg.frequency,
-                "dt": dt, "n_samples": n_steps + 1}
-        return Excitation(d=d, xg_dd=None, info=info,
-                          description=f"sine {cfg.amplitude:g} m at {cfg.frequency:g} Hz")
-    if cfg.kind == "noise":
-        if cfg.cutoff >= nyquist:
-            raise _config_error(f"excitation.cutoff = {cfg.cutoff:g} Hz is at or above the Nyquist frequency "
-                                f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.cutoff or dt",
-                                "excitation.cutoff", cfg.cutoff)
-        d = fade_in(band_limited_noise(cfg.rms, cfg.cutoff, dt, n_steps + 1, cfg.seed), dt, cfg.ramp)
-        info = {"kind": "noise", "rms_m": cfg.rms, "cutoff_hz": cfg.cutoff, "seed": cfg.seed,
-                "filter": f"causal Butterworth low-pass, order {NOISE_FILTER_ORDER}, -3 dB at the cut-off",
-                "peak_m": float(np.max(np.abs(d))) if d.size else 0.0, "dt": dt, "n_samples": n_steps + 1}
-        return Excitation(d=d, xg_dd=None, info=info,
-                          description=(f"band-limited white noise, rms {cfg.rms:g} m, cut-off "
-                                       f"{cfg.cutoff:g} Hz, seed {cfg.seed}"))
-    if cfg.kind == "ground-motion":
-        return _ground_motion_excitation(cfg, dt, n_steps, data_dirs)
-    raise AssertionError(f"unknown excitation kind {cfg.kind!r}")  # config.py admits only the three
+    if cfg.frequency >= nyquist:
+        raise _config_error(f"excitation.frequency = {cfg.frequency:g} Hz is at or above the Nyquist "
+                            f"frequency 1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.frequency "
+                            "or dt", "excitation.frequency", cfg.frequency)
+    d = fade_in(sine(cfg.amplitude, cfg.frequency, dt, n_steps + 1), dt, cfg.ramp)
+    info = {"kind": "sine", "amplitude_m": cfg.amplitude, "frequency_hz": cfg.frequency,
+            "dt": dt, "n_samples": n_steps + 1}
+    return Excitation(d=d, xg_dd=None, info=info,
+                      description=f"sine {cfg.amplitude:g} m at {cfg.frequency:g} Hz")
+
+
+def _noise_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int, data_dirs) -> Excitation:
+    nyquist = 0.5 / dt
+    if cfg.cutoff >= nyquist:
+        raise _config_error(f"excitation.cutoff = {cfg.cutoff:g} Hz is at or above the Nyquist frequency "
+                            f"1/(2 dt) = {nyquist:g} Hz of dt = {dt:g} s: lower excitation.cutoff or dt",
+                            "excitation.cutoff", cfg.cutoff)
+    d = fade_in(band_limited_noise(cfg.rms, cfg.cutoff, dt, n_steps + 1, cfg.seed), dt, cfg.ramp)
+    info = {"kind": "noise", "rms_m": cfg.rms, "cutoff_hz": cfg.cutoff, "seed": cfg.seed,
+            "filter": f"causal Butterworth low-pass, order {NOISE_FILTER_ORDER}, -3 dB at the cut-off",
+            "peak_m": float(np.max(np.abs(d))) if d.size else 0.0, "dt": dt, "n_samples": n_steps + 1}
+    return Excitation(d=d, xg_dd=None, info=info,
+                      description=(f"band-limited white noise, rms {cfg.rms:g} m, cut-off "
+                                   f"{cfg.cutoff:g} Hz, seed {cfg.seed}"))
 
 
 def _config_error(message: str, key: str, value) -> ValueError:
@@ -170,3 +173,7 @@ def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
     if fmt == "synthetic":
         info["seed"] = int(cfg.seed)
     return Excitation(d=None, xg_dd=xg_dd, description=description, info=info)
+
+
+# excitation kind -> the function that makes its samples
+_BUILDERS = {"sine": _sine_excitation, "noise": _noise_excitation, "ground-motion": _ground_motion_excitation}

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pydantic import ValidationError
 
 from engine import safety
-from engine.config import ConfigError, RunConfig
+from engine.config import ConfigError, OpenSeesSubstructure, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
 from engine.rigs import reports_force
@@ -183,7 +183,7 @@ class RunService:
         shown it: ``require_token``); else ``Forbidden``, before any
         connection is tried."""
         sub = cfg.substructure
-        if sub.kind == "opensees" and not (_loopback(sub.host) or
+        if isinstance(sub, OpenSeesSubstructure) and not (_loopback(sub.host) or
                                            rig_host_allowed(self.settings.rig_hosts, sub.host, sub.port)):
             raise Forbidden(f"substructure.host = {sub.host}: this server lets a run listen for OpenSees only on "
                             f"a loopback address, or on one the operator allowed with eadc serve --rig-host "

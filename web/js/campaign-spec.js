@@ -220,6 +220,11 @@ export function configKeys(schema) {
   const resolve = node => {
     if (node && node.$ref) return defs[node.$ref.split("/").pop()] || {};
     if (node && node.anyOf) return resolve(node.anyOf.find(s => s.type !== "null") || {});
+    if (node && node.oneOf) {   // a section with kinds: the keys of every kind, each once
+      const properties = {};
+      for (const branch of node.oneOf) Object.assign(properties, {...resolve(branch).properties, ...properties});
+      return {type: "object", properties};
+    }
     return node || {};
   };
   const walk = (node, prefix, depth) => {

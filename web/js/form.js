@@ -9,9 +9,13 @@ import {app} from "./state.js";
 const fields = {};          // key -> {def, schema, input, row, error, hint, visible}
 
 /* ---------------------------------------------------------------------------
- * The form: which config keys it shows, and when.  ``when`` reads the
- * current values of the form (dotted keys); hidden fields are not sent.
- * ``scaleOf`` marks a multiplier of the preset's value (Q and R).
+ * The form: which config keys it shows, and when.  A field of a section
+ * with kinds (rig, compensator, excitation, substructure: tagged unions in
+ * the schema) is shown only while its section's kind has it, as the
+ * schema's discriminator mapping says (``kindRule``).  ``when`` adds other
+ * conditions on the current values of the form (dotted keys; a field the
+ * current kind does not have reads as undefined); hidden fields are not
+ * sent.  ``scaleOf`` marks a multiplier of the preset's value (Q and R).
  */
 export const GROUPS = [
   {title: "Run", fields: [
@@ -24,12 +28,12 @@ export const GROUPS = [
   ]},
   {title: "Rig (ETS)", fields: [
     {key: "rig.kind", label: "Rig"},
-    {key: "rig.tau", label: "Plant τ", unit: "s", when: v => v["rig.kind"] === "first-order"},
-    {key: "rig.k", label: "Plant gain k", when: v => v["rig.kind"] === "first-order"},
-    {key: "rig.kp", label: "P gain Kp", when: v => v["rig.kind"] === "servo-hydraulic"},
-    {key: "rig.specimen", label: "Specimen", when: v => v["rig.kind"] === "servo-hydraulic"},
-    {key: "rig.host", label: "Controller host", when: v => v["rig.kind"] === "openfresco-tcp"},
-    {key: "rig.port", label: "Controller port", when: v => v["rig.kind"] === "openfresco-tcp"},
+    {key: "rig.tau", label: "Plant τ", unit: "s"},
+    {key: "rig.k", label: "Plant gain k"},
+    {key: "rig.kp", label: "P gain Kp"},
+    {key: "rig.specimen", label: "Specimen"},
+    {key: "rig.host", label: "Controller host"},
+    {key: "rig.port", label: "Controller port"},
   ]},
   {title: "Interlocks (rig.safety)", fields: [
     {key: "rig.safety.max_r", label: "max |r|", unit: "m", placeholder: "rig.stroke"},
@@ -43,37 +47,32 @@ export const GROUPS = [
   ]},
   {title: "Compensator", fields: [
     {key: "compensator.kind", label: "Compensator"},
-    {key: "compensator.inverse", label: "Inverse", when: v => v["compensator.kind"] === "eadc"},
-    {key: "compensator.alpha", label: "α (eq. 19)",
-     when: v => v["compensator.kind"] === "eadc" && v["compensator.inverse"] !== "exact"},
-    {key: "compensator.feedback", label: "Feedback on d − y", when: v => v["compensator.kind"] === "eadc"},
+    {key: "compensator.inverse", label: "Inverse"},
+    {key: "compensator.alpha", label: "α (eq. 19)", when: v => v["compensator.inverse"] !== "exact"},
+    {key: "compensator.feedback", label: "Feedback on d − y"},
     {key: "compensator.feedback_speed", label: "Feedback speed", unit: "× 1/τ̂",
-     when: v => v["compensator.kind"] === "eadc" && v["compensator.feedback"] === "pi"},
+     when: v => v["compensator.feedback"] === "pi"},
     {key: "compensator.feedback_limit", label: "Feedback bound", unit: "m",
-     when: v => v["compensator.kind"] === "eadc" && v["compensator.feedback"] === "pi"},
-    {key: "compensator.tau", label: "Fixed τ", unit: "s", when: v => v["compensator.kind"] === "model-based"},
-    {key: "compensator.k", label: "Fixed k", when: v => v["compensator.kind"] === "model-based"},
-    {key: "compensator.delay", label: "Delay", unit: "s",
-     when: v => v["compensator.kind"] === "polynomial" || v["compensator.kind"] === "ats"},
+     when: v => v["compensator.feedback"] === "pi"},
+    {key: "compensator.tau", label: "Fixed τ", unit: "s"},
+    {key: "compensator.k", label: "Fixed k"},
+    {key: "compensator.delay", label: "Delay", unit: "s"},
   ]},
   {title: "Excitation", fields: [
     {key: "excitation.kind", label: "Excitation"},
-    {key: "excitation.amplitude", label: "Amplitude", unit: "m", when: v => v["excitation.kind"] === "sine"},
-    {key: "excitation.frequency", label: "Frequency", unit: "Hz", when: v => v["excitation.kind"] === "sine"},
-    {key: "excitation.rms", label: "RMS", unit: "m", when: v => v["excitation.kind"] === "noise"},
-    {key: "excitation.cutoff", label: "Cut-off", unit: "Hz", when: v => v["excitation.kind"] === "noise"},
-    {key: "excitation.file", label: "Record file", when: v => v["excitation.kind"] === "ground-motion",
-     placeholder: "empty: the embedded synthetic accelerogram"},
-    {key: "excitation.pga", label: "Scale to PGA", unit: "g", when: v => v["excitation.kind"] === "ground-motion",
-     placeholder: "as recorded"},
+    {key: "excitation.amplitude", label: "Amplitude", unit: "m"},
+    {key: "excitation.frequency", label: "Frequency", unit: "Hz"},
+    {key: "excitation.rms", label: "RMS", unit: "m"},
+    {key: "excitation.cutoff", label: "Cut-off", unit: "Hz"},
+    {key: "excitation.file", label: "Record file", placeholder: "empty: the embedded synthetic accelerogram"},
+    {key: "excitation.pga", label: "Scale to PGA", unit: "g", placeholder: "as recorded"},
   ]},
+  // the run's rule, not a field's kind: a ground motion drives a substructure
   {title: "Numerical substructure", when: v => v["excitation.kind"] === "ground-motion" || v["substructure.kind"] !== "none",
    fields: [
     {key: "substructure.kind", label: "Substructure"},
-    {key: "substructure.isolated_period", label: "Isolated period", unit: "s",
-     when: v => v["substructure.kind"] === "base-isolated"},
-    {key: "substructure.fixed_base_period", label: "Fixed-base period", unit: "s",
-     when: v => v["substructure.kind"] === "base-isolated"},
+    {key: "substructure.isolated_period", label: "Isolated period", unit: "s"},
+    {key: "substructure.fixed_base_period", label: "Fixed-base period", unit: "s"},
   ]},
   {title: "Estimator (EKF)", fields: [
     {key: "estimator.discretisation", label: "Discretisation"},
@@ -96,7 +95,47 @@ export function schemaOf(key) {
   return resolve(node);
 }
 
+/* Which kinds of its section a field belongs to, from the schema's tagged
+ * unions: {kindKey: "rig.kind", kinds: ["servo-hydraulic"]}, or null for a
+ * field every kind has (or one outside a section with kinds). */
+export function kindRule(key) {
+  let node = app.schema, rule = null;
+  const parts = key.split(".");
+  for (let i = 0; i < parts.length; i++) {
+    node = resolve(node);
+    if (!node || !node.properties || !node.properties[parts[i]]) return rule;
+    const owners = node.kindsOf && node.kindsOf[parts[i]];
+    if (owners && owners.length < node.allKinds.length) {
+      rule = {kindKey: [...parts.slice(0, i), node.kindKey].join("."), kinds: owners};
+    }
+    node = node.properties[parts[i]];
+  }
+  return rule;
+}
+
+/* A tagged union (oneOf + discriminator) as one section node: every kind's
+ * properties, ``kindsOf`` (property -> the kinds that have it), the kind
+ * as a choice of the kinds in the schema's order. */
+function resolveUnion(node) {
+  const kindKey = node.discriminator.propertyName;
+  const byRef = Object.fromEntries(Object.entries(node.discriminator.mapping).map(([k, ref]) => [ref, k]));
+  const allKinds = node.oneOf.map(s => byRef[s.$ref]).filter(Boolean);
+  const properties = {}, kindsOf = {};
+  let kindSchema = null;
+  for (const kind of allKinds) {
+    const branch = resolve({$ref: node.discriminator.mapping[kind]});
+    for (const [name, s] of Object.entries(branch.properties || {})) {
+      if (name === kindKey) { kindSchema = kindSchema || s; continue; }
+      if (!(name in properties)) properties[name] = s;
+      (kindsOf[name] = kindsOf[name] || []).push(kind);
+    }
+  }
+  properties[kindKey] = {...(kindSchema || {}), const: undefined, enum: allKinds, default: allKinds[0]};
+  return {...node, oneOf: undefined, discriminator: undefined, type: "object", properties, kindsOf, allKinds, kindKey};
+}
+
 function resolve(node) {
+  if (node && node.oneOf && node.discriminator && node.discriminator.mapping) return resolveUnion(node);
   if (node && node.$ref) {
     const name = node.$ref.split("/").pop();
     return {...app.schema.$defs[name], ...node, $ref: undefined};
@@ -212,7 +251,7 @@ function buildField(def, s) {
   } else {
     row.append(label, input, hint, error);
   }
-  fields[def.key] = {def, schema: s, input, row, error, hint};
+  fields[def.key] = {def, schema: s, input, row, error, hint, kinds: def.scaleOf ? null : kindRule(def.key)};
 
   input.addEventListener("input", () => onFieldChange(def.key));
   input.addEventListener("change", () => onFieldChange(def.key));
@@ -222,7 +261,9 @@ function buildField(def, s) {
 export function fillForm(preset, config = null) {
   const cfg = config || (preset ? preset.config : {});
   for (const [key, f] of Object.entries(fields)) {
-    const v = f.def.scaleOf ? scaleOf(preset, config, f.def.scaleOf) : getPath(cfg, key);
+    let v = f.def.scaleOf ? scaleOf(preset, config, f.def.scaleOf) : getPath(cfg, key);
+    // a field of another kind than the config's: its kind's default, ready if that kind is chosen
+    if (v === undefined && f.schema) v = f.schema.default;
     f.input.value = v === null || v === undefined ? "" : String(v);
     setFieldError(key, null);
   }
@@ -275,9 +316,17 @@ function fieldValue(key) {
   return Number.isFinite(n) ? n : undefined;
 }
 
+/* A field of a section with kinds is part of the config only while its
+ * section's kind has it. */
+function ofCurrentKind(key, values) {
+  const rule = fields[key].kinds;
+  return !rule || rule.kinds.includes(values[rule.kindKey]);
+}
+
 function formValues() {
   const v = {};
   for (const key of Object.keys(fields)) v[key] = fieldValue(key);
+  for (const key of Object.keys(fields)) if (!ofCurrentKind(key, v)) v[key] = undefined;
   return v;
 }
 
@@ -341,7 +390,7 @@ export function refreshForm() {
     for (const def of group.fields) {
       const f = fields[def.key];
       if (!f) continue;
-      const visible = !def.when || def.when(values);
+      const visible = ofCurrentKind(def.key, values) && (!def.when || def.when(values));
       f.row.hidden = !visible;
       f.visible = visible;
       if (visible) shown++;
