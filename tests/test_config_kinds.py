@@ -199,3 +199,20 @@ def test_config_error_carries_key_value_and_rule_and_the_422_reads_them():
     built = ConfigError("dt = 1 makes this unstable", key="rig.kp", value=123.0)
     assert refusal(built, cfg) == [{"key": "rig.kp", "value": 123.0, "message": "dt = 1 makes this unstable"}]
     assert refusal(ValueError("rig.kp = 5 is bad"), cfg)[0]["key"] == "(config)"
+
+
+def test_a_recording_written_with_a_flat_config_reads_back_in_the_new_shape(tmp_path):
+    """A file whose metadata holds an old flat config (every kind's fields):
+    the reader gives the kind's fields only, the same shape as a new file's,
+    and the stored-config reader makes the RunConfig the run had."""
+    from engine.recording import RecordingWriter, open as open_recording
+    from engine.recording.reader import summary
+
+    flat = FLAT["sim3+ats"]
+    path = tmp_path / "old.mcap"
+    writer = RecordingWriter(path, run_id="old", config=flat, info={}, substructure=False, timing=False)
+    writer.close("completed")
+    for config in (open_recording(path).config, summary(path)["config"]):
+        assert config["compensator"]["kind"] == "ats" and "alpha" not in config["compensator"]
+        assert "kp" not in config["rig"] and config["rig"]["tau"] == flat["rig"]["tau"]
+        assert stored_config(config) == build_config("sim3", sets=["compensator.kind=ats"])

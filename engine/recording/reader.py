@@ -244,7 +244,7 @@ class _RunMeta:
             self.substructure = meta["substructure"] == "true"
             self.timing = meta["timing"] == "true"
             self.compensator = meta.get("compensator") == "true"   # written since the ATS compensator
-            self.config = json.loads(meta["config"])
+            self.config = _stored_config(json.loads(meta["config"]))
             self.info = json.loads(meta["info"])
         except (KeyError, ValueError) as exc:
             raise RecordingError(f"{path}: the \"run\" metadata is damaged ({exc})") from None
@@ -557,6 +557,16 @@ def damage_note(damage: list[dict], n_read: int, n_events: int) -> str:
     more = f"; and {len(damage) - 3} more damaged stretches" if len(damage) > 3 else ""
     return (f"the file is damaged: {'; '.join(parts)}{more}; the {n_read} readable steps and {n_events} "
             "events around the damage were read")
+
+
+def _stored_config(tree):
+    """The run config a file holds, as a dict: a file written before the
+    kind sections became tagged unions holds every kind's fields in each,
+    the others' dropped here (``engine.config.drop_other_kinds``), so every
+    reader sees one shape."""
+    from ..config import drop_other_kinds   # here: reading the steps alone needs no pydantic
+
+    return drop_other_kinds(tree)
 
 
 def load_every(path, every: int) -> Recording:
