@@ -6,6 +6,15 @@ before anything moves, with a message naming the key, the value and what is
 allowed: every number is finite (no NaN or infinity), every integer bounded
 so the loop can hold it (int64), every list bounded in length.  Presets (``engine.presets``) are plain dictionaries of overrides
 applied on top of these defaults.
+
+The sections whose fields depend on a kind (``rig``, ``compensator``,
+``excitation``, ``substructure``) are tagged unions on ``kind``
+(``_KindSection``): one model per kind with only the fields that kind reads,
+registered in its section's ``KINDS``; a field of another kind is refused by
+name, a section without ``kind`` is its default kind, and the JSON schema's
+``oneOf`` and discriminator mapping say which field belongs to which kind.
+A config stored before (every kind's fields in each section) is read with
+``stored_config`` / ``drop_other_kinds``.
 """
 from __future__ import annotations
 
