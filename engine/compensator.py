@@ -96,7 +96,9 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str =
     stroke, no rate limit, 0.25 stroke), which bound the feedback."""
     # a kind fills the slots of the fields it has; the others keep their
     # defaults, which its branch of ``compensate`` never reads
-    v = lambda name: field_value(cfg, name)  # noqa: E731
+    def v(name):
+        return field_value(cfg, name)
+
     m = max(1, round(v("delay") / dt))
     history = _HISTORY.get(cfg.kind, lambda m: 1)(m)
     par = np.zeros(N_PAR)

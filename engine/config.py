@@ -19,7 +19,6 @@ A config stored before (every kind's fields in each section) is read with
 from __future__ import annotations
 
 import math
-import re
 import typing
 from typing import Annotated, Any, ClassVar, Literal, Union
 
@@ -106,8 +105,8 @@ def _kinds(base: type[_KindSection], *models: type[_KindSection]):
         return value
 
     doc = " ".join((base.__doc__ or "").split())
-    base.UNION = Annotated[Union[models], Field(discriminator="kind", description=doc or None),
-                           BeforeValidator(default_kind)]
+    union = Union[models]  # noqa: UP007 (a union of a tuple of models)
+    base.UNION = Annotated[union, Field(discriminator="kind", description=doc or None), BeforeValidator(default_kind)]
     return base.UNION
 
 

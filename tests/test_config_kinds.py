@@ -11,12 +11,21 @@ import typing
 from pathlib import Path
 
 import pytest
-from pydantic import TypeAdapter
+from pydantic import TypeAdapter, ValidationError
 
 from engine import compensator, rigs, substructure
 from engine.campaign.spec import parse_spec, plan
-from engine.config import (KIND_SECTIONS, CompensatorConfig, ConfigError, ExcitationConfig, RigConfig, RunConfig,
-                           SubstructureConfig, owners, stored_config)
+from engine.config import (
+    KIND_SECTIONS,
+    CompensatorConfig,
+    ConfigError,
+    ExcitationConfig,
+    RigConfig,
+    RunConfig,
+    SubstructureConfig,
+    owners,
+    stored_config,
+)
 from engine.presets import PRESETS, build_config
 from engine.rigs.simulated import KIND_CODES
 from engine.signals import factory
@@ -145,7 +154,7 @@ def test_a_campaign_axis_over_the_kind_drops_the_bases_fields_of_the_replaced_ki
 def test_a_flat_config_stored_before_the_unions_loads(name):
     flat = FLAT[name]
     assert "kp" in flat["rig"] and "rms" in flat["excitation"]   # every kind's fields
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         RunConfig.model_validate(flat)   # which a strict validation refuses
     cfg = stored_config(flat)
     if name in PRESETS:
@@ -205,7 +214,8 @@ def test_a_recording_written_with_a_flat_config_reads_back_in_the_new_shape(tmp_
     """A file whose metadata holds an old flat config (every kind's fields):
     the reader gives the kind's fields only, the same shape as a new file's,
     and the stored-config reader makes the RunConfig the run had."""
-    from engine.recording import RecordingWriter, open as open_recording
+    from engine.recording import RecordingWriter
+    from engine.recording import open as open_recording
     from engine.recording.reader import summary
 
     flat = FLAT["sim3+ats"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import typing
 
 import numpy as np
 import pytest
@@ -228,7 +229,10 @@ def test_any_bytes_as_a_config_file_give_a_config_or_a_config_error(scratch, dat
         check_config_error(exc)
 
 
-SECTIONS = {name: list(RunConfig.model_fields[name].annotation.model_fields)
+# a section's keys: every kind's, for the sections with kinds (tagged unions)
+SECTIONS = {name: list(dict.fromkeys(key for model in (typing.get_args(RunConfig.model_fields[name].annotation)
+                                                       or (RunConfig.model_fields[name].annotation,))
+                                     for key in model.model_fields))
             for name in ("excitation", "substructure", "rig", "estimator", "compensator")}
 TOML_VALUE = st.one_of(
     st.integers(-2**70, 2**70).map(str), st.floats().map(lambda v: {"nan": "nan", "inf": "inf", "-inf": "-inf"}
