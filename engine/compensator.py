@@ -50,7 +50,7 @@ import numpy as np
 from numba import njit
 
 from . import ats
-from .config import CompensatorConfig
+from .config import CompensatorConfig, field_value
 from .estimator import DISCRETISATIONS, FORWARD
 
 NONE, EADC, MODEL_BASED, POLYNOMIAL, ATS = 0, 1, 2, 3, 4
@@ -94,35 +94,52 @@ def make(cfg: CompensatorConfig, dt: float, stroke: float, discretisation: str =
     model the exact inverse inverts; ``max_r`` (m), ``max_rate`` (m/s) and
     ``max_error`` (m) the rig's interlocks (``rig.safety``; None: the
     stroke, no rate limit, 0.25 stroke), which bound the feedback."""
-    m = max(1, round(cfg.delay / dt))
-    history = 3 * m + 1 if cfg.kind == "polynomial" else 1
+    # a kind fills the slots of the fields it has; the others keep their
+    # defaults, which its branch of ``compensate`` never reads
+    def v(name):
+        return field_value(cfg, name)
+
+    m = max(1, round(v("delay") / dt))
+    history = _HISTORY.get(cfg.kind, lambda m: 1)(m)
     par = np.zeros(N_PAR)
     par[C_KIND] = KINDS[cfg.kind]
     par[C_DT] = dt
-    par[C_ALPHA] = cfg.alpha
-    par[C_TAU] = cfg.tau
-    par[C_K] = cfg.k
+    par[C_ALPHA] = v("alpha")
+    par[C_TAU] = v("tau")
+    par[C_K] = v("k")
     par[C_DELAY_STEPS] = m
     par[C_STROKE] = stroke
     par[C_HISTORY] = history
-    par[C_ADAPT_STEP] = cfg.max_adapt_rate * dt
-    par[C_INVERSE] = INVERSES[cfg.inverse]
+    par[C_ADAPT_STEP] = v("max_adapt_rate") * dt
+    par[C_INVERSE] = INVERSES[v("inverse")]
     par[C_METHOD] = DISCRETISATIONS[discretisation]
-    par[C_AHEAD] = 1.0 if cfg.target_ahead else 0.0
-    par[C_FEEDBACK] = FEEDBACKS[cfg.feedback]
-    par[C_FB_SPEED] = cfg.feedback_speed
-    par[C_FB_LIMIT] = cfg.feedback_limit
+    par[C_AHEAD] = 1.0 if v("target_ahead") else 0.0
+    par[C_FEEDBACK] = FEEDBACKS[v("feedback")]
+    par[C_FB_SPEED] = v("feedback_speed")
+    par[C_FB_LIMIT] = v("feedback_limit")
     # the feedback may use half the command-rate interlock's budget, so it
     # alone can never trip it
     par[C_FB_STEP] = np.inf if max_rate is None else 0.5 * max_rate * dt
     par[C_CMD_LIMIT] = stroke if max_r is None else min(stroke, max_r)
     par[C_ERR_LIMIT] = ERROR_SHARE * (0.25 * stroke if max_error is None else max_error)
     state = np.zeros(N_HEADER + history)
-    if cfg.kind == "ats":
-        block = ats.parameters(cfg, dt)
+    blocks = _BLOCKS.get(cfg.kind)
+    if blocks is not None:
+        block, block_state = blocks(cfg, dt)
         par = np.concatenate((par, block))
-        state = np.concatenate((state, ats.initial_state(block)))
+        state = np.concatenate((state, block_state))
     return par, state
+
+
+def _ats_blocks(cfg: CompensatorConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    block = ats.parameters(cfg, dt)
+    return block, ats.initial_state(block)
+
+
+# compensator kind -> the targets its state keeps, from the delay in steps (not listed: 1)
+_HISTORY = {"polynomial": lambda m: 3 * m + 1}
+# compensator kind -> its own par and state blocks after the shared ones (not listed: none)
+_BLOCKS = {"ats": _ats_blocks}
 
 
 def tustin_coefficients(tau: float, k: float, alpha: float, dt: float):

@@ -100,7 +100,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..config import ConfigError, RigConfig
+from ..config import ConfigError, RigConfig, ServoHydraulicRig
 
 # ---- state block -----------------------------------------------------------
 Y, V, P_LOAD, SPOOL, SPOOL_RATE, Z, SATURATED = range(7)
@@ -248,7 +248,7 @@ def check_stable(cfg: RigConfig, p: np.ndarray) -> None:
         raise ConfigError(
             f"rig.kp = {cfg.kp:g} V/m makes the simulated servo-hydraulic loop unstable "
             f"(oil-column mode at {oil_column_frequency(p):.0f} Hz): allowed below "
-            f"{stability_limit(p):.0f} V/m; the paper's tests use 400 and 800")
+            f"{stability_limit(p):.0f} V/m; the paper's tests use 400 and 800", key="rig.kp", value=cfg.kp)
 
 
 def describe(cfg: RigConfig, p: np.ndarray) -> str:
@@ -289,7 +289,7 @@ def equivalent_first_order(cfg: RigConfig, dt: float, frequency: float) -> tuple
     k : float
         Equivalent gain.
     """
-    if cfg.kind != "servo-hydraulic":
+    if not isinstance(cfg, ServoHydraulicRig):
         raise ValueError(f"equivalent_first_order needs rig.kind = servo-hydraulic, not {cfg.kind}")
     return equivalent_at(parameters(cfg, dt), frequency)
 
