@@ -43,7 +43,7 @@ from .replay_cli import DEFAULT_GRPC_URL, ReplayError, add_replay_parser, cmd_re
 from .replay_cli import speed_factor as _speed
 from rerun_bindings import flush_and_cleanup_orphaned_recordings
 
-from engine.rigs import reports_force
+from engine.rigs import is_simulated, reports_force
 
 from .tap import LiveTap
 
@@ -363,7 +363,7 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     n = len(rec.signals.get("t", ()))
     rows = np.column_stack([rec.signals.get(name, np.full(n, np.nan)) for name in _NAMES]) if n \
         else np.empty((0, len(_NAMES)))
-    simulated = bool(np.isfinite(rows[:, _I["tau_true"]]).any())
+    simulated = is_simulated(rec.config.get("rig") or {})   # the engine's answer for the recorded rig
     force = reports_force(rec.config.get("rig") or {})
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     recording_id = f"{rec.run_id}-replay-{stamp}-{secrets.token_hex(2)}"

@@ -38,7 +38,7 @@ from .simulated import (
 
 __all__ = [
     "BENCHMARK", "FIRST_ORDER", "SERVO_HYDRAULIC", "Rig", "RigLinkError", "SimulatedRig", "equivalent_first_order",
-    "make_rig", "sim_read", "sim_response", "sim_truth", "sim_write",
+    "is_simulated", "make_rig", "sim_read", "sim_response", "sim_truth", "sim_write",
 ]
 
 
@@ -66,6 +66,12 @@ class Rig(Protocol):
     tau and k), ``initial_reading`` ((y, F) before the first step, checked
     against the interlocks before the run starts) and ``last_rtt`` (the
     round trip of the last ``read``, s).
+
+    ``simulated`` (a class attribute) says whether the rig is simulated:
+    True for ``SimulatedRig``, False for ``OpenFrescoRig``; a rig without
+    it is taken as one that may be real (its safe state is paced at dt, its
+    round trip measured).  For a configuration not built yet,
+    ``is_simulated`` answers the same.
     """
 
     def read(self) -> tuple[float, float]:
@@ -94,6 +100,15 @@ def reports_force(rig: dict) -> bool:
         model = rig.get("model") or {}
         return bool(model.get("specimen_stiffness") or model.get("specimen_damping"))
     return True
+
+
+def is_simulated(cfg: RigConfig | dict) -> bool:
+    """Whether ``make_rig`` builds a simulated rig for ``cfg`` (the ``rig``
+    section, or its JSON as a stored recording keeps it): the same answer
+    as the ``simulated`` attribute of the rig it builds, before any rig is
+    built or connected (a plan, a server's permission check, a replay)."""
+    kind = cfg.get("kind", "first-order") if isinstance(cfg, dict) else cfg.kind
+    return kind in KIND_CODES
 
 
 def make_rig(cfg: RigConfig, dt: float) -> Rig:

@@ -127,6 +127,7 @@ class OpenFrescoRig:
     """
 
     kind_code = network.NETWORK   # the run loop drives it from compiled code (engine.rigs.compiled)
+    simulated = False             # a real rig may be behind it (engine.rigs.Rig)
 
     def __init__(self, sock: socket.socket, host: str, port: int, data_size: int, step_timeout: float,
                  initial_reading: tuple[float, float], poll: bool = True):

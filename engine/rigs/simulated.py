@@ -243,6 +243,8 @@ class SimulatedRig:
     so Python calls and compiled calls continue the same run.
     """
 
+    simulated = True   # nothing real moves: the safe state need not be paced (engine.rigs.Rig)
+
     def __init__(self, kind_code: int, state: np.ndarray, par: np.ndarray,
                  rng: np.ndarray, description: str):
         self.kind_code = int(kind_code)

@@ -5,6 +5,12 @@ A run is ``engine.run.Run``: its ``execute()`` runs in a worker thread here
 drains its ring in ours).  The run has one listener, its ``LiveTap``, which
 only appends; the WebSocket clients and the Rerun logger read the tap.
 
+The engine decides what a run holds to (its limits, its stop plan, whether
+its rig is simulated) and when it is final; the service reads what the run
+built and passes it on.  Its own end of a run (the tap finished, the file
+handed to the index, the alarm log) runs as the run's ``on_end`` hook,
+before the engine shows the final state.
+
 Only the newest run keeps its tap (a few MB, fixed): an older finished run
 is its status and summary, its file holds the rest.
 """
@@ -14,7 +20,6 @@ import copy
 import errno
 import ipaddress
 import logging
-import math
 import threading
 import time
 from collections import OrderedDict
@@ -23,14 +28,12 @@ from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
-from engine import safety
 from engine.config import ConfigError, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
-from engine.rigs import reports_force
+from engine.rigs import is_simulated, reports_force
 from engine.rigs.openfresco import OpenFrescoError
-from engine.rigs.simulated import KIND_CODES
-from engine.run import FINAL_STATES, Run, watchdog_limits
+from engine.run import Run, config_plan
 
 from ..errors import (BadGateway, Conflict, Forbidden, InsufficientStorage, InvalidConfig, NotFound,
                       Unavailable, field_errors, refusal)
@@ -41,42 +44,7 @@ from .viewer import ViewerService
 
 log = logging.getLogger("eadc.server")
 
-SIMULATED_RIGS = tuple(KIND_CODES)   # the rigs the engine simulates
 STREAM_SHARE_HZ = 20.0   # stream messages per second each client gets with every seat taken
-
-
-def stop_wait_s(run, emergency: bool = False) -> float:
-    """Wall time a stopped run may take to end: its safe state from where
-    its command is now (``stop_plan``, rate-limited ramps included) where
-    it runs on the wall clock, plus the end of the run (metrics, closing
-    the file), which a loaded machine slows."""
-    plan = stop_plan(run.config, run.status()["latest"].get("r"))
-    kind = "emergency_" if emergency else ""
-    return (plan[f"{kind}hold_s"] + plan[f"{kind}ramp_s"] if plan["paced"] else 0.0) + 10.0
-
-
-def stop_plan(cfg: RunConfig, r_hold: float | None) -> dict:
-    """What Stop and Emergency stop would do from the command ``r_hold``
-    (m; None: at rest): the exact hold and ramp of ``engine.safety``, and
-    whether they run on the wall clock (a realtime run, or a rig that may be
-    real: the loop paces its safe state at dt) or are computed at once."""
-    par = safety.make_par(cfg.rig, cfg.dt)
-    r = float(r_hold) if r_hold is not None and math.isfinite(r_hold) else par[safety.REST]
-    dt = cfg.dt
-    return {
-        "paced": cfg.mode == "realtime" or cfg.rig.kind not in SIMULATED_RIGS, "r_hold": r,
-        "hold_s": par[safety.HOLD_STEPS] * dt, "ramp_s": float(safety.ramp_steps(par, r, dt)) * dt,
-        "emergency_hold_s": dt, "emergency_ramp_s": float(safety.emergency_ramp_steps(par, r, dt)) * dt,
-        "rate_limited": math.isfinite(par[safety.MAX_RATE]),
-    }
-
-
-def safety_limits(cfg: RunConfig) -> dict:
-    """``engine.safety.limits`` and the stability margin's limit where the
-    engine has one (a slot until it does)."""
-    out = safety.limits(cfg.rig, cfg.dt)
-    out["min_stability_margin"] = getattr(cfg.rig.safety, "min_stability_margin", None)
-    return out
 
 
 def describe_failure(exc: BaseException | None) -> str:
@@ -124,7 +92,7 @@ class RunService:
             active = self._active
         if active is not None and not active.done.is_set():
             active.run.stop("the server is shutting down")
-            timeout = stop_wait_s(active.run)
+            timeout = active.run.stop_wait_s()
             if not active.done.wait(timeout):
                 log.error("run %s did not end within %.0f s of the stop", active.run.id, timeout)
 
@@ -169,9 +137,7 @@ class RunService:
 
     def plan(self, cfg: RunConfig) -> dict:
         """What a run of ``cfg`` would hold to before it starts (POST /api/config/plan)."""
-        return jsonable({"mode": cfg.mode, "rig": cfg.rig.kind, "safety": safety_limits(cfg),
-                         "stop_plan": stop_plan(cfg, None), "watchdog": watchdog_limits(cfg),
-                         "has_force": reports_force(cfg.rig.model_dump(mode="json"))})
+        return jsonable(config_plan(cfg))
 
     def presets(self) -> list[dict]:
         return [{"name": name, "description": DESCRIPTIONS.get(name, ""),
@@ -190,7 +156,7 @@ class RunService:
                             f"a loopback address, or on one the operator allowed with eadc serve --rig-host "
                             f"HOST[:PORT]; nothing was opened")
         rig = cfg.rig
-        if rig.kind in SIMULATED_RIGS:
+        if is_simulated(rig):
             return
         where = f"[{rig.host}]:{rig.port}" if ":" in rig.host else f"{rig.host}:{rig.port}"
         if not rig_host_allowed(self.settings.rig_hosts, rig.host, rig.port):
@@ -238,6 +204,7 @@ class RunService:
                 busy.tap = None
             entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate))
             run.subscribe(entry.tap.listener)
+            run.on_end(lambda final, entry=entry: self._ended(entry, final))
             self.recordings.begin_writing(run.path, run.id)
             self._active = entry
             self._runs[run.id] = entry
@@ -248,25 +215,30 @@ class RunService:
         return entry
 
     def _work(self, entry: RunEntry) -> None:
-        run, tap = entry.run, entry.tap
+        run = entry.run
         try:
             run.execute()
         except BaseException as exc:  # reported through the entry and the run's state
             entry.error = exc
-            if run.state != "created":
+            if run.refused is None:
                 log.error("run %s failed: %s", run.id, exc)
         finally:
-            tap.finish()
-            self.recordings.end_writing(run.path)
-            if run.state == "created":   # refused while building, or its file could not be made
-                self.recordings.discard(run.path)   # ours: the id was free when the run was made
-            elif self.alarms is not None:
-                # before done: whoever sees the final state sees the latch too
-                try:
-                    self.alarms.run_ended(run.status())
-                except Exception:   # the log must never keep a run from ending
-                    log.exception("run %s: the alarm log failed", run.id)
             entry.done.set()
+
+    def _ended(self, entry: RunEntry, final: dict) -> None:
+        """The run has ended (its ``on_end`` hook, ``final`` its final
+        status): before the engine shows the final state, so whoever sees
+        it finds the tap whole, the file in the index and the alarm latched."""
+        run = entry.run
+        entry.tap.finish()
+        self.recordings.end_writing(run.path)
+        if run.refused is not None:   # refused while building, or its file could not be made
+            self.recordings.discard(run.path)   # ours: the id was free when the run was made
+        elif self.alarms is not None:
+            try:
+                self.alarms.run_ended(final)
+            except Exception:   # the log must never keep a run from ending
+                log.exception("run %s: the alarm log failed", run.id)
 
     def realtime_live(self) -> str | None:
         """The id of the realtime run under way, or None."""
@@ -289,9 +261,8 @@ class RunService:
         if not (entry.done.is_set() and run.state == "created"):
             # moving (or slow to build): into the viewer; the tap holds the whole run, so a late start loses nothing
             if tap is not None:
-                rig = run.config.rig
-                self.viewer.follow(run.id, run.config.preset, rig.kind in SIMULATED_RIGS,
-                                   reports_force(rig.model_dump(mode="json")), tap)
+                self.viewer.follow(run.id, run.config.preset, run.simulated,
+                                   reports_force(run.config.rig.model_dump(mode="json")), tap)
             return
         with self._lock:
             self._runs.pop(run.id, None)
@@ -319,24 +290,16 @@ class RunService:
 
     def status(self, entry: RunEntry, config: bool = True) -> dict:
         """``Run.status()`` with where its file is in this API, its interlock
-        limits and what a stop would do now (and its config, unless
-        ``config`` is False: the stream's status).  The run is reported in a
-        final state only once ``execute()`` has returned, i.e. once its
-        recording is closed and can be downloaded whole."""
+        limits and what a stop would do now, as the run holds to them (and
+        its config, unless ``config`` is False: the stream's status).  The
+        engine shows a final state only once the recording is finished and
+        the service's end of the run is done (``_ended``)."""
         run = entry.run
         cfg = run.config
         s = run.status()
-        if s["state"] in FINAL_STATES and not entry.done.is_set():
-            s["state"] = "running"
-            # the file is being finished: an end through the safe state still shows it
-            s["verdict"] = "safe-state" if s["verdict"] in ("stopped", "emergency-stopped", "aborted") else "running"
-        elif s["state"] not in FINAL_STATES and entry.done.is_set():
-            # execute() is over without a final state: refused while building
-            # (after POST answered), or an error it could not record (a full disk)
-            err = entry.error
-            s["reason"] = (f"refused before it started: {describe_failure(err)}" if s["state"] == "created"
-                           else f"{type(err).__name__}: {describe_failure(err)}" if err is not None
-                           else "ended without a final state")
+        if run.refused is not None:
+            # refused while building, after POST answered (a slow build): it never moved
+            s["reason"] = f"refused before it started: {describe_failure(run.refused)}"
             s["state"] = s["verdict"] = "failed"
             s["cause"] = "error"
         path = run.path
@@ -344,8 +307,8 @@ class RunService:
         s["mode"] = cfg.mode
         s["rig"] = cfg.rig.kind
         s["compensator"] = cfg.compensator.kind
-        s["safety"] = safety_limits(cfg)
-        s["stop_plan"] = stop_plan(cfg, s["latest"].get("r"))
+        s["safety"] = run.limits
+        s["stop_plan"] = run.stop_plan(s["latest"].get("r"))
         s["has_force"] = reports_force(cfg.rig.model_dump(mode="json"))
         if config:
             s["config"] = cfg.model_dump(mode="json")
@@ -358,7 +321,7 @@ class RunService:
         entry = self.entry(run_id)
         if not entry.done.is_set():
             entry.run.stop("stopped by the operator")
-            entry.done.wait(min(max_wait, stop_wait_s(entry.run)))
+            entry.done.wait(min(max_wait, entry.run.stop_wait_s()))
         return entry
 
     def emergency_stop(self, run_id: str, max_wait: float = 30.0) -> RunEntry:
@@ -369,7 +332,7 @@ class RunService:
         entry = self.entry(run_id)
         if not entry.done.is_set():
             entry.run.emergency_stop("emergency stop by the operator")
-            entry.done.wait(min(max_wait, stop_wait_s(entry.run, emergency=True)))
+            entry.done.wait(min(max_wait, entry.run.stop_wait_s(emergency=True)))
         return entry
 
     def acknowledge(self, client: str | None) -> dict:

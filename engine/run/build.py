@@ -1,0 +1,136 @@
+"""A run's parts, built and checked from its configuration before anything
+moves: a bad file or value fails here, leaving no half-started run and no
+file.  The rig comes last: a network rig connects here, and is closed again
+if the run may not start."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import compensator, estimator, loop, opensees_run, safety, stability, substructure
+from ..config import RunConfig
+from ..rigs import make_rig
+from ..rigs.compiled import parts as compiled_parts
+from ..signals import make_excitation
+
+
+@dataclass
+class Parts:
+    """Everything a run needs, built and checked before it starts: the rig,
+    and the kernels' arrays grouped as the step reads (``engine.loop``)."""
+
+    excitation: object
+    structure: object
+    rig: object
+    compiled: object      # engine.rigs.compiled.RigParts, or None: a rig in Python
+    drive: loop.Drive
+    est: loop.Estimator
+    ns: loop.Substructure
+    comp: loop.Compensator
+    lp: loop.Loop
+    stability: stability.StabilityMonitor | None  # RTHS runs: the live margin
+    site: object = None   # engine.opensees.ElementSite: OpenSees integrates the structure
+
+    @property
+    def simulated(self) -> bool:
+        """Whether the rig is simulated (``engine.rigs.Rig``'s ``simulated``)."""
+        return rig_simulated(self.rig)
+
+    def close(self) -> None:
+        """Free the OpenSees port and release the rig."""
+        try:
+            if self.site is not None:
+                self.site.close()   # the port is free again after the run
+        finally:
+            close = getattr(self.rig, "close", None)
+            if close:
+                close()
+
+
+def rig_simulated(rig) -> bool:
+    """A rig's ``simulated`` attribute; a rig without one may be real."""
+    return bool(getattr(rig, "simulated", False))
+
+
+def build(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, data_dirs=None) -> Parts:
+    """The parts of a run of ``cfg``: ``safety_par`` its interlocks
+    (``engine.safety.make_par``), ``stop`` the loop's stop flags, ``rig`` a
+    rig to use instead of building one, ``data_dirs`` the only folders
+    ``excitation.file`` may name (None: any file)."""
+    n = cfg.n_steps
+    from_opensees = cfg.substructure.kind == "opensees"
+    # OpenSees integrates the structure with its own record: the targets
+    # it sends are written into the prescribed d as they come (engine.opensees_run)
+    exc = make_excitation(cfg.excitation, cfg.dt, n, data_dirs) if not from_opensees \
+        else opensees_run.targets(n, cfg.substructure)
+    structure = substructure.make_structure(cfg.substructure)
+    if structure is not None:
+        limit = substructure.stable_dt(structure)
+        if cfg.dt >= limit:
+            raise ValueError(f"dt = {cfg.dt} s is too large for central difference on this substructure: "
+                             f"it must be below {limit:.3g} s (T_min / pi)")
+        ns_par, ns_state = substructure.make(structure, cfg.dt)
+    else:
+        ns_par, ns_state = np.zeros(0), np.zeros(0)
+    x0, P0 = estimator.initial_state(cfg.estimator)
+    comp_par, comp_state = compensator.make(cfg.compensator, cfg.dt, cfg.rig.stroke, cfg.estimator.discretisation,
+                                           cfg.rig.safety.max_r, cfg.rig.safety.max_rate,
+                                           cfg.rig.safety.max_error)
+    # last: a network rig connects here, and is closed again if it may not start
+    rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
+    try:
+        check_start(rig, safety_par)
+    except BaseException:
+        rig.close()
+        raise
+    if cfg.loop_cpu is not None and (not hasattr(os, "sched_setaffinity") or cfg.loop_cpu >= os.cpu_count()):
+        rig.close()
+        raise ValueError(f"loop_cpu = {cfg.loop_cpu} is not a CPU of this machine: allowed 0.."
+                         f"{os.cpu_count() - 1} (Linux only), or none")
+    site = None
+    if from_opensees:
+        try:
+            site = opensees_run.listen(cfg.substructure, compiled_parts(rig))
+        except BaseException:
+            rig.close()
+            raise
+    if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
+        rig.set_reference_frequency(cfg.excitation.frequency)
+    realtime = cfg.mode == "realtime"
+    monitor = stability.StabilityMonitor(structure, cfg.dt) if structure is not None else None
+    # a fast run with the stability interlock waits at each evaluation
+    # for the margin, so it cannot outrun the interlock (engine.loop)
+    gate = monitor is not None and not realtime and cfg.rig.safety.min_stability_margin is not None
+    # a rig that may be real gets its safe state paced at dt in every mode
+    est = cfg.estimator
+    lp = loop.new_loop(cfg.dt, n, realtime, not rig_simulated(rig), cfg.watchdog_consecutive,
+                       cfg.watchdog_window, cfg.max_overrun_fraction, safety_par,
+                       hold_on_saturation=est.hold_on_saturation, saturation_hold=est.saturation_hold,
+                       max_velocity=cfg.rig.max_velocity, margin_gate=gate)._replace(stop=stop)
+    return Parts(
+        excitation=exc, structure=structure, rig=rig, compiled=compiled_parts(rig),
+        drive=loop.Drive(exc.xg_dd if exc.xg_dd is not None else np.zeros(0),
+                         exc.d if exc.d is not None else np.zeros(0)),
+        est=loop.Estimator(x0, P0, estimator.make_par(cfg.estimator, cfg.dt)),
+        ns=loop.Substructure(ns_par, ns_state), comp=loop.Compensator(comp_par, comp_state), lp=lp,
+        stability=monitor, site=site)
+
+
+def check_start(rig, safety_par: np.ndarray) -> None:
+    """A rig that reports where it is before the run (``initial_reading``,
+    the network rig) must pass the reading interlocks with the command at
+    rest (r = 0), or the run does not start: the first command would
+    otherwise move it at once by the whole distance."""
+    initial = getattr(rig, "initial_reading", None)
+    if initial is None:
+        return
+    y0, F0 = initial
+    code, a, b = safety.check_reading(safety_par, y0, F0, 0.0)
+    if code != safety.TRIP_NONE:
+        text, _ = safety.describe_trip(code, a, b)
+        where = getattr(rig, "description", "the rig")
+        raise ValueError(f"refusing to start on {where}: {text} before the first step (the test starts "
+                         "from r = 0 m); bring the rig to its zero position, or check its offset and "
+                         "the rig.safety limits")
