@@ -35,7 +35,7 @@ ring's room, pacing) and ``end_step`` (the row published, overruns, the
 real-time watchdog, the schedule).  ``run_steps`` is that skeleton with the
 rig's read and write for every rig the compiled code can drive
 (``engine.rigs.compiled``: the simulated rigs and the network rig), the
-whole run inside compiled code without the GIL; ``engine.run`` calls the same
+whole run inside compiled code without the GIL; ``engine.run.steps`` calls the same
 three pieces from a thin Python loop for a rig written in Python.
 
 Realtime pacing.  Step k is released at ``loop.state[L_NEXT]`` and the loop

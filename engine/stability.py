@@ -165,7 +165,7 @@ def critical_delay(w: np.ndarray, Z: np.ndarray, S: np.ndarray) -> tuple[float, 
 
 class StabilityMonitor:
     """The margin of one run, evaluated by its owner outside the real-time
-    step (``engine.run``'s drain) every ``INTERVAL`` s of test time.
+    step (the run's drain, ``engine.run.gate``) every ``INTERVAL`` s of test time.
 
     Parameters
     ----------

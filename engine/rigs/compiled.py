@@ -6,7 +6,7 @@ simulated rigs (``engine.rigs.simulated``: first-order, servo-hydraulic, ...)
 and the network rig (``engine.rigs.network``: OpenFresco's generic TCP
 protocol).  ``parts(rig)`` gives them for any rig object that has them
 (``kind_code``, ``state``, ``par``, ``rng``); a rig written in Python
-has none, and runs through the Python loop of ``engine.run`` instead.
+has none, and runs through the Python loop of ``engine.run.steps`` instead.
 
 Per step k (DESIGN.md, "The physics in one step")::
 

@@ -226,11 +226,11 @@ class Run:
         try:
             self.started_at = datetime.now(timezone.utc).isoformat(timespec="milliseconds")
             try:
-                writer = self._open_recording(parts)
+                drain = self._prepare(parts)
             except BaseException as exc:   # its file cannot be made: nothing moved
                 self._refuse(exc)
                 raise
-            return self._execute(parts, writer)
+            return self._execute(parts, drain)
         finally:
             parts.close()
 
@@ -272,16 +272,24 @@ class Run:
         if self._stop[0] == 0:
             self._stop[0] = loop.STOP_WRITE_ERROR
 
-    def _execute(self, parts: Parts, writer) -> dict:
+    def _prepare(self, parts: Parts) -> Drain:
+        """The recording, the ring and the drain, before anything moves."""
         cfg = self.config
-        recorder = Recorder(writer, self._write_failed, lambda: self.metrics)
-        realtime = cfg.mode == "realtime"
-        capacity = self._ring_capacity or (
-            max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17)
-        ring = loop.new_ring(capacity)
-        drain = Drain(cfg, ring, recorder, Health(cfg, timed=not parts.simulated),
-                      StabilityGate(cfg, parts.stability, self._stop), parts.lp.state, self._listeners,
-                      self._operator_events)
+        recorder = Recorder(self._open_recording(parts), self._write_failed, lambda: self.metrics)
+        try:
+            realtime = cfg.mode == "realtime"
+            capacity = self._ring_capacity or (
+                max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17)
+            return Drain(cfg, loop.new_ring(capacity), recorder, Health(cfg, timed=not parts.simulated),
+                         StabilityGate(cfg, parts.stability, self._stop), parts.lp.state, self._listeners,
+                         self._operator_events)
+        except BaseException as exc:
+            recorder.abandon(f"{type(exc).__name__}: {exc}", {})
+            raise
+
+    def _execute(self, parts: Parts, drain: Drain) -> dict:
+        cfg = self.config
+        recorder, ring = drain.recorder, drain.ring
         self._drain = drain
         worker_error: list[BaseException] = []
         # the loop's end, as an event: Thread.join and is_alive are not reliable

@@ -12,7 +12,6 @@ second computes them once for both.
 """
 from __future__ import annotations
 
-
 import numpy as np
 
 from .. import loop, metrics, safety
