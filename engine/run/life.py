@@ -29,7 +29,7 @@ from ..jsonable import jsonable
 from ..rigs import is_simulated
 from . import outcome, plan
 from .build import Parts, build, rig_simulated
-from .drain import KEPT, Drain, Recorder, empty_columns
+from .drain import Drain, Recorder, empty_columns
 from .gate import StabilityGate
 from .health import Health
 from .steps import python_loop, warm
@@ -434,4 +434,4 @@ class Run:
         self._publish(state, reason, verdict, cause)
 
 
-__all__ = ["KEPT", "Run", "new_run_id"]
+__all__ = ["Run", "new_run_id"]

@@ -204,7 +204,7 @@ class RunService:
                 busy.tap = None
             entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate))
             run.subscribe(entry.tap.listener)
-            run.on_end(lambda final, entry=entry: self._ended(entry, final))
+            run.on_end(lambda final, entry=entry, tap=entry.tap: self._ended(entry, tap, final))
             self.recordings.begin_writing(run.path, run.id)
             self._active = entry
             self._runs[run.id] = entry
@@ -225,20 +225,21 @@ class RunService:
         finally:
             entry.done.set()
 
-    def _ended(self, entry: RunEntry, final: dict) -> None:
-        """The run has ended (its ``on_end`` hook, ``final`` its final
+    def _ended(self, entry: RunEntry, tap: LiveTap, final: dict) -> None:
+        """The run has ended (its ``on_end`` hook; ``tap`` its own, which a
+        newer run may have taken off the entry; ``final`` its final
         status): before the engine shows the final state, so whoever sees
         it finds the tap whole, the file in the index and the alarm latched."""
         run = entry.run
-        entry.tap.finish()
-        self.recordings.end_writing(run.path)
-        if run.refused is not None:   # refused while building, or its file could not be made
-            self.recordings.discard(run.path)   # ours: the id was free when the run was made
-        elif self.alarms is not None:
-            try:
+        try:
+            tap.finish()
+            self.recordings.end_writing(run.path)
+            if run.refused is not None:   # refused while building, or its file could not be made
+                self.recordings.discard(run.path)   # ours: the id was free when the run was made
+            elif self.alarms is not None:
                 self.alarms.run_ended(final)
-            except Exception:   # the log must never keep a run from ending
-                log.exception("run %s: the alarm log failed", run.id)
+        except Exception:   # the engine drops what a hook raises: say it here
+            log.exception("run %s: the server's end of the run failed", run.id)
 
     def realtime_live(self) -> str | None:
         """The id of the realtime run under way, or None."""
