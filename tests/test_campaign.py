@@ -326,8 +326,8 @@ def test_metric_names_cover_every_metric_a_run_reports():
     for preset, sets in (("sim3", ["duration=1"]), ("case1", ["duration=1"])):
         metrics = Run(build_config(preset, sets=sets), out_dir=None, record=False).execute()["metrics"]
         assert set(metrics) <= set(METRIC_NAMES), set(metrics) - set(METRIC_NAMES)
-    # every metric name written in the code that makes them (run.py, metrics.compute)
-    source = (ROOT / "engine" / "run.py").read_text() + (ROOT / "engine" / "metrics.py").read_text()
+    # every metric name written in the code that makes them (engine.run's life and outcome, metrics.compute)
+    source = "".join((ROOT / "engine" / name).read_text() for name in ("run/life.py", "run/outcome.py", "metrics.py"))
     written = set(re.findall(r'(?:metrics|out)\["(\w+)"\] =', source)) - {"t"}
     written |= {f"{name}_settle_s" for name in ("tau_hat", "k_hat")}
     assert written and written <= set(METRIC_NAMES), written - set(METRIC_NAMES)
