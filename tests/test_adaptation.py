@@ -20,7 +20,7 @@ from engine.rigs import make_rig
 from engine.run import Run
 from engine.signals import G, mavroeidis_papageorgiou
 
-from test_openfresco import ROOT, Emulator
+from support.emulators import ROOT, Emulator
 
 PAPER = ["estimator.min_excitation=0", "estimator.hold_on_saturation=false", "compensator.max_adapt_rate=0"]
 TUNED = ["estimator.P0=[1e-6,1e-4,1e-4]"]

@@ -15,18 +15,17 @@ import pytest
 from mcap.reader import make_reader
 from websockets.sync.client import connect as ws_connect
 
-from serving import REPO, Server, free_port
+from support.serving import REPO, Server, free_port
 
 LONG_CASE1 = {"preset": "case1", "overrides": {"mode": "realtime", "duration": 60}}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(serve, tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--data-dir", str(data))
+    srv = serve("--data-dir", str(data), recordings=tmp_path_factory.mktemp("recordings"))
     srv.data = data
-    yield srv
-    srv.close()
+    return srv
 
 
 @pytest.fixture

@@ -4,42 +4,31 @@ its own folder, its progress is watched, its report and files served; it is
 refused while a realtime run is live, and a realtime run while it runs;
 the files a spec names follow the server's rules."""
 import shutil
-import time
 
 import httpx
 import pytest
 
-from serving import REPO, Server
+from support.serving import REPO
 
 SMALL = {"preset": "sim3", "repeats": 1, "set": {"duration": 0.5, "metrics_start": 0.0},
          "grid": {"compensator.alpha": [10.0, 20.0], "estimator.discretisation": ["forward", "exact"]}}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(serve, tmp_path_factory):
     root = tmp_path_factory.mktemp("campaigns")
     (root / "data").mkdir()
-    s = Server(root / "recordings", "--campaigns", str(root / "campaigns"), "--data-dir", str(root / "data"),
-               "--campaign-workers", "1")
+    s = serve("--campaigns", str(root / "campaigns"), "--data-dir", str(root / "data"), "--campaign-workers", "1",
+              recordings=root / "recordings")
     s.root = root
-    yield s
-    s.close()
-
-
-def _wait(server, cid, timeout=180.0):
-    end = time.monotonic() + timeout
-    while True:
-        c = server.http.get(f"/api/campaigns/{cid}").json()
-        if c["state"] != "running" or time.monotonic() > end:
-            return c
-        time.sleep(0.2)
+    return s
 
 
 def test_a_campaign_runs_reports_and_serves_its_files(server):
     r = server.http.post("/api/campaigns", json={"spec": SMALL})
     assert r.status_code == 201, r.text
     cid = r.json()["id"]
-    done = _wait(server, cid)
+    done = server.wait_for_campaign(cid)
     assert done["state"] == "completed", done
     assert done["summary"]["samples"] == 4 and done["summary"]["failed"] == 0
     assert done["done"] == done["total"] == 4 and done["progress"] == 1.0

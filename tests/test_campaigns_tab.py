@@ -19,10 +19,10 @@ import tomllib
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from browser import ARTIFACTS, Page, Server, browser, expect, page  # noqa: F401
+from support.browser import ARTIFACTS, Page, Server, expect
 from engine.campaign.spec import parse_spec, plan
 from engine.campaign.store import METADATA_KEY
-from serving import REPO
+from support.serving import REPO
 
 TOKEN = "campaign-secret"
 GRID = [("compensator.alpha", "10, 20"), ("estimator.discretisation", "forward, exact")]
@@ -30,14 +30,13 @@ SET = "duration = 0.5\nmetrics_start = 0.0"
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(serve, tmp_path_factory):
     root = tmp_path_factory.mktemp("campaigns-tab")
-    srv = Server(root / "recordings", "--campaigns", str(root / "campaigns"), "--campaign-workers", "1",
-                 "--token", TOKEN)
+    srv = serve("--campaigns", str(root / "campaigns"), "--campaign-workers", "1", "--token", TOKEN,
+                recordings=root / "recordings")
     srv.campaigns = root / "campaigns"
     srv.auth = {"Authorization": f"Bearer {TOKEN}"}
-    yield srv
-    srv.close()
+    return srv
 
 
 def open_tab(page: Page, server: Server, token: bool = True) -> None:

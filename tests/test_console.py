@@ -9,7 +9,6 @@ compare view go to tests/artifacts/, and to docs/ (the README's figures)
 with ``EADC_UPDATE_DOCS=1``."""
 from __future__ import annotations
 
-import os
 import re
 import threading
 import time
@@ -17,13 +16,12 @@ import warnings
 
 import numpy as np
 import pytest
-from browser import (CHROMIUM, CHROMIUM_ARGS, Page, Server, browser, expect, field,  # noqa: F401
-                     no_watchdog, open_dashboard, page, server)
+from support.browser import (ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, Page, Server, expect, field, no_watchdog, open_dashboard,
+                             shot)
 from engine.recording import load
-from serving import REPO, free_port
-from viewer_page import wait_for_tau_hat
+from support.serving import free_port
+from support.viewer_page import wait_for_tau_hat
 
-ARTIFACTS = REPO / "tests" / "artifacts"
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
 
 
@@ -41,14 +39,6 @@ def interlock_peaks(rec) -> dict:
     peaks = {"abs_r": np.abs(r), "abs_y": np.abs(y), "abs_F": np.abs(F), "abs_error": np.abs(r_prev - y),
              "rate": np.abs(r - r_prev) / dt}
     return {k: float(v.max()) for k, v in peaks.items()}
-
-
-def shot(locator, name: str) -> None:
-    """A screenshot in tests/artifacts, and in docs/ when asked (EADC_UPDATE_DOCS=1)."""
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    locator.screenshot(path=str(ARTIFACTS / name))
-    if os.environ.get("EADC_UPDATE_DOCS") == "1":
-        (REPO / "docs" / name).write_bytes((ARTIFACTS / name).read_bytes())
 
 
 def margin(page: Page, key: str):

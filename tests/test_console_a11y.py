@@ -4,8 +4,8 @@ critical or serious violation on any view; the tabs move with the arrow
 keys; the verdict and the alarm log are live regions."""
 from __future__ import annotations
 
-from browser import Page, Server, browser, expect, field, open_dashboard, page, server  # noqa: F401
-from serving import REPO
+from support.browser import Page, Server, expect, field, open_dashboard
+from support.serving import REPO
 
 AXE = REPO / "web" / "vendor" / "axe-core" / "axe.min.js"
 LONG = 120_000

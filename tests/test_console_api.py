@@ -14,18 +14,11 @@ import numpy as np
 import pytest
 
 from engine.recording import load
-from serving import Server
-from test_envelope import assert_envelope
+from support.serving import Server
+from support.envelope import assert_envelope
 
 # realtime runs here are about stopping, not the watchdog: a busy machine must not end them
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
-    yield srv
-    srv.close()
 
 
 def finished(server: Server, preset: str, **overrides) -> dict:

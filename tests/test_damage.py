@@ -20,7 +20,7 @@ from engine import recording
 from engine.presets import build_config
 from engine.recording import RecordingWarning
 from engine.run import Run
-from serving import REPO, Server, free_port
+from support.serving import REPO, Server, free_port
 
 ZERO = 4096
 FLIP = 64

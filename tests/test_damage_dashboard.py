@@ -3,7 +3,7 @@ server: the recordings table shows it ``damaged`` with what it lost, and
 the compare view overlays its readable steps saying which are lost."""
 from __future__ import annotations
 
-from browser import CHROMIUM, CHROMIUM_ARGS, Page, Server, browser, expect, open_dashboard, page, server  # noqa: F401
+from support.browser import Page, Server, expect, open_dashboard
 from mcap.reader import make_reader
 
 

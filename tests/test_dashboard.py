@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import re
 
-from browser import (ARTIFACTS, Page, Server, blue_pixels, browser, expect, field, field_error,  # noqa: F401
-                     no_watchdog, open_dashboard, page, server)
+from support.browser import (ARTIFACTS, Page, Server, blue_pixels, expect, field, field_error, no_watchdog,
+                             open_dashboard)
 
 
 def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server):

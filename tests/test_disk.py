@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from serving import Server
+from support.serving import Server
 
 from server.index import INDEX_NAME
 

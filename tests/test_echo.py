@@ -10,7 +10,7 @@ import json
 import pytest
 
 from server.errors import ECHO_CHARS, MAX_DEPTH, echo, safe, safe_text
-from support_app import app_client
+from support.app import app_client
 
 H = {"Content-Type": "application/json"}
 

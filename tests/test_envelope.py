@@ -14,6 +14,7 @@ from engine.presets import build_config
 from engine.recording import RecordingWarning, load
 from engine.run import Run
 from server.envelope import envelope
+from support.envelope import assert_envelope
 
 
 @pytest.fixture(scope="module")
@@ -26,32 +27,6 @@ def case1(tmp_path_factory):
         chunks = len(make_reader(f).get_summary().chunk_indexes)
     assert chunks >= 4, f"{chunks} chunks: the test needs buckets that straddle chunks"
     return path
-
-
-def buckets(x: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
-    """Min and max of ``x`` over consecutive buckets of ``every`` steps."""
-    n = len(x)
-    m = -(-n // every)
-    grid = np.full(m * every, np.nan)
-    grid[:n] = x
-    grid = grid.reshape(m, every)
-    return np.nanmin(grid, axis=1), np.nanmax(grid, axis=1)
-
-
-def assert_envelope(body: dict, rec, points: int, names: set[str]) -> None:
-    """``body`` (an envelope) is ``rec``'s steps in buckets: each bucket's
-    min and max, y - d among them, never more than ``points`` values."""
-    every = body["every"]
-    assert body["n_steps"] == rec.n_steps and body["points"] == points
-    assert set(body["signals"]) == names
-    np.testing.assert_array_equal(body["t"], rec.signals["t"][::every])
-    for name, env in body["signals"].items():
-        assert len(env["min"]) + len(env["max"]) <= points, name
-        x = rec.signals["y"] - rec.signals["d"] if name == "error" else rec.signals[name]
-        lo, hi = buckets(x, every)
-        np.testing.assert_array_equal(env["min"], lo, err_msg=name)
-        np.testing.assert_array_equal(env["max"], hi, err_msg=name)
-        assert max(env["max"]) == x.max(), name           # the run's peak survives any decimation
 
 
 def _assert_envelope_of(path, rec, points):

@@ -272,7 +272,7 @@ def test_realtime_runs_the_same_inverse_as_fast_mode():
 
 @pytest.fixture(scope="module")
 def first_order_emulator(tmp_path_factory):
-    from test_openfresco import Emulator
+    from support.emulators import Emulator
 
     emu = Emulator(["--preset", "sim3"], tmp_path_factory.mktemp("emu") / "commands.csv")
     try:

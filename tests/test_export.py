@@ -19,8 +19,8 @@ from scipy.io import loadmat
 
 from engine.recording import load
 from engine.recording.layout import UNITS
-from folder import write_recording
-from serving import REPO, Server
+from support.recordings import write_recording
+from support.serving import REPO, Server
 
 
 @pytest.fixture(scope="module")

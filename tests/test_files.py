@@ -13,16 +13,8 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from serving import Server
 
 SECRET = "root:x:0:0:this line must never be served"
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
-    yield srv
-    srv.close()
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from schemathesis import GenerationMode
 
-from serving import Server
 
 EXAMPLES = 12   # generated requests per operation and mode: keeps the whole test to tens of seconds
 TOKEN = "fuzz-token"
@@ -31,17 +30,14 @@ EXCLUDED = [schemathesis.checks.positive_data_acceptance]
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(serve):
     # with a token: schemathesis also checks that what needs it is refused without it
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--max-body-kb", "64", "--token", TOKEN)
-    try:
-        # one finished recording, so the recording routes also meet a real file
-        run = srv.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 0.5}},
-                            headers=AUTH, timeout=60).json()
-        srv.wait_for(run["id"])
-        yield srv
-    finally:
-        srv.close()
+    srv = serve("--max-body-kb", "64", "--token", TOKEN)
+    # one finished recording, so the recording routes also meet a real file
+    run = srv.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 0.5}},
+                        headers=AUTH, timeout=60).json()
+    srv.wait_for(run["id"])
+    return srv
 
 
 def check_operation(operation, server) -> None:

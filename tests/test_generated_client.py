@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from serving import Server, free_port
 
 TOKEN = "client-token"
 # the generator knows application/octet-stream as a file; a PNG is one too
@@ -21,11 +20,8 @@ CONFIG = "content_type_overrides:\n  image/png: application/octet-stream\n"
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--token", TOKEN, "--grpc-port", str(free_port()),
-                 "--web-port", str(free_port()), viewer=True)
-    yield srv
-    srv.close()
+def server(serve):
+    return serve("--token", TOKEN, viewer=True)
 
 
 @pytest.fixture(scope="module")

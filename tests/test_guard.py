@@ -14,17 +14,15 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
-from serving import Server
+from support.serving import Server
 from server.guard import same_origin, split_host
 
 LONG_SIM3 = {"preset": "sim3", "overrides": {"mode": "realtime", "duration": 60}}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--max-body-kb", "64")
-    yield srv
-    srv.close()
+def server(serve):
+    return serve("--max-body-kb", "64")
 
 
 def nothing_started(server: Server, recordings_before: set) -> bool:

@@ -28,9 +28,8 @@ from engine.presets import build_config
 from engine.rehearse import rehearse
 from engine.signals import SignalFileError
 
-from serving import REPO, Server, free_port
-from test_campaign_api import _wait
-from test_openfresco import started
+from support.serving import REPO, free_port
+from support.emulators import started
 
 TOKEN = "limits-secret"
 SECRET = b"$6$CANARYsalt$Zm9vYmFyQ2FuYXJ5SGFzaA"   # what must never leave the server
@@ -64,23 +63,20 @@ def root(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def server(root):
+def server(serve, root):
     """Token, network rigs to 127.0.0.1 only, small campaign bounds: 8 samples, 9 simulated s."""
-    s = Server(root / "recordings", "--campaigns", str(root / "campaigns"), "--data-dir", str(root / "data"),
-               "--campaign-workers", "1", "--token", TOKEN, "--rig-host", "127.0.0.1",
-               "--max-campaign-samples", "8", "--max-campaign-hours", "0.0025")
-    try:
-        s.http.headers["Authorization"] = f"Bearer {TOKEN}"
-        s.http.timeout = httpx.Timeout(60.0)    # a shared machine under load: waits, never timed assertions
-        s.root = root
-        yield s
-    finally:
-        s.close()
+    s = serve("--campaigns", str(root / "campaigns"), "--data-dir", str(root / "data"), "--campaign-workers", "1",
+              "--token", TOKEN, "--rig-host", "127.0.0.1", "--max-campaign-samples", "8",
+              "--max-campaign-hours", "0.0025", recordings=root / "recordings")
+    s.http.headers["Authorization"] = f"Bearer {TOKEN}"
+    s.http.timeout = httpx.Timeout(60.0)    # a shared machine under load: waits, never timed assertions
+    s.root = root
+    return s
 
 
 def _stop_campaign(server, cid):
     server.http.post(f"/api/campaigns/{cid}/stop", timeout=httpx.Timeout(60.0))
-    assert _wait(server, cid, timeout=300.0)["state"] != "running"
+    assert server.wait_for_campaign(cid, timeout=300.0)["state"] != "running"
 
 
 def _same_answer(messages: dict[str, str]) -> str:
@@ -141,7 +137,7 @@ def test_a_rehearsed_campaign_confines_every_worker_and_its_results_hold_no_byte
     r = server.http.post("/api/campaigns", json={"spec": spec, "workers": 1})
     assert r.status_code == 201, r.text
     cid = r.json()["id"]
-    done = _wait(server, cid, timeout=300.0)
+    done = server.wait_for_campaign(cid, timeout=300.0)
     assert done["state"] == "completed" and done["summary"]["failed"] == 2, done
     parquet = server.http.get(f"/api/campaigns/{cid}/files/results.parquet")
     assert parquet.status_code == 200
@@ -296,20 +292,15 @@ def test_network_rig_failures_say_what_they_are_and_never_what_the_peer_sent(ser
 # ---- replays: confinement and bounds, on a server with the viewer ------------
 
 @pytest.fixture(scope="module")
-def viewer_server(root):
+def viewer_server(serve, root):
     """The viewer on; network rigs allowed to 127.0.0.1 but no token; the
     default replay bounds (2 at once, 0.1 x real time at the slowest)."""
-    folder = root / "viewer-recordings"
-    s = Server(folder, "--grpc-port", str(free_port()), "--web-port", str(free_port()), "--rig-host",
-               "127.0.0.1", viewer=True)
-    try:
-        s.http.timeout = httpx.Timeout(60.0)
-        run = s.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 10}})
-        assert run.status_code == 201, run.text
-        s.rec = s.wait_for(run.json()["id"], timeout=300)["recording_id"]
-        yield s
-    finally:
-        s.close()      # also when the setup failed: nothing of it outlives the module
+    s = serve("--rig-host", "127.0.0.1", viewer=True, recordings=root / "viewer-recordings")
+    s.http.timeout = httpx.Timeout(60.0)
+    run = s.http.post("/api/runs", json={"preset": "sim3", "overrides": {"duration": 10}})
+    assert run.status_code == 201, run.text
+    s.rec = s.wait_for(run.json()["id"], timeout=300)["recording_id"]
+    return s
 
 
 def test_a_network_rig_on_a_server_without_a_token_is_refused(viewer_server):

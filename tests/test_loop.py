@@ -11,7 +11,7 @@ from engine.rigs import make_rig
 from engine.run import Run
 from engine.telemetry import COL
 
-from test_safety import NO_WATCHDOG
+from support.safety import NO_WATCHDOG
 
 
 class PythonRig:

@@ -25,7 +25,7 @@ from engine.presets import build_config
 from engine.recording import load
 from engine.run import Run
 from engine.signals import make_excitation
-from serving import free_port
+from support.serving import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 CASE1 = REPO / "docs" / "opensees" / "case1.py"
@@ -332,7 +332,7 @@ def test_opensees_on_the_network_rig_sends_the_controller_only_the_tests_command
     OpenFresco's protocol): every command the controller receives is one of
     the run's recorded r, in order; the split step's warm-up reaches no
     controller."""
-    from test_openfresco import started
+    from support.emulators import started
 
     with started({"case1": ["--preset", "case1"]}, tmp_path) as emus:
         emu = emus["case1"]

@@ -23,7 +23,7 @@ from engine.presets import PRESETS, build_config
 from engine.config import ConfigError
 from server.errors import InvalidConfig, safe
 from server.services.campaigns import CampaignEntry
-from support_app import app_client
+from support.app import app_client
 
 BOUNDED = settings(max_examples=80, deadline=None, derandomize=True, database=None,
                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,

@@ -20,8 +20,8 @@ from engine.recording import load
 from engine.run import Run
 from engine.telemetry import COL
 
-from test_openfresco import started
-from test_safety import SHORT_SAFE_STATE, PythonRig, _safe_state, assert_hold_then_ramp
+from support.emulators import started
+from support.safety import SHORT_SAFE_STATE, PythonRig, assert_hold_then_ramp, safe_state
 
 ROOT = Path(__file__).resolve().parents[1]
 PATHS = ["simulated", "network", "python"]
@@ -117,7 +117,7 @@ def test_a_recorder_that_falls_behind_ends_the_run_safely_with_every_step_record
     assert status["reason"] == "the recorder fell behind the realtime loop"
     rec = load(tmp_path / "rt.mcap")
     assert rec.complete and rec.n_steps == status["steps"]
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert 0.2 / dt < k0 < 0.2 / dt + 256 + 100
     assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
     assert any(e["kind"] == "recorder" for e in rec.events)
@@ -132,7 +132,7 @@ def test_every_step_late_is_ended_by_the_default_watchdog(path, emulators, tmp_p
     assert status["state"] == "aborted"
     assert status["reason"] == "10 consecutive realtime overruns (max_consecutive_overruns)"
     rec = load(tmp_path / "rt.mcap")
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert k0 == 10
     assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
     assert status["metrics"]["overruns"] >= 10
@@ -175,7 +175,7 @@ def test_too_many_late_steps_in_a_window_end_the_run(emulators, tmp_path):
     assert status["reason"] == ("more than 25% of the steps of an overrun window of 100 steps were late "
                                 "(max_overrun_fraction)")
     rec = load(tmp_path / "late.mcap")
-    k0, _ = _safe_state(rec)
+    k0, _ = safe_state(rec)
     assert k0 == 100
     event = next(e for e in rec.events if e["kind"] == "overrun")
     assert event["values"]["fraction"] >= 0.4  # every other step late, and some more on a busy machine

@@ -9,7 +9,7 @@ import pytest
 
 import engine.recording as recording
 from engine.recording import analysis, load
-from folder import write_recording
+from support.recordings import write_recording
 
 
 @pytest.fixture(scope="module")

@@ -201,7 +201,7 @@ def test_a_full_disk_mid_run_takes_the_rig_to_its_safe_state_and_fails_the_run(d
     from engine.presets import build_config
     from engine.run import Run
 
-    from test_safety import NO_WATCHDOG, SHORT_SAFE_STATE, assert_hold_then_ramp
+    from support.safety import NO_WATCHDOG, SHORT_SAFE_STATE, assert_hold_then_ramp
 
     # fast case1 fills the 256 kB with its first chunk; realtime sim3 after a few chunks of 1 s
     cfg = build_config(preset, sets=[f"mode={mode}", "duration=20", *SHORT_SAFE_STATE, *NO_WATCHDOG])

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from engine.recording import RecordingWarning, summary
-from folder import T0_NS, write_recording
-from serving import Server
+from support.recordings import T0_NS, write_recording
+from support.serving import Server
 
 from server.index import INDEX_NAME, SCHEMA_VERSION
 

@@ -5,19 +5,17 @@ from __future__ import annotations
 
 import pytest
 
-from browser import Page, Server, browser, expect, open_dashboard, page  # noqa: F401
-from folder import T0_NS, write_recording
+from support.browser import Page, Server, expect, open_dashboard
+from support.recordings import T0_NS, write_recording
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(serve, tmp_path_factory):
     folder = tmp_path_factory.mktemp("recordings")
     for i in range(120):
         write_recording(folder, f"rec-{i:03d}", "sim3", {"compensator": {"kind": "none" if i % 4 == 0 else "eadc"}},
                         start_ns=T0_NS + i * 60 * 10**9, steps=20, metrics={"nrms_pct": float(i % 13)})
-    srv = Server(folder)
-    yield srv
-    srv.close()
+    return serve(recordings=folder)
 
 
 def shown(page: Page) -> list[str]:

@@ -25,7 +25,7 @@ from engine.telemetry import COL, FIELDS
 from server.rerun_log import APP_ID, LiveLogger, add_replay_parser, recording_name, replay
 from server.tap import LiveTap
 from server.viewer import Viewer, ViewerError
-from viewer_page import TIMEOUT_S, wait_for_tau_hat
+from support.viewer_page import TIMEOUT_S, wait_for_tau_hat
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "tests" / "artifacts"

@@ -8,8 +8,8 @@ import subprocess
 import sys
 import time
 
-from folder import write_recording
-from serving import REPO, Server
+from support.recordings import write_recording
+from support.serving import REPO, Server
 
 DAY_NS = 86_400 * 10**9
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}

@@ -19,67 +19,9 @@ from engine import safety
 from engine.config import RigConfig
 from engine.presets import build_config
 from engine.recording import load
-from engine.rigs import make_rig
 from engine.run import Run
 from engine.telemetry import COL
-
-SHORT_SAFE_STATE = ["rig.safety.hold_time=0.05", "rig.safety.ramp_time=0.2"]
-# for realtime tests about something else than the watchdog, on a machine that may be busy
-NO_WATCHDOG = ["max_consecutive_overruns=0", "max_overrun_fraction=1"]
-
-
-class PythonRig:
-    """A simulated rig seen only through the Rig protocol (the per-step path),
-    optionally reading NaN from step ``nan_from`` on, or taking ``delay`` s per read."""
-
-    def __init__(self, cfg, nan_from=None, delay=0.0, initial_reading=None):
-        self._rig = make_rig(cfg.rig, cfg.dt)
-        self.nan_from, self.delay = nan_from, delay
-        self.commands = []
-        self.steps = 0
-        if initial_reading is not None:
-            self.initial_reading = initial_reading
-
-    def read(self):
-        if self.delay:
-            time.sleep(self.delay)
-        y, F = self._rig.read()
-        if self.nan_from is not None and self.steps >= self.nan_from:
-            y = math.nan
-        self.steps += 1
-        return y, F
-
-    def write(self, r):
-        self.commands.append(r)
-        self._rig.write(r)
-
-    def close(self):
-        pass
-
-
-def _safe_state(rec):
-    """(first step of the safe state, hold steps, ramp steps) from the recording's events."""
-    events = [e for e in rec.events if e["kind"] == "safe-state"]
-    assert len(events) == 2, rec.events
-    dt = rec.config["dt"]
-    k0 = round(events[0]["t"] / dt)
-    k1 = round(events[1]["t"] / dt)
-    return k0, k1
-
-
-def assert_hold_then_ramp(r, k0, k1, cfg):
-    """r[k0:] holds r[k0 - 1] for the hold steps, then runs linearly to the rest position."""
-    lim = safety.limits(cfg.rig, cfg.dt)
-    n_hold = max(1, round(lim["hold_time"] / cfg.dt))
-    r_hold = r[k0 - 1] if k0 > 0 else 0.0
-    rest = lim["rest_position"]
-    assert len(r) == k1 + 1, "the run ends with the step that reaches the rest position"
-    np.testing.assert_array_equal(r[k0:k0 + n_hold], r_hold)
-    ramp = r[k0 + n_hold:k1 + 1]
-    n_ramp = len(ramp)
-    assert n_ramp >= round(lim["ramp_time"] / cfg.dt)
-    np.testing.assert_allclose(ramp, r_hold + (rest - r_hold) * np.arange(1, n_ramp + 1) / n_ramp, atol=1e-15)
-    assert ramp[-1] == rest
+from support.safety import NO_WATCHDOG, SHORT_SAFE_STATE, PythonRig, assert_hold_then_ramp, safe_state
 
 
 @pytest.mark.parametrize("preset,sets,key,value_name", [
@@ -101,7 +43,7 @@ def test_each_interlock_trips_with_its_reason_and_ramps_to_rest(tmp_path, preset
     trip = rec.events[kinds.index("interlock")]
     value, limit = trip["values"][value_name], trip["values"][key]
     assert abs(value) > limit == safety.limits(cfg.rig, cfg.dt)[key]
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert round(trip["t"] / cfg.dt) == k0, "the trip step is the safe state's first"
     assert rec.n_steps == k1 + 1 and np.all(np.isfinite(rec.signals["y"]))
     assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
@@ -124,7 +66,7 @@ def test_non_finite_reading_trips_before_the_estimator_sees_it(tmp_path):
     status = Run(cfg, out_dir=tmp_path, run_id="nan", rig=PythonRig(cfg, nan_from=700)).execute()
     assert status["state"] == "aborted" and "non-finite reading" in status["reason"]
     rec = load(tmp_path / "nan.mcap")
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert k0 == 700
     assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
     assert np.isfinite(rec.signals["tau_hat"]).all() and np.isfinite(rec.signals["k_hat"]).all()
@@ -161,7 +103,7 @@ def test_stop_request_holds_at_the_next_step_and_ends_stopped(tmp_path):
     assert status["events"][-1]["kind"] == "stop"
     rec = load(tmp_path / "stop.mcap")
     assert rec.state == "stopped" and rec.complete
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert 0 < k0 < cfg.n_steps
     assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
     # paced in realtime like the test's steps
@@ -177,7 +119,7 @@ def test_consecutive_overruns_abort_through_the_safe_state(tmp_path):
     assert status["state"] == "aborted"
     assert status["reason"] == "5 consecutive realtime overruns (max_consecutive_overruns)"
     rec = load(tmp_path / "late.mcap")
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert k0 == 5
     assert_hold_then_ramp(rec.signals["r"], k0, k1, cfg)
     assert rec.metrics["overruns"] >= 5
@@ -228,7 +170,7 @@ def test_ctrl_c_in_eadc_run_stops_through_the_safe_state(tmp_path):
     assert "stopped (interrupted by the operator)" in out
     rec = load(next(tmp_path.glob("*.mcap")))
     assert rec.state == "stopped" and rec.complete
-    k0, k1 = _safe_state(rec)
+    k0, k1 = safe_state(rec)
     assert_hold_then_ramp(rec.signals["r"], k0, k1, build_config("sim3", sets=SHORT_SAFE_STATE))
 
 

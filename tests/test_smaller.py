@@ -16,9 +16,8 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
 from engine.campaign.store import ResultsStore
-from serving import Server
 from server.viewer import Viewer
-from support_app import app_client
+from support.app import app_client
 
 
 @pytest.fixture(scope="module")
@@ -28,13 +27,6 @@ def client(tmp_path_factory):
         (folder / "recordings" / "r1.mcap").write_bytes(b"")
         c.folder = folder
         yield c
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
-    yield srv
-    srv.close()
 
 
 @pytest.mark.parametrize("url, body, key", [

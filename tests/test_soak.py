@@ -12,7 +12,7 @@ from pathlib import Path
 
 from websockets.sync.client import connect as ws_connect
 
-from serving import Server, free_port
+from support.serving import Server, free_port
 
 RUNS, WARM = 200, 20
 SHORT = {"preset": "sim3", "overrides": {"duration": 0.05}}

@@ -17,7 +17,7 @@ import warnings
 import httpx
 
 from engine.recording import load
-from serving import Server
+from support.serving import Server
 
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
 TOKEN = "station-token"

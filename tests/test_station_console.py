@@ -16,9 +16,8 @@ import warnings
 from datetime import datetime
 
 import numpy as np
-from browser import Page, Server, browser, expect, field, no_watchdog, open_dashboard, page, server  # noqa: F401
+from support.browser import Page, Server, expect, field, no_watchdog, open_dashboard, shot
 from engine.recording import load
-from test_console import shot
 
 LONG = 120_000   # ms: a loaded 2-core machine, a cold numba cache
 

@@ -10,7 +10,6 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect as ws_connect
 
-from serving import Server
 from server.services import Services
 from server.services.runs import STREAM_SHARE_HZ, TooManyClients
 from server.settings import Settings
@@ -19,10 +18,8 @@ LONG = {"preset": "sim3", "overrides": {"mode": "realtime", "duration": 60}}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--max-stream-clients", "2")
-    yield srv
-    srv.close()
+def server(serve):
+    return serve("--max-stream-clients", "2")
 
 
 @pytest.fixture

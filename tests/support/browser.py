@@ -1,9 +1,9 @@
-"""What the browser tests share: Debian's Chromium through playwright (never
-`playwright install`), a real server, a fresh page that fails its test on
-any JavaScript error, and the dashboard's fields."""
+"""What the browser tests share beside conftest.py's ``browser`` and ``page``
+fixtures: Debian's Chromium through playwright (never `playwright install`),
+the dashboard's fields, and screenshots for tests/artifacts and docs/."""
 from __future__ import annotations
 
-import time
+import os
 from pathlib import Path
 
 import pytest
@@ -13,56 +13,17 @@ if not CHROMIUM.exists():
     pytest.skip("Debian's chromium is not installed at /usr/bin/chromium (apt-get install chromium; "
                 "never `playwright install`)", allow_module_level=True)
 
-from playwright.sync_api import Page, expect, sync_playwright  # noqa: E402
+from playwright.sync_api import Page, expect  # noqa: E402
 
-import serving  # noqa: E402
-from serving import REPO  # noqa: E402
+from support.serving import REPO, Server  # noqa: E402
+
 ARTIFACTS = REPO / "tests" / "artifacts"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 VIEWPORT = {"width": 1440, "height": 1000}
 
-
-class Server(serving.Server):
-    """The dashboard's server, with what its tests ask of it."""
-
-    def runs(self) -> list[dict]:
-        return self.http.get("/api/runs").json()
-
-    def recordings_ids(self) -> list[str]:
-        return [r["id"] for r in self.http.get("/api/recordings").json()]
-
-    def wait_until_idle(self, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self.http.get("/api/health").json()["active_run"] and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
-    yield srv
-    srv.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture
-def page(browser):
-    """A fresh page; any JavaScript error on it fails the test."""
-    context = browser.new_context(viewport=VIEWPORT)
-    pg = context.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    yield pg
-    context.close()
-    assert not errors, f"JavaScript errors on the page: {errors}"
+__all__ = ["ARTIFACTS", "CHROMIUM", "CHROMIUM_ARGS", "VIEWPORT", "Page", "Server", "blue_pixels", "expect",
+           "field", "field_error", "no_watchdog", "open_dashboard", "shot"]
 
 
 def open_dashboard(page: Page, server: Server, preset: str = "sim3", acknowledge: bool = True) -> None:
@@ -102,3 +63,9 @@ def blue_pixels(page: Page, plot_id: str) -> int:
     }""", plot_id)
 
 
+def shot(locator, name: str) -> None:
+    """A screenshot in tests/artifacts, and in docs/ when asked (EADC_UPDATE_DOCS=1)."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    locator.screenshot(path=str(ARTIFACTS / name))
+    if os.environ.get("EADC_UPDATE_DOCS") == "1":
+        (REPO / "docs" / name).write_bytes((ARTIFACTS / name).read_bytes())

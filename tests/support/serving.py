@@ -1,5 +1,6 @@
 """``eadc serve`` as a real child process on a free loopback port, for the
-API, dashboard and viewer tests."""
+tests that need a socket: the stream, the viewer, signals, the browser,
+network rigs.  tests/conftest.py's ``serve`` shares one per set of flags."""
 from __future__ import annotations
 
 import os
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import httpx
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 FINAL = ("completed", "stopped", "aborted", "failed")
 
 
@@ -30,6 +31,7 @@ class Server:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.recordings = recordings
+        self.token = extra[extra.index("--token") + 1] if "--token" in extra else None
         self.log = (recordings.parent / f"serve-{self.port}.log").open("w+")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),
@@ -78,3 +80,35 @@ class Server:
             if s[key] in states or time.monotonic() > deadline:
                 return s
             time.sleep(0.05)
+
+    def wait_for_campaign(self, campaign_id: str, timeout: float = 180.0) -> dict:
+        """The campaign's status once it is no longer running (or at ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            c = self.http.get(f"/api/campaigns/{campaign_id}").json()
+            if c["state"] != "running" or time.monotonic() > deadline:
+                return c
+            time.sleep(0.2)
+
+    def runs(self) -> list[dict]:
+        return self.http.get("/api/runs").json()
+
+    def recordings_ids(self) -> list[str]:
+        return [r["id"] for r in self.http.get("/api/recordings").json()]
+
+    def wait_until_idle(self, timeout: float = 15.0) -> None:
+        """Until no run is active (or ``timeout``): the next test may start one."""
+        deadline = time.monotonic() + timeout
+        while self.http.get("/api/health").json()["active_run"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def settle(self, timeout: float = 60.0) -> None:
+        """As a freshly started server: the active run (if any) stopped and
+        ended, every latched trip acknowledged.  The recordings stay."""
+        auth = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        active = self.http.get("/api/health").json()["active_run"]
+        if active:
+            self.http.post(f"/api/runs/{active}/stop", headers=auth)
+            self.wait_for(active, timeout=timeout)
+        self.wait_until_idle(timeout)
+        self.http.post("/api/alarms/ack", headers=auth)
