@@ -302,7 +302,7 @@ def test_analysis_dt_must_be_a_whole_multiple_of_dt():
 # --- through the server ---------------------------------------------------------
 
 def test_a_rest_run_waits_for_opensees_says_so_and_can_be_stopped(tmp_path):
-    from serving import Server
+    from support.serving import Server
 
     srv = Server(tmp_path / "recordings")
     try:

@@ -199,7 +199,7 @@ def test_a_rebuild_killed_half_way_loses_nothing(tmp_path):
         Path(f"{folder / INDEX_NAME}{suffix}").unlink(missing_ok=True)
     import subprocess
     import sys
-    from serving import REPO, free_port
+    from support.serving import REPO, free_port
     log = (tmp_path / "killed.log").open("w+")
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--no-viewer", "--port", str(free_port()),
                              "--recordings", str(folder), "--campaigns", str(tmp_path / "campaigns")],
