@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from support.serving import Server
+from support.app import InProcess
 
 from server.index import INDEX_NAME
 
@@ -53,7 +53,7 @@ def files(folder) -> list[str]:
 
 def test_a_nearly_full_folder_refuses_a_start_with_507(tmpfs):
     folder = tmpfs("8m")
-    srv = Server(folder, "--min-free-mb", "16")
+    srv = InProcess(folder, min_free_mb=16)
     try:
         r = srv.http.post("/api/runs", json=SHORT)
         assert r.status_code == 507, r.text
@@ -69,7 +69,7 @@ def test_a_nearly_full_folder_refuses_a_start_with_507(tmpfs):
 
 def test_a_read_only_folder_refuses_a_start_with_503_until_it_is_writable(tmpfs):
     folder = tmpfs("64m")
-    srv = Server(folder, "--min-free-mb", "1")
+    srv = InProcess(folder, min_free_mb=1)
     try:
         _mount("-o", "remount,ro", str(folder))
         r = srv.http.post("/api/runs", json=SHORT)
@@ -91,7 +91,7 @@ def test_a_disk_that_fills_during_a_run_ends_it_and_the_server_goes_on(tmpfs):
     (not stay 'running'), the server must keep answering, and the next
     start is refused with 507 without leaving a file."""
     folder = tmpfs("3m")
-    srv = Server(folder, "--min-free-mb", "1")
+    srv = InProcess(folder, min_free_mb=1)
     try:
         r = srv.http.post("/api/runs", json={"preset": "case1"})
         assert r.status_code == 201, r.text

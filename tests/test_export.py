@@ -19,8 +19,9 @@ from scipy.io import loadmat
 
 from engine.recording import load
 from engine.recording.layout import UNITS
+from support.app import InProcess
 from support.recordings import write_recording
-from support.serving import REPO, Server
+from support.serving import REPO
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +106,7 @@ def test_export_refuses_what_it_cannot_do_and_writes_nothing(rec, tmp_path):
 
 
 def test_the_api_streams_each_export(rec, tmp_path):
-    srv = Server(rec.parent)
+    srv = InProcess(rec.parent)
     try:
         for fmt in ("parquet", "csv", "mat", "h5"):
             with srv.http.stream("GET", "/api/recordings/exported/export", params={"format": fmt}) as r:

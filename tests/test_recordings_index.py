@@ -16,14 +16,15 @@ import pytest
 
 from engine.recording import RecordingWarning, summary
 from support.recordings import T0_NS, write_recording
-from support.serving import Server
+from support.app import InProcess
+from support.serving import Api, Server
 
 from server.index import INDEX_NAME, SCHEMA_VERSION
 
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}   # a loaded machine
 
 
-def every_row(srv: Server, **params) -> list[dict]:
+def every_row(srv: Api, **params) -> list[dict]:
     """Every row, page after page of 3 (so paging is exercised)."""
     rows, cursor = [], None
     while True:
@@ -37,7 +38,7 @@ def every_row(srv: Server, **params) -> list[dict]:
             return rows
 
 
-def assert_true_to_the_files(srv: Server) -> None:
+def assert_true_to_the_files(srv: Api) -> None:
     """One row per .mcap file, each saying what the file says."""
     rows = {r["id"]: r for r in every_row(srv)}
     files = sorted(p.stem for p in srv.recordings.glob("*.mcap"))
@@ -65,7 +66,7 @@ def folder(tmp_path) -> Path:
 
 
 def test_pages_sort_filter_and_count_on_the_server(folder):
-    srv = Server(folder)
+    srv = InProcess(folder)
     try:
         rows = every_row(srv)
         assert [r["id"] for r in rows] == [f"rec-{i}" for i in range(8, -1, -1)]       # newest first
@@ -117,7 +118,7 @@ def test_pages_sort_filter_and_count_on_the_server(folder):
 
 
 def test_files_copied_deleted_and_replaced_by_hand_are_seen(folder, tmp_path):
-    srv = Server(folder, "--index-sweep-s", "0.2")
+    srv = InProcess(folder, index_sweep_s=0.2)
     try:
         assert_true_to_the_files(srv)
         shutil.copy(folder / "rec-0.mcap", folder / "copied.mcap")          # copied in

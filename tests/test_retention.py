@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+from support.app import InProcess
 from support.recordings import write_recording
 from support.serving import REPO, Server
 
@@ -30,7 +31,7 @@ def test_the_api_archives_old_recordings_and_deletes_beyond_a_budget_never_the_r
     folder = tmp_path / "recordings"
     folder.mkdir()
     old_and_new(folder, time.time_ns())
-    srv = Server(folder)
+    srv = InProcess(folder)
     try:
         r = srv.http.post("/api/recordings/retention", json={"older_than_days": 25, "dry_run": True})
         assert r.status_code == 200, r.text
@@ -70,6 +71,7 @@ def test_a_server_over_its_budget_refuses_a_start_and_says_how_to_free_space(tmp
     folder = tmp_path / "recordings"
     folder.mkdir()
     old_and_new(folder, time.time_ns())
+    # a real server, as before: in process the index's journal can still be in the folder when it is listed
     srv = Server(folder, "--budget-mb", "0.001")
     try:
         before = sorted(p.name for p in folder.iterdir())

@@ -17,26 +17,27 @@ import warnings
 import httpx
 
 from engine.recording import load
-from support.serving import Server
+from support.app import InProcess
+from support.serving import Api, Server
 
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
 TOKEN = "station-token"
 
 
-def start(server: Server, preset: str = "sim3", **overrides) -> dict:
+def start(server: Api, preset: str = "sim3", **overrides) -> dict:
     r = server.http.post("/api/runs", json={"preset": preset, "overrides": overrides},
                          headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 201, r.text
     return r.json()
 
 
-def recording(server: Server, rec_id: str):
+def recording(server: Api, rec_id: str):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return load(server.recordings / f"{rec_id}.mcap")
 
 
-def ack(server: Server, token: str | None = TOKEN) -> httpx.Response:
+def ack(server: Api, token: str | None = TOKEN) -> httpx.Response:
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     return server.http.post("/api/alarms/ack", headers=headers)
 
@@ -140,7 +141,7 @@ def test_a_stretched_realtime_run_is_completed_not_realtime(tmp_path):
 
 
 def test_plan_before_a_run_comes_from_the_engine(tmp_path):
-    server = Server(tmp_path / "recordings")
+    server = InProcess(tmp_path / "recordings")
     try:
         r = server.http.post("/api/config/plan", json={"preset": "sim3", "overrides": {"mode": "realtime"}})
         assert r.status_code == 200, r.text

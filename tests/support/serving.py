@@ -22,7 +22,56 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class Server:
+class Api:
+    """What the tests ask of a server through its API alone (``self.http``,
+    an httpx or TestClient client): shared by the real process below and by
+    the app in process (support.app)."""
+
+    http: httpx.Client
+
+    def wait_for(self, run_id: str, states=FINAL, timeout: float = 60.0, key: str = "state") -> dict:
+        """The run's status once its ``key`` (state, or verdict) is one of ``states``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self.http.get(f"/api/runs/{run_id}").json()
+            if s[key] in states or time.monotonic() > deadline:
+                return s
+            time.sleep(0.05)
+
+    def wait_for_campaign(self, campaign_id: str, timeout: float = 180.0) -> dict:
+        """The campaign's status once it is no longer running (or at ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            c = self.http.get(f"/api/campaigns/{campaign_id}").json()
+            if c["state"] != "running" or time.monotonic() > deadline:
+                return c
+            time.sleep(0.2)
+
+    def runs(self) -> list[dict]:
+        return self.http.get("/api/runs").json()
+
+    def recordings_ids(self) -> list[str]:
+        return [r["id"] for r in self.http.get("/api/recordings").json()]
+
+    def wait_until_idle(self, timeout: float = 15.0) -> None:
+        """Until no run is active (or ``timeout``): the next test may start one."""
+        deadline = time.monotonic() + timeout
+        while self.http.get("/api/health").json()["active_run"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def settle(self, timeout: float = 60.0) -> None:
+        """As a freshly started server: the active run (if any) stopped and
+        ended, every latched trip acknowledged.  The recordings stay."""
+        auth = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        active = self.http.get("/api/health").json()["active_run"]
+        if active:
+            self.http.post(f"/api/runs/{active}/stop", headers=auth)
+            self.wait_for(active, timeout=timeout)
+        self.wait_until_idle(timeout)
+        self.http.post("/api/alarms/ack", headers=auth)
+
+
+class Server(Api):
     """``python -m server.cli serve`` (``--no-viewer`` unless ``viewer``),
     its output in a log file beside the recordings folder; stopped with
     SIGTERM, as an operator's Ctrl-C."""
@@ -71,44 +120,3 @@ class Server:
         out = self.output()
         self.log.close()
         return out
-
-    def wait_for(self, run_id: str, states=FINAL, timeout: float = 60.0, key: str = "state") -> dict:
-        """The run's status once its ``key`` (state, or verdict) is one of ``states``."""
-        deadline = time.monotonic() + timeout
-        while True:
-            s = self.http.get(f"/api/runs/{run_id}").json()
-            if s[key] in states or time.monotonic() > deadline:
-                return s
-            time.sleep(0.05)
-
-    def wait_for_campaign(self, campaign_id: str, timeout: float = 180.0) -> dict:
-        """The campaign's status once it is no longer running (or at ``timeout``)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            c = self.http.get(f"/api/campaigns/{campaign_id}").json()
-            if c["state"] != "running" or time.monotonic() > deadline:
-                return c
-            time.sleep(0.2)
-
-    def runs(self) -> list[dict]:
-        return self.http.get("/api/runs").json()
-
-    def recordings_ids(self) -> list[str]:
-        return [r["id"] for r in self.http.get("/api/recordings").json()]
-
-    def wait_until_idle(self, timeout: float = 15.0) -> None:
-        """Until no run is active (or ``timeout``): the next test may start one."""
-        deadline = time.monotonic() + timeout
-        while self.http.get("/api/health").json()["active_run"] and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-    def settle(self, timeout: float = 60.0) -> None:
-        """As a freshly started server: the active run (if any) stopped and
-        ended, every latched trip acknowledged.  The recordings stay."""
-        auth = {"Authorization": f"Bearer {self.token}"} if self.token else {}
-        active = self.http.get("/api/health").json()["active_run"]
-        if active:
-            self.http.post(f"/api/runs/{active}/stop", headers=auth)
-            self.wait_for(active, timeout=timeout)
-        self.wait_until_idle(timeout)
-        self.http.post("/api/alarms/ack", headers=auth)
