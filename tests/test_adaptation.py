@@ -269,6 +269,7 @@ def _rths_on_benchmark(c, *sets):
     return r, r.execute()
 
 
+@pytest.mark.slow
 def test_the_stability_gate_holds_the_loop_at_the_tripping_estimate_every_time():
     """The loop, held before step m, read the stop flag and then the gate:
     when the owner set the stop and opened the gate between those two reads,

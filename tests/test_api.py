@@ -89,6 +89,7 @@ def test_sim3_over_rest_completes_and_is_recorded(server, tmp_path):
     assert inapplicable.status_code == 404 and "does not apply" in inapplicable.json()["detail"]
 
 
+@pytest.mark.slow
 def test_stop_leaves_readable_recording(server, long_run, tmp_path):
     run = long_run
     assert run["mode"] == "realtime" and run["n_steps"] == 600_000
@@ -353,6 +354,7 @@ def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
     assert _bindable(api) and _bindable(grpc)
 
 
+@pytest.mark.slow
 def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
     """A rehearsal decodes every step in the server's memory: above
     --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of 152 B, decode to
@@ -398,6 +400,7 @@ def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
         srv.close()
 
 
+@pytest.mark.slow
 def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_path):
     grpc, web = free_port(), free_port()
     srv = Server(tmp_path, "--grpc-port", str(grpc), "--web-port", str(web), "--display-rate", "250", viewer=True)

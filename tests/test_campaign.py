@@ -21,6 +21,8 @@ from engine.metrics import METRIC_NAMES
 from engine.presets import build_config
 from engine.run import Run
 
+pytestmark = pytest.mark.slow   # campaigns: Dask clusters of worker processes
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 

@@ -10,6 +10,8 @@ import pytest
 
 from support.serving import REPO
 
+pytestmark = pytest.mark.slow   # campaigns: Dask clusters of worker processes
+
 SMALL = {"preset": "sim3", "repeats": 1, "set": {"duration": 0.5, "metrics_start": 0.0},
          "grid": {"compensator.alpha": [10.0, 20.0], "estimator.discretisation": ["forward", "exact"]}}
 

@@ -24,6 +24,8 @@ from engine.campaign.spec import parse_spec, plan
 from engine.campaign.store import METADATA_KEY
 from support.serving import REPO
 
+pytestmark = pytest.mark.slow   # campaigns in the browser
+
 TOKEN = "campaign-secret"
 GRID = [("compensator.alpha", "10, 20"), ("estimator.discretisation", "forward, exact")]
 SET = "duration = 0.5\nmetrics_start = 0.0"

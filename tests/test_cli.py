@@ -68,6 +68,7 @@ def test_report_writes_the_papers_figures(sim3_run, tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_report_on_a_specimen_run_has_the_force_loop(tmp_path):
     proc = eadc("run", "--preset", "case1", "--out", str(tmp_path), "--json", "--quiet", "--set", "duration=2")
     result = json.loads(proc.stdout.strip().splitlines()[-1])

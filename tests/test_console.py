@@ -22,6 +22,8 @@ from engine.recording import load
 from support.serving import free_port
 from support.viewer_page import wait_for_tau_hat
 
+pytestmark = pytest.mark.slow   # the console in the browser, realtime runs
+
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
 
 

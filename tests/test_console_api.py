@@ -125,6 +125,7 @@ def steps_of_safe_state(server: Server, rec_id: str) -> int:
         return load(server.recordings / f"{rec_id}.mcap").metrics["safe_state_steps"]
 
 
+@pytest.mark.slow
 def test_stop_and_emergency_stop_take_what_the_stop_plan_says(server):
     """max_rate none: Stop holds 0.5 s and ramps 2 s (2500 steps at 1 ms),
     the emergency stop holds one step and ramps over emergency_ramp_time

@@ -104,6 +104,7 @@ def test_damaged_chunk_is_listed_damaged_with_its_first_bad_step(intact, tmp_pat
         assert got.signals[name].tobytes() == rec.signals[name][keep].tobytes(), name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how, where", [("zeroed", "first"), ("zeroed-header", "middle"), ("flipped", "last")])
 def test_recover_salvages_around_the_damage(intact, tmp_path, how, where):
     path, rec, _ = intact
@@ -122,6 +123,7 @@ def test_recover_salvages_around_the_damage(intact, tmp_path, how, where):
     assert "salvaged" in recording.summary(bad)["recovered_note"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["middle", "first", "last"])
 def test_damaged_chunk_length_is_damage_that_loses_no_step(intact, tmp_path, where):
     """A chunk whose length field is damaged still decodes (its compressed

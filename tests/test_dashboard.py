@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import re
 
+import pytest
+
 from support.browser import (ARTIFACTS, Page, Server, blue_pixels, expect, field, field_error, no_watchdog,
                              open_dashboard)
+
+pytestmark = pytest.mark.slow   # the console in the browser, realtime runs
 
 
 def test_sim3_runs_to_completion_and_its_report_opens(page: Page, server: Server):

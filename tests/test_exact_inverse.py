@@ -282,6 +282,7 @@ def first_order_emulator(tmp_path_factory):
         emu.stop()
 
 
+@pytest.mark.slow
 def test_the_exact_inverse_runs_over_the_network(first_order_emulator):
     """The network rig (OpenFresco's protocol) runs the same compiled step:
     sim3's first-order rig behind the emulator, compensated by the exact

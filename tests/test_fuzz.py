@@ -18,6 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from schemathesis import GenerationMode
 
+pytestmark = pytest.mark.slow   # schemathesis over every operation
+
 
 EXAMPLES = 12   # generated requests per operation and mode: keeps the whole test to tens of seconds
 TOKEN = "fuzz-token"

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+pytestmark = pytest.mark.slow   # a generated client package, a viewer server
+
 
 TOKEN = "client-token"
 # the generator knows application/octet-stream as a file; a PNG is one too

@@ -34,6 +34,7 @@ def recordings(server: Server) -> set:
     return {r["id"] for r in server.http.get("/api/recordings").json()}
 
 
+@pytest.mark.slow
 def test_a_foreign_host_gets_421_and_starts_nothing(server):
     """DNS rebinding: evil.example resolves to 127.0.0.1, its page sends
     requests that carry Host: evil.example."""
@@ -58,6 +59,7 @@ def test_the_loopback_names_are_always_answered(server, host):
     assert r.status_code == 200, r.text
 
 
+@pytest.mark.slow
 def test_a_cross_site_page_can_neither_start_nor_stop_a_run(server):
     """A page of another origin: its fetch, and its HTML form (a POST with
     no body, or form-encoded), are refused; the same request without an
@@ -143,6 +145,7 @@ def test_a_422_does_not_echo_a_large_value(server):
     assert r.status_code == 422 and len(r.content) < 2000
 
 
+@pytest.mark.slow
 def test_allowed_host_and_a_wide_bind(tmp_path):
     """--allowed-host NAME adds a name; loopback names stay; anything else is 421."""
     srv = Server(tmp_path, "--allowed-host", "Rig-PC.lab.example")

@@ -11,6 +11,8 @@ import pytest
 
 from engine.identify import IdentificationError, excited_lines, identify, noise_rms
 
+pytestmark = pytest.mark.slow   # identification and rehearsal of whole recorded tests
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -31,6 +31,8 @@ from engine.signals import SignalFileError
 from support.serving import REPO, free_port
 from support.emulators import started
 
+pytestmark = pytest.mark.slow   # campaigns: Dask clusters of worker processes
+
 TOKEN = "limits-secret"
 SECRET = b"$6$CANARYsalt$Zm9vYmFyQ2FuYXJ5SGFzaA"   # what must never leave the server
 SMALL = {"preset": "sim3", "set": {"duration": 0.5, "metrics_start": 0.0}}

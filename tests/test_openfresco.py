@@ -23,6 +23,8 @@ from engine.run import Run
 from support.emulators import ROOT, Emulator, started
 from support.safety import SHORT_SAFE_STATE, assert_hold_then_ramp
 
+pytestmark = pytest.mark.slow   # the network rig: emulator processes, realtime sessions
+
 # every emulator a test here needs, started at once (each is a process)
 EMULATORS = {
     "sim3": ["--preset", "sim3"],

@@ -27,6 +27,8 @@ from engine.run import Run
 from engine.signals import make_excitation
 from support.serving import free_port
 
+pytestmark = pytest.mark.slow   # OpenSees as a peer process, case1 end to end
+
 REPO = Path(__file__).resolve().parents[1]
 CASE1 = REPO / "docs" / "opensees" / "case1.py"
 DATA_SIZE = 256

@@ -128,6 +128,7 @@ def protobuf_classes(summary) -> dict[int, type]:
 
 # -- the stock reader
 
+@pytest.mark.slow
 @pytest.mark.parametrize("use_summary", [True, False])
 def test_stock_reader_reads_every_message(run_file, use_summary):
     path, rows = run_file
@@ -349,6 +350,7 @@ CHILD = ROWS_CODE + textwrap.dedent('''
 ''')
 
 
+@pytest.mark.slow
 def test_killed_writer_leaves_recoverable_file(tmp_path):
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -446,6 +448,7 @@ def test_file_cut_after_its_end_record_keeps_its_state(tmp_path, full_file):
     assert recording.load(cut).state == "stopped"
 
 
+@pytest.mark.slow
 def test_truncated_file_never_crashes_load(tmp_path, full_file):
     src, rows = full_file
     data = src.read_bytes()

@@ -149,6 +149,7 @@ def test_files_copied_deleted_and_replaced_by_hand_are_seen(folder, tmp_path):
         srv.close()
 
 
+@pytest.mark.slow
 def test_a_run_written_then_killed_leaves_a_row_that_says_incomplete(folder):
     srv = Server(folder)
     try:
@@ -184,6 +185,7 @@ def test_a_run_written_then_killed_leaves_a_row_that_says_incomplete(folder):
         srv.close()
 
 
+@pytest.mark.slow
 def test_a_rebuild_killed_half_way_loses_nothing(tmp_path):
     folder = tmp_path / "recordings"
     folder.mkdir()
@@ -227,6 +229,7 @@ def test_a_rebuild_killed_half_way_loses_nothing(tmp_path):
         srv.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["garbage", "older-schema", "truncated"])
 def test_a_damaged_or_older_index_is_rebuilt_from_the_files(folder, damage):
     srv = Server(folder)
@@ -250,6 +253,7 @@ def test_a_damaged_or_older_index_is_rebuilt_from_the_files(folder, damage):
         srv.close()
 
 
+@pytest.mark.slow
 def test_an_intact_index_reads_no_file_at_start(folder):
     Server(folder).close()
     srv = Server(folder)

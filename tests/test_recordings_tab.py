@@ -8,6 +8,8 @@ import pytest
 from support.browser import Page, Server, expect, open_dashboard
 from support.recordings import T0_NS, write_recording
 
+pytestmark = pytest.mark.slow   # 120 recordings paged in the browser
+
 
 @pytest.fixture(scope="module")
 def server(serve, tmp_path_factory):

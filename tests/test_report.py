@@ -40,6 +40,7 @@ def test_a_run_aborted_at_step_3_gets_every_figure_saying_why(aborted):
     assert "NRMS" not in text
 
 
+@pytest.mark.slow
 def test_a_run_stopped_before_its_first_step(tmp_path):
     run = Run(build_config("case1", sets=["duration=1"]), out_dir=tmp_path)
     run.stop("stopped before it began")
@@ -74,6 +75,7 @@ def test_a_completed_run_shows_its_metrics(tmp_path):
     assert "step" not in text.split("\n", 1)[0] and "completed" not in text
 
 
+@pytest.mark.slow
 def test_figures_read_every_mth_step_chunk_by_chunk_and_match_those_of_the_whole_file(tmp_path):
     """A figure draws at most 20,000 points: it reads only the steps it
     draws (``load_every``), chunk by chunk, so a run of any length takes one

@@ -27,6 +27,8 @@ from server.tap import LiveTap
 from server.viewer import Viewer, ViewerError
 from support.viewer_page import TIMEOUT_S, wait_for_tau_hat
 
+pytestmark = pytest.mark.slow   # the Rerun viewer: live logging, a stress of 720 loggers, the web viewer in Chromium
+
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "tests" / "artifacts"
 CHROMIUM = "/usr/bin/chromium"

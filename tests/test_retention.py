@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from support.app import InProcess
 from support.recordings import write_recording
 from support.serving import REPO, Server
@@ -27,6 +29,7 @@ def ids(srv) -> set[str]:
     return {r["id"] for r in srv.http.get("/api/recordings", params={"limit": 500}).json()["items"]}
 
 
+@pytest.mark.slow
 def test_the_api_archives_old_recordings_and_deletes_beyond_a_budget_never_the_running_one(tmp_path):
     folder = tmp_path / "recordings"
     folder.mkdir()
@@ -87,6 +90,7 @@ def test_a_server_over_its_budget_refuses_a_start_and_says_how_to_free_space(tmp
         srv.close()
 
 
+@pytest.mark.slow
 def test_eadc_retention_archives_or_deletes_and_leaves_a_file_that_may_be_written(tmp_path):
     folder = tmp_path / "recordings"
     folder.mkdir()

@@ -15,6 +15,7 @@ import time
 import warnings
 
 import httpx
+import pytest
 
 from engine.recording import load
 from support.app import InProcess
@@ -42,6 +43,7 @@ def ack(server: Api, token: str | None = TOKEN) -> httpx.Response:
     return server.http.post("/api/alarms/ack", headers=headers)
 
 
+@pytest.mark.slow
 def test_verdicts_latch_ack_and_the_log_survives_a_restart(tmp_path):
     folder = tmp_path / "recordings"
     server = Server(folder, "--token", TOKEN)
@@ -86,6 +88,7 @@ def test_verdicts_latch_ack_and_the_log_survives_a_restart(tmp_path):
         server.close()
 
 
+@pytest.mark.slow
 def test_safe_state_emergency_and_an_ack_in_the_live_run(tmp_path):
     server = Server(tmp_path / "recordings", "--token", TOKEN)
     try:
@@ -121,6 +124,7 @@ def test_safe_state_emergency_and_an_ack_in_the_live_run(tmp_path):
         server.close()
 
 
+@pytest.mark.slow
 def test_a_stretched_realtime_run_is_completed_not_realtime(tmp_path):
     """The whole server stopped (SIGSTOP) for 0.3 s of a 2 s realtime run:
     the test stretched by more than 1 %; state completed, verdict not."""

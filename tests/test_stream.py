@@ -42,6 +42,7 @@ def first(ws, kind: str) -> dict:
             return msg
 
 
+@pytest.mark.slow
 def test_a_client_over_the_limit_is_told_why_and_a_freed_seat_is_reused(server, live):
     url = stream_url(server, live["id"])
     with ws_connect(url) as a, ws_connect(url) as b:
@@ -62,6 +63,7 @@ def test_a_client_over_the_limit_is_told_why_and_a_freed_seat_is_reused(server, 
         assert first(d, "samples")["every"] == 2
 
 
+@pytest.mark.slow
 def test_peaks_of_every_window_on_request(server, live):
     with ws_connect(stream_url(server, live["id"], "rate=20&peaks=true")) as ws:
         msg = first(ws, "samples")
