@@ -210,6 +210,7 @@ def servo_emulator(tmp_path_factory):
         emu.stop()
 
 
+@pytest.mark.slow
 def test_velocity_saturation_is_detected_from_r_and_y_over_the_network(servo_emulator):
     """A rig that cannot report its valve (OpenFresco's protocol carries no
     such value): sim3's 0.63 m/s on the servo-hydraulic rig, detected from the

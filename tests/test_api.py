@@ -262,6 +262,7 @@ def test_presets_schema_docs_and_dashboard(server):
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
 
 
+@pytest.mark.slow
 def test_token_required_when_configured(tmp_path):
     srv = Server(tmp_path, "--token", "s3cret", "--rig", "first-order")
     try:
@@ -291,6 +292,7 @@ def test_token_required_when_configured(tmp_path):
     assert "s3cret" not in out      # a token given is not echoed to the log
 
 
+@pytest.mark.slow
 def test_taken_port_is_named_with_its_flag(tmp_path):
     with socket.socket() as holder:
         holder.bind(("127.0.0.1", 0))
@@ -307,6 +309,7 @@ def test_taken_port_is_named_with_its_flag(tmp_path):
     (["--campaign-workers", "65"], "--campaign-workers 65: input should be less than or equal to 64"),
     (["--display-rate", "2e5"], "--display-rate 200000.0: input should be less than or equal to 100000"),
 ])
+@pytest.mark.slow
 def test_a_flag_out_of_range_is_named_without_a_traceback(tmp_path, flags, says):
     p = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--no-viewer", "--port", str(free_port()),
                         "--recordings", str(tmp_path), *flags], cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -340,6 +343,7 @@ def _bindable(port: int) -> bool:
             return False
 
 
+@pytest.mark.slow
 def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
     api, grpc = free_port(), free_port()
     with socket.socket() as holder:

@@ -58,6 +58,7 @@ def test_recording_reads_back_with_the_stock_reader(sim3_run):
     np.testing.assert_allclose(rec.signals["t"], np.arange(steps) * 1e-3)
 
 
+@pytest.mark.slow
 def test_report_writes_the_papers_figures(sim3_run, tmp_path):
     result, _ = sim3_run
     proc = eadc("report", result["recording"], "--out", str(tmp_path))

@@ -4,6 +4,8 @@ critical or serious violation on any view; the tabs move with the arrow
 keys; the verdict and the alarm log are live regions."""
 from __future__ import annotations
 
+import pytest
+
 from support.browser import Page, Server, expect, field, open_dashboard
 from support.serving import REPO
 
@@ -23,6 +25,7 @@ def violations(page: Page) -> list[str]:
     return found
 
 
+@pytest.mark.slow
 def test_every_view_has_no_critical_or_serious_finding(page: Page, server: Server):
     open_dashboard(page, server, "sim3")
     expect(page.get_by_test_id("stop-explain")).not_to_be_empty(timeout=LONG)

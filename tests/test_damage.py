@@ -84,6 +84,7 @@ def _damaged_copy(intact, tmp_path, how: str, where: str) -> tuple[Path, int, in
     return out, first, resumed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["first", "middle", "last"])
 @pytest.mark.parametrize("how", ["zeroed", "flipped", "zeroed-header", "crc"])
 def test_damaged_chunk_is_listed_damaged_with_its_first_bad_step(intact, tmp_path, how, where):
@@ -141,6 +142,7 @@ def test_damaged_chunk_length_is_damage_that_loses_no_step(intact, tmp_path, whe
     assert _stock_steps(bad) == rec.n_steps and recording.summary(bad)["state"] == "completed"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["first", "middle", "last", "summary"])
 def test_truncated_file_is_cut_not_damaged(intact, tmp_path, where):
     """A file that ends early (a kill, a full disk) is cut: its complete chunks
@@ -236,6 +238,7 @@ def test_no_readable_step_is_a_409_not_an_empty_200(served, url):
     assert "no readable step" in r.json()["detail"] and "damaged" in r.json()["detail"]
 
 
+@pytest.mark.slow
 def test_a_replay_of_a_damaged_file_carries_the_warning(served, tmp_path):
     """Into a real server's Rerun viewer: the readable steps are replayed,
     the replay says which are lost; a file with nothing readable is a 409."""
