@@ -20,7 +20,7 @@ from engine.rigs import make_rig
 from engine.run import Run
 from engine.signals import G, mavroeidis_papageorgiou
 
-from test_openfresco import ROOT, Emulator
+from support.emulators import ROOT, Emulator
 
 PAPER = ["estimator.min_excitation=0", "estimator.hold_on_saturation=false", "compensator.max_adapt_rate=0"]
 TUNED = ["estimator.P0=[1e-6,1e-4,1e-4]"]
@@ -210,6 +210,7 @@ def servo_emulator(tmp_path_factory):
         emu.stop()
 
 
+@pytest.mark.slow
 def test_velocity_saturation_is_detected_from_r_and_y_over_the_network(servo_emulator):
     """A rig that cannot report its valve (OpenFresco's protocol carries no
     such value): sim3's 0.63 m/s on the servo-hydraulic rig, detected from the
@@ -269,6 +270,7 @@ def _rths_on_benchmark(c, *sets):
     return r, r.execute()
 
 
+@pytest.mark.slow
 def test_the_stability_gate_holds_the_loop_at_the_tripping_estimate_every_time():
     """The loop, held before step m, read the stop flag and then the gate:
     when the owner set the stop and opened the gate between those two reads,

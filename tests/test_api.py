@@ -15,18 +15,17 @@ import pytest
 from mcap.reader import make_reader
 from websockets.sync.client import connect as ws_connect
 
-from serving import REPO, Server, free_port
+from support.serving import REPO, Server, free_port
 
 LONG_CASE1 = {"preset": "case1", "overrides": {"mode": "realtime", "duration": 60}}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def server(serve, tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--data-dir", str(data))
+    srv = serve("--data-dir", str(data), recordings=tmp_path_factory.mktemp("recordings"))
     srv.data = data
-    yield srv
-    srv.close()
+    return srv
 
 
 @pytest.fixture
@@ -90,6 +89,7 @@ def test_sim3_over_rest_completes_and_is_recorded(server, tmp_path):
     assert inapplicable.status_code == 404 and "does not apply" in inapplicable.json()["detail"]
 
 
+@pytest.mark.slow
 def test_stop_leaves_readable_recording(server, long_run, tmp_path):
     run = long_run
     assert run["mode"] == "realtime" and run["n_steps"] == 600_000
@@ -263,6 +263,7 @@ def test_presets_schema_docs_and_dashboard(server):
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
 
 
+@pytest.mark.slow
 def test_token_required_when_configured(tmp_path):
     srv = Server(tmp_path, "--token", "s3cret", "--rig", "first-order")
     try:
@@ -292,6 +293,7 @@ def test_token_required_when_configured(tmp_path):
     assert "s3cret" not in out      # a token given is not echoed to the log
 
 
+@pytest.mark.slow
 def test_taken_port_is_named_with_its_flag(tmp_path):
     with socket.socket() as holder:
         holder.bind(("127.0.0.1", 0))
@@ -308,6 +310,7 @@ def test_taken_port_is_named_with_its_flag(tmp_path):
     (["--campaign-workers", "65"], "--campaign-workers 65: input should be less than or equal to 64"),
     (["--display-rate", "2e5"], "--display-rate 200000.0: input should be less than or equal to 100000"),
 ])
+@pytest.mark.slow
 def test_a_flag_out_of_range_is_named_without_a_traceback(tmp_path, flags, says):
     p = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--no-viewer", "--port", str(free_port()),
                         "--recordings", str(tmp_path), *flags], cwd=REPO, capture_output=True, text=True, timeout=60)
@@ -341,6 +344,7 @@ def _bindable(port: int) -> bool:
             return False
 
 
+@pytest.mark.slow
 def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
     api, grpc = free_port(), free_port()
     with socket.socket() as holder:
@@ -355,6 +359,7 @@ def test_taken_viewer_port_is_named_and_nothing_stays_up(tmp_path):
     assert _bindable(api) and _bindable(grpc)
 
 
+@pytest.mark.slow
 def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
     """A rehearsal decodes every step in the server's memory: above
     --max-read-mb (here 1 MB: sim3's 10 s, 10,000 steps of 152 B, decode to
@@ -400,6 +405,7 @@ def test_a_recording_too_large_to_decode_is_refused_with_what_to_do(tmp_path):
         srv.close()
 
 
+@pytest.mark.slow
 def test_serve_with_the_viewer_logs_runs_replays_and_leaves_nothing_running(tmp_path):
     grpc, web = free_port(), free_port()
     srv = Server(tmp_path, "--grpc-port", str(grpc), "--web-port", str(web), "--display-rate", "250", viewer=True)

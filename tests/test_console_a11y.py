@@ -4,8 +4,10 @@ critical or serious violation on any view; the tabs move with the arrow
 keys; the verdict and the alarm log are live regions."""
 from __future__ import annotations
 
-from browser import Page, Server, browser, expect, field, open_dashboard, page, server  # noqa: F401
-from serving import REPO
+import pytest
+
+from support.browser import Page, Server, expect, field, open_dashboard
+from support.serving import REPO
 
 AXE = REPO / "web" / "vendor" / "axe-core" / "axe.min.js"
 LONG = 120_000
@@ -23,6 +25,7 @@ def violations(page: Page) -> list[str]:
     return found
 
 
+@pytest.mark.slow
 def test_every_view_has_no_critical_or_serious_finding(page: Page, server: Server):
     open_dashboard(page, server, "sim3")
     expect(page.get_by_test_id("stop-explain")).not_to_be_empty(timeout=LONG)

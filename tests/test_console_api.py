@@ -14,18 +14,11 @@ import numpy as np
 import pytest
 
 from engine.recording import load
-from serving import Server
-from test_envelope import assert_envelope
+from support.serving import Server
+from support.envelope import assert_envelope
 
 # realtime runs here are about stopping, not the watchdog: a busy machine must not end them
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"))
-    yield srv
-    srv.close()
 
 
 def finished(server: Server, preset: str, **overrides) -> dict:
@@ -132,6 +125,7 @@ def steps_of_safe_state(server: Server, rec_id: str) -> int:
         return load(server.recordings / f"{rec_id}.mcap").metrics["safe_state_steps"]
 
 
+@pytest.mark.slow
 def test_stop_and_emergency_stop_take_what_the_stop_plan_says(server):
     """max_rate none: Stop holds 0.5 s and ramps 2 s (2500 steps at 1 ms),
     the emergency stop holds one step and ramps over emergency_ramp_time

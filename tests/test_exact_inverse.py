@@ -272,7 +272,7 @@ def test_realtime_runs_the_same_inverse_as_fast_mode():
 
 @pytest.fixture(scope="module")
 def first_order_emulator(tmp_path_factory):
-    from test_openfresco import Emulator
+    from support.emulators import Emulator
 
     emu = Emulator(["--preset", "sim3"], tmp_path_factory.mktemp("emu") / "commands.csv")
     try:
@@ -282,6 +282,7 @@ def first_order_emulator(tmp_path_factory):
         emu.stop()
 
 
+@pytest.mark.slow
 def test_the_exact_inverse_runs_over_the_network(first_order_emulator):
     """The network rig (OpenFresco's protocol) runs the same compiled step:
     sim3's first-order rig behind the emulator, compensated by the exact

@@ -25,7 +25,9 @@ from engine.presets import build_config
 from engine.recording import load
 from engine.run import Run
 from engine.signals import make_excitation
-from serving import free_port
+from support.serving import free_port
+
+pytestmark = pytest.mark.slow   # OpenSees as a peer process, case1 end to end
 
 REPO = Path(__file__).resolve().parents[1]
 CASE1 = REPO / "docs" / "opensees" / "case1.py"
@@ -302,7 +304,7 @@ def test_analysis_dt_must_be_a_whole_multiple_of_dt():
 # --- through the server ---------------------------------------------------------
 
 def test_a_rest_run_waits_for_opensees_says_so_and_can_be_stopped(tmp_path):
-    from serving import Server
+    from support.serving import Server
 
     srv = Server(tmp_path / "recordings")
     try:
@@ -332,7 +334,7 @@ def test_opensees_on_the_network_rig_sends_the_controller_only_the_tests_command
     OpenFresco's protocol): every command the controller receives is one of
     the run's recorded r, in order; the split step's warm-up reaches no
     controller."""
-    from test_openfresco import started
+    from support.emulators import started
 
     with started({"case1": ["--preset", "case1"]}, tmp_path) as emus:
         emu = emus["case1"]

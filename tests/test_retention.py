@@ -8,8 +8,11 @@ import subprocess
 import sys
 import time
 
-from folder import write_recording
-from serving import REPO, Server
+import pytest
+
+from support.app import InProcess
+from support.recordings import write_recording
+from support.serving import REPO, Server
 
 DAY_NS = 86_400 * 10**9
 NO_WATCHDOG = {"max_consecutive_overruns": 0, "max_overrun_fraction": 1}
@@ -26,11 +29,12 @@ def ids(srv) -> set[str]:
     return {r["id"] for r in srv.http.get("/api/recordings", params={"limit": 500}).json()["items"]}
 
 
+@pytest.mark.slow
 def test_the_api_archives_old_recordings_and_deletes_beyond_a_budget_never_the_running_one(tmp_path):
     folder = tmp_path / "recordings"
     folder.mkdir()
     old_and_new(folder, time.time_ns())
-    srv = Server(folder)
+    srv = InProcess(folder)
     try:
         r = srv.http.post("/api/recordings/retention", json={"older_than_days": 25, "dry_run": True})
         assert r.status_code == 200, r.text
@@ -70,6 +74,7 @@ def test_a_server_over_its_budget_refuses_a_start_and_says_how_to_free_space(tmp
     folder = tmp_path / "recordings"
     folder.mkdir()
     old_and_new(folder, time.time_ns())
+    # a real server, as before: in process the index's journal can still be in the folder when it is listed
     srv = Server(folder, "--budget-mb", "0.001")
     try:
         before = sorted(p.name for p in folder.iterdir())
@@ -85,6 +90,7 @@ def test_a_server_over_its_budget_refuses_a_start_and_says_how_to_free_space(tmp
         srv.close()
 
 
+@pytest.mark.slow
 def test_eadc_retention_archives_or_deletes_and_leaves_a_file_that_may_be_written(tmp_path):
     folder = tmp_path / "recordings"
     folder.mkdir()

@@ -10,7 +10,6 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect as ws_connect
 
-from serving import Server
 from server.services import Services
 from server.services.runs import STREAM_SHARE_HZ, TooManyClients
 from server.settings import Settings
@@ -19,10 +18,8 @@ LONG = {"preset": "sim3", "overrides": {"mode": "realtime", "duration": 60}}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = Server(tmp_path_factory.mktemp("recordings"), "--max-stream-clients", "2")
-    yield srv
-    srv.close()
+def server(serve):
+    return serve("--max-stream-clients", "2")
 
 
 @pytest.fixture
@@ -45,6 +42,7 @@ def first(ws, kind: str) -> dict:
             return msg
 
 
+@pytest.mark.slow
 def test_a_client_over_the_limit_is_told_why_and_a_freed_seat_is_reused(server, live):
     url = stream_url(server, live["id"])
     with ws_connect(url) as a, ws_connect(url) as b:
@@ -65,6 +63,7 @@ def test_a_client_over_the_limit_is_told_why_and_a_freed_seat_is_reused(server, 
         assert first(d, "samples")["every"] == 2
 
 
+@pytest.mark.slow
 def test_peaks_of_every_window_on_request(server, live):
     with ws_connect(stream_url(server, live["id"], "rate=20&peaks=true")) as ws:
         msg = first(ws, "samples")
