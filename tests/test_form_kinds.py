@@ -4,7 +4,7 @@ it, and a run sends only the chosen kind's fields (headless Chromium
 against a real ``eadc serve`` on a loopback port, as tests/test_dashboard.py)."""
 from __future__ import annotations
 
-from browser import Page, Server, browser, expect, field, open_dashboard, page, server  # noqa: F401
+from support.browser import Page, Server, expect, field, open_dashboard  # noqa: F401
 
 
 def test_rig_and_compensator_fields_follow_the_chosen_kind(page: Page, server: Server):

@@ -19,7 +19,7 @@ from engine.cli import load_config_file
 from engine.config import ConfigError
 from engine.files import MAX_FILE_BYTES
 from engine.toml_file import MAX_DEPTH, TomlFileError, read_toml
-from serving import REPO, Server
+from support.serving import REPO, Server
 
 DEADLINE = 10.0  # s: generous; a FIFO opened blocking never comes back
 
