@@ -47,7 +47,7 @@ import numpy as np
 
 from .config import ConfigError, RunConfig
 from .noise import new_state
-from .rigs import make_rig, serving
+from .rigs import is_simulated, make_rig, serving
 from .rigs.compiled import parts as compiled_parts
 from .rigs.openfresco import (
     CODE_NAMES,
@@ -161,7 +161,7 @@ class Emulator:
     def __init__(self, config: RunConfig, host: str = "127.0.0.1", port: int = 8090,
                  faults: Faults | None = None, command_log: str | Path | None = None,
                  out: TextIO | None = None, idle_timeout: float = 60.0, poll: bool = False):
-        if config.rig.kind == "openfresco-tcp":
+        if not is_simulated(config.rig):
             raise ConfigError("the emulator serves a simulated rig: set --rig first-order, servo-hydraulic "
                               "or benchmark (rig.kind = openfresco-tcp is the client's side)")
         make_rig(config.rig, config.dt).close()  # refuse a bad rig before listening

@@ -43,13 +43,13 @@ from pydantic import ValidationError
 
 from .. import __version__
 from ..config import ConfigError, RunConfig, format_validation_error
+from ..rigs import is_simulated
 from ..presets import PRESETS, _merge, build_config, set_dotted
 from ..toml_file import TomlFileError, read_toml
 
 SCALE_SUFFIX = "_scale"
 DISTRIBUTIONS = ("uniform", "log_uniform")
 TOP_KEYS = ("preset", "config", "repeats", "keep_files", "rehearse", "set", "grid", "random")
-NETWORK_RIGS = ("openfresco-tcp",)
 
 
 class SpecError(ConfigError):
@@ -344,7 +344,7 @@ def iter_plan(spec: CampaignSpec, identified=None):
                 cfg = _resolve(spec, point, base)
             except ConfigError as exc:
                 raise SpecError(f"campaign sample {json.dumps(point)}: {exc}") from None
-            if cfg.rig.kind in NETWORK_RIGS:
+            if not is_simulated(cfg.rig):
                 raise SpecError(f"campaign sample {json.dumps(point) if point else '(base)'}: rig.kind = "
                                 f"{cfg.rig.kind} is a network rig: campaigns are simulation only and never "
                                 "move a real rig; use a simulated rig (first-order, servo-hydraulic), or "

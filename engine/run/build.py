@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import compensator, estimator, loop, opensees_run, safety, stability, substructure
-from ..config import ConfigError, RunConfig
+from ..config import ConfigError, OpenSeesSubstructure, RunConfig, SineExcitation
 from ..rigs import make_rig
 from ..rigs.compiled import parts as compiled_parts
 from ..signals import make_excitation
@@ -60,7 +60,7 @@ def build(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, da
     rig to use instead of building one, ``data_dirs`` the only folders
     ``excitation.file`` may name (None: any file)."""
     n = cfg.n_steps
-    from_opensees = cfg.substructure.kind == "opensees"
+    from_opensees = isinstance(cfg.substructure, OpenSeesSubstructure)
     # OpenSees integrates the structure with its own record: the targets
     # it sends are written into the prescribed d as they come (engine.opensees_run)
     exc = make_excitation(cfg.excitation, cfg.dt, n, data_dirs) if not from_opensees \
@@ -96,7 +96,7 @@ def build(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, da
         except BaseException:
             rig.close()
             raise
-    if cfg.excitation.kind == "sine" and hasattr(rig, "set_reference_frequency"):
+    if isinstance(cfg.excitation, SineExcitation) and hasattr(rig, "set_reference_frequency"):
         rig.set_reference_frequency(cfg.excitation.frequency)
     realtime = cfg.mode == "realtime"
     monitor = stability.StabilityMonitor(structure, cfg.dt) if structure is not None else None

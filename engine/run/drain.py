@@ -152,6 +152,15 @@ class Drain:
                     pass
         self._drained_events = n_events
 
+    def release(self) -> None:
+        """Free the ring's rows and events once the loop has ended: a run's
+        status outlives it in the server's runs table, its ring need not
+        (27 MB at the default capacity; the soak test's RSS grew with every
+        run while finished runs held theirs).  The counters stay."""
+        r = self.ring
+        self.ring = r._replace(rows=np.empty((0,) + r.rows.shape[1:], r.rows.dtype),
+                               events=np.empty((0,) + r.events.shape[1:], r.events.dtype))
+
     def overflowed(self) -> bool:
         """Whether the loop's event table overflowed (later guard events lost)."""
         return int(self.ring.ctrl[loop.RING_EVENTS]) > self.event_capacity

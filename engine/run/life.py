@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from .. import __version__, loop, opensees_run, safety
-from ..config import RunConfig
+from ..config import AtsCompensator, RunConfig
 from ..jsonable import jsonable
 from ..rigs import is_simulated
 from . import outcome, plan
@@ -265,7 +265,7 @@ class Run:
             self.path, run_id=self.id, config=cfg.model_dump(mode="json"), info=self._info(parts),
             substructure=parts.structure is not None,
             timing=cfg.mode == "realtime" or not parts.simulated,
-            compensator=cfg.compensator.kind == "ats")
+            compensator=isinstance(cfg.compensator, AtsCompensator))
 
     def _write_failed(self) -> None:
         """A write error: the safe state at the next step (``engine.run.drain``)."""
@@ -330,6 +330,8 @@ class Run:
             recorder.abandon(reason, self.metrics)
             self._publish("failed", reason, "failed", "error")
             raise
+        finally:
+            drain.release()   # the loop has ended (joined, or finished waited for)
         return self.status()
 
     @contextmanager
