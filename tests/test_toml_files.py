@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 
 import pytest
 
@@ -19,9 +18,9 @@ from engine.cli import load_config_file
 from engine.config import ConfigError
 from engine.files import MAX_FILE_BYTES
 from engine.toml_file import MAX_DEPTH, TomlFileError, read_toml
+from support.deadline import DEADLINE, outcome
 from support.serving import REPO, Server
 
-DEADLINE = 10.0  # s: generous; a FIFO opened blocking never comes back
 
 SMALL_SPEC = {"preset": "sim3", "set": {"duration": 0.2}, "grid": {"compensator.alpha": [10.0]}}
 
@@ -29,18 +28,7 @@ SMALL_SPEC = {"preset": "sim3", "set": {"duration": 0.2}, "grid": {"compensator.
 def refusal(fn) -> BaseException:
     """What ``fn()`` raised, failing if it returned or has not come back by
     ``DEADLINE`` (it then hangs on in a daemon thread)."""
-    box: dict = {}
-
-    def call():
-        try:
-            box["value"] = fn()
-        except BaseException as exc:  # handed to the test
-            box["error"] = exc
-
-    worker = threading.Thread(target=call, daemon=True)
-    worker.start()
-    worker.join(DEADLINE)
-    assert not worker.is_alive(), f"not refused within {DEADLINE:g} s: the file was read (or opened blocking)"
+    box = outcome(fn)
     assert "error" in box, f"read without complaint: {box.get('value')!r:.200}"
     return box["error"]
 

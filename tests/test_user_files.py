@@ -5,7 +5,6 @@ which server paths exist."""
 from __future__ import annotations
 
 import os
-import threading
 from pathlib import Path
 
 import pytest
@@ -14,26 +13,8 @@ from engine.config import ExcitationConfig, RunConfig
 from engine.files import MAX_FILE_BYTES, FileRefused, read_user_file
 from engine.run import Run
 from engine.signals import MAX_LINES, SignalFileError, make_excitation
+from support.deadline import outcome
 
-DEADLINE = 10.0  # s: generous; a FIFO opened blocking or /dev/zero read whole never comes back
-
-
-def outcome(fn, deadline: float = DEADLINE):
-    """What ``fn()`` returned or raised, or a failure if it has not come
-    back by ``deadline`` (it then hangs on in a daemon thread)."""
-    box: dict = {}
-
-    def call():
-        try:
-            box["value"] = fn()
-        except BaseException as exc:  # handed to the test
-            box["error"] = exc
-
-    worker = threading.Thread(target=call, daemon=True)
-    worker.start()
-    worker.join(deadline)
-    assert not worker.is_alive(), f"not refused within {deadline:g} s"
-    return box
 
 
 def refusal(fn) -> Exception:
