@@ -842,15 +842,20 @@ def _walk(model: type[BaseModel], loc: list[str]) -> tuple[list[str], type[BaseM
         shown.append(part)
         if i == len(loc) - 1:
             break
-        if part.isdigit():
-            args = typing.get_args(current)
-            current = args[0] if args else None
-        elif isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
-            current = current.model_fields[part].annotation
-        else:
-            current = None
+        current = _child(current, part)
     section = current if isinstance(current, type) and issubclass(current, BaseModel) else None
     return shown, section
+
+
+def _child(current, part: str):
+    """One step down a location: a list's item type for an index, a
+    section's field annotation for a name, else None."""
+    if part.isdigit():
+        args = typing.get_args(current)
+        return args[0] if args else None
+    if isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
+        return current.model_fields[part].annotation
+    return None
 
 
 def kind_base_at(model: type[BaseModel], parts: list[str]) -> type[_KindSection] | None:
@@ -927,12 +932,8 @@ def section_of(model: type[BaseModel], parts: list[str]) -> type[BaseModel] | No
         if base is not None:
             current = base.KINDS.get(part)   # only a kind's tag goes on from a union
             continue
-        if part.isdigit():
-            args = typing.get_args(current)
-            current = args[0] if args else None
-        elif isinstance(current, type) and issubclass(current, BaseModel) and part in current.model_fields:
-            current = current.model_fields[part].annotation
-        else:
+        current = _child(current, part)
+        if current is None:
             return None
     current = kind_base(current) or current
     return current if isinstance(current, type) and issubclass(current, BaseModel) else None
