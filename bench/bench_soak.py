@@ -181,6 +181,16 @@ def soak_replays(http: httpx.Client, pid: int, rounds: int, speed: float) -> tup
     return rows, answers
 
 
+FIGURES = (("rss_mb", "server RSS, MB"), ("threads", "server threads"), ("fds", "server open fds"),
+           ("viewer_mb", "viewer RSS, MB"))
+
+
+def _first_and_last(first: list[dict], last: list[dict]):
+    """(key, label, median of the first rows, median of the last) for each figure of both tables."""
+    for key, label in FIGURES:
+        yield key, label, statistics.median(r[key] for r in first), statistics.median(r[key] for r in last)
+
+
 def print_replays(args, rows: list[dict], answers: dict) -> None:
     before, rounds = rows[0], rows[1:]
     first, last = rounds[:5], rounds[-5:]
@@ -189,10 +199,7 @@ def print_replays(args, rows: list[dict], answers: dict) -> None:
     head = f"{'figure':<22} {'before':>9} {'first 5':>9} {'last 5':>9} {'max':>9} {'last/first':>10}"
     print(head)
     print("-" * len(head))
-    for key, label in (("rss_mb", "server RSS, MB"), ("threads", "server threads"), ("fds", "server open fds"),
-                       ("viewer_mb", "viewer RSS, MB")):
-        a = statistics.median(r[key] for r in first)
-        b = statistics.median(r[key] for r in last)
+    for key, label, a, b in _first_and_last(first, last):
         print(f"{label:<22} {before[key]:9.1f} {a:9.1f} {b:9.1f} {max(r[key] for r in rounds):9.1f} "
               f"{b / a if a else float('nan'):10.3f}")
     print(f"\nanswers: {answers}")
@@ -207,10 +214,7 @@ def print_runs(args, rows: list[dict], settled: dict) -> None:
     head = f"{'figure':<22} {'first 20':>9} {'last 20':>9} {'median':>9} {'max':>9} {'last/first':>10}"
     print(head)
     print("-" * len(head))
-    for key, label in (("rss_mb", "server RSS, MB"), ("threads", "server threads"), ("fds", "server open fds"),
-                       ("viewer_mb", "viewer RSS, MB")):
-        a = statistics.median(r[key] for r in first)
-        b = statistics.median(r[key] for r in last)
+    for key, label, a, b in _first_and_last(first, last):
         print(f"{label:<22} {a:9.1f} {b:9.1f} {statistics.median(r[key] for r in rows):9.1f} "
               f"{max(r[key] for r in rows):9.1f} {b / a if a else float('nan'):10.3f}")
     print(f"\nsettled 2 s after the last run: {settled}")
