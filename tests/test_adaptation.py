@@ -20,7 +20,7 @@ from engine.rigs import make_rig
 from engine.run import Run
 from engine.signals import G, mavroeidis_papageorgiou
 
-from support.emulators import ROOT, Emulator
+from support.emulators import ROOT, started
 
 PAPER = ["estimator.min_excitation=0", "estimator.hold_on_saturation=false", "compensator.max_adapt_rate=0"]
 TUNED = ["estimator.P0=[1e-6,1e-4,1e-4]"]
@@ -201,13 +201,9 @@ def test_a_trip_every_compensator_meets_is_named_as_the_saturation(tmp_path):
 
 @pytest.fixture(scope="module")
 def servo_emulator(tmp_path_factory):
-    emu = Emulator(["--preset", "sim3", "--set", "rig.kind=servo-hydraulic"],
-                   tmp_path_factory.mktemp("emu") / "commands.csv")
-    try:
-        emu.port = int(emu.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
-        yield emu
-    finally:
-        emu.stop()
+    with started({"servo": ["--preset", "sim3", "--set", "rig.kind=servo-hydraulic"]},
+                 tmp_path_factory.mktemp("emu")) as emulators:
+        yield emulators["servo"]
 
 
 @pytest.mark.slow

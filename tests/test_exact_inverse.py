@@ -272,14 +272,10 @@ def test_realtime_runs_the_same_inverse_as_fast_mode():
 
 @pytest.fixture(scope="module")
 def first_order_emulator(tmp_path_factory):
-    from support.emulators import Emulator
+    from support.emulators import started
 
-    emu = Emulator(["--preset", "sim3"], tmp_path_factory.mktemp("emu") / "commands.csv")
-    try:
-        emu.port = int(emu.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
-        yield emu
-    finally:
-        emu.stop()
+    with started({"first-order": ["--preset", "sim3"]}, tmp_path_factory.mktemp("emu")) as emulators:
+        yield emulators["first-order"]
 
 
 @pytest.mark.slow

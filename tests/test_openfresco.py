@@ -20,7 +20,7 @@ from engine.recording import load
 from engine.rigs.openfresco import OpenFrescoError
 from engine.run import Run
 
-from support.emulators import ROOT, Emulator, started
+from support.emulators import ROOT, started
 from support.safety import SHORT_SAFE_STATE, assert_hold_then_ramp
 
 pytestmark = pytest.mark.slow   # the network rig: emulator processes, realtime sessions
@@ -259,13 +259,10 @@ def test_a_blocking_receive_tracks_and_times_out_like_a_polled_one(emulators, tm
 
 
 def test_a_polled_emulator_serves_the_same_session(tmp_path):
-    emu = Emulator(["--preset", "sim3", "--receive", "poll"], tmp_path / "poll.csv")
-    try:
-        emu.port = int(emu.wait_for(r"listening on 127\.0\.0\.1:(\d+)", timeout=120).group(1))
+    with started({"poll": ["--preset", "sim3", "--receive", "poll"]}, tmp_path) as emulators:
+        emu = emulators["poll"]
         local = Run(build_config("sim3", sets=["duration=2"]), out_dir=None).execute()
         remote = Run(network("sim3", emu.port, "duration=2"), out_dir=tmp_path, run_id="p").execute()
         assert remote["state"] == "completed"
         assert abs(remote["metrics"]["nrms_pct"] - local["metrics"]["nrms_pct"]) < 0.5
         np.testing.assert_array_equal(emu.commands(emu.session_end()), load(tmp_path / "p.mcap").signals["r"])
-    finally:
-        emu.stop()
