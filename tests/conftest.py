@@ -51,7 +51,10 @@ def pytest_runtest_protocol(item, nextitem):
     beside it (tests/support/sharing.py)."""
     from support.sharing import machine_share
 
-    with machine_share(item.config, alone=item.get_closest_marker("alone") is not None):
+    def alone(it) -> bool:
+        return it is not None and it.get_closest_marker("alone") is not None
+
+    with machine_share(item.config, alone(item), next_alone=alone(nextitem)):
         yield
 
 

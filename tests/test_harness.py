@@ -77,9 +77,12 @@ sys.path.insert(0, {tests!r})
 import pytest
 from support.sharing import machine_share
 
+def alone(it):
+    return it is not None and it.get_closest_marker("alone") is not None
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    with machine_share(item.config, alone=item.get_closest_marker("alone") is not None):
+    with machine_share(item.config, alone(item), next_alone=alone(nextitem)):
         yield
 '''
 
@@ -104,10 +107,9 @@ def test_shared(i):
 '''
 
 
-def test_an_alone_test_runs_with_no_other_beside_it_and_shared_ones_overlap(tmp_path):
-    """Under pytest-xdist (the README's command) a test marked ``alone``
-    holds the machine: no other test's span overlaps its span, while the
-    shared tests do run side by side (else -n would gain nothing)."""
+def _share_run(tmp_path, files: dict[str, str], *args) -> dict[str, tuple[float, float]]:
+    """Run the test ``files`` (name: source with ``{log}``) on 3 xdist
+    workers under the suite's sharing hook; each test's (start, end)."""
     import os
     import subprocess
     import sys
@@ -115,23 +117,50 @@ def test_an_alone_test_runs_with_no_other_beside_it_and_shared_ones_overlap(tmp_
     log = tmp_path / "log"
     log.mkdir()
     (tmp_path / "conftest.py").write_text(SHARING_CONFTEST.format(tests=str(Path(__file__).parent)))
-    (tmp_path / "test_share.py").write_text(SHARING_TESTS.format(log=str(log)))
+    for name, source in files.items():
+        (tmp_path / name).write_text(source.format(log=str(log)))
     (tmp_path / "pytest.ini").write_text("[pytest]\nmarkers =\n    alone: alone\n")
     # only xdist of the installed plugins: hypothesis' and schemathesis' cost seconds per worker
     env = {**os.environ, "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1"}
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "3", "-p", "xdist", "-p", "no:cacheprovider",
-                           str(tmp_path)], cwd=tmp_path, capture_output=True, text=True, timeout=120, env=env)
+                           *args, str(tmp_path)], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                          env=env)
     assert done.returncode == 0, done.stdout + done.stderr
-    spans = {p.name: tuple(map(float, p.read_text().split())) for p in log.iterdir()}
+    return {p.name: tuple(map(float, p.read_text().split())) for p in log.iterdir()}
+
+
+def _overlap(a, b) -> bool:
+    return a[0] < b[1] and b[0] < a[1]
+
+
+def test_alone_tests_in_a_row_keep_the_machine_between_them(tmp_path):
+    """A worker whose next test is ``alone`` too keeps the machine: no
+    shared test runs in the gap between two ``alone`` tests of a module
+    (else each of them would wait again for the shared tests that slipped
+    in, with the other cores idle behind the turnstile)."""
+    stay = SHARING_TESTS[:SHARING_TESTS.index("@pytest.mark.alone")]
+    alone = stay + "@pytest.mark.alone\n@pytest.mark.parametrize('i', range(4))\n" \
+                   "def test_alone(i):\n    _stay(f'alone-{{i}}')\n"
+    shared = stay + "@pytest.mark.parametrize('i', range(8))\ndef test_shared(i):\n    _stay(f'{NAME}-{{i}}')\n"
+    spans = _share_run(tmp_path, {"test_a.py": shared.replace("{NAME}", "a"), "test_b.py": alone,
+                                  "test_c.py": shared.replace("{NAME}", "c")}, "--dist", "loadfile")
+    assert len(spans) == 20
+    block = [s for n, s in spans.items() if n.startswith("alone")]
+    block = (min(s[0] for s in block), max(s[1] for s in block))
+    beside = sorted(n for n, s in spans.items() if not n.startswith("alone") and _overlap(block, s))
+    assert not beside, f"{beside} ran between the alone tests"
+
+
+def test_an_alone_test_runs_with_no_other_beside_it_and_shared_ones_overlap(tmp_path):
+    """Under pytest-xdist (the README's command) a test marked ``alone``
+    holds the machine: no other test's span overlaps its span, while the
+    shared tests do run side by side (else -n would gain nothing)."""
+    spans = _share_run(tmp_path, {"test_share.py": SHARING_TESTS})
     assert len(spans) == 9
-
-    def overlap(a, b):
-        return a[0] < b[1] and b[0] < a[1]
-
     for name, span in spans.items():
         if name.startswith("alone"):
-            beside = [other for other, s in spans.items() if other != name and overlap(span, s)]
+            beside = [other for other, s in spans.items() if other != name and _overlap(span, s)]
             assert not beside, f"{name} ran beside {beside}"
     shared = [s for n, s in spans.items() if n.startswith("shared")]
-    assert any(overlap(a, b) for i, a in enumerate(shared) for b in shared[i + 1:]), \
+    assert any(_overlap(a, b) for i, a in enumerate(shared) for b in shared[i + 1:]), \
         "no two shared tests ran side by side"

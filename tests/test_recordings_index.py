@@ -1,4 +1,5 @@
-"""The recordings index (``server.index``) against a real server: pages,
+"""The recordings index (``server.index``) against the app (in process
+where no socket matters; a real server where one is killed): pages,
 sorts, filters and the total, reconciled with the folder when files are
 copied in, deleted or replaced by hand, and true after ``kill -9`` at the
 points that matter (during a run, during a rebuild, a damaged or older
@@ -175,7 +176,7 @@ def test_a_run_written_then_killed_leaves_a_row_that_says_incomplete(folder):
         srv.close()
     with sqlite3.connect(folder / INDEX_NAME) as db:
         assert db.execute("SELECT state FROM recordings WHERE id = ?", (rec_id,)).fetchone() == ("running",)
-    srv = Server(folder)
+    srv = InProcess(folder)       # the restart: the same app, no process needed
     try:
         row = next(x for x in every_row(srv) if x["id"] == rec_id)
         assert row["state"] == "incomplete" and row["n_steps"] > 0
@@ -186,17 +187,15 @@ def test_a_run_written_then_killed_leaves_a_row_that_says_incomplete(folder):
 
 
 @pytest.mark.slow
-def test_a_rebuild_killed_half_way_loses_nothing(tmp_path):
+def test_a_rebuild_killed_half_way_loses_nothing(tmp_path, capsys):
     folder = tmp_path / "recordings"
     folder.mkdir()
     one = write_recording(tmp_path, "one", "sim3", steps=20)
     for i in range(1500):
         shutil.copy(one, folder / f"copy-{i:04d}.mcap")
-    srv = Server(folder)
-    try:
-        assert "1,500 files to read" in srv.output() and "indexed the recordings folder" in srv.output()
-    finally:
-        srv.close()
+    InProcess(folder).close()        # the app's own start; only the kill below needs a process
+    said = capsys.readouterr().out
+    assert "1,500 files to read" in said and "indexed the recordings folder" in said
     (folder / INDEX_NAME).unlink()                  # gone: rebuilt from the files; killed half way
     for suffix in ("-wal", "-shm"):
         Path(f"{folder / INDEX_NAME}{suffix}").unlink(missing_ok=True)
@@ -220,9 +219,9 @@ def test_a_rebuild_killed_half_way_loses_nothing(tmp_path):
     with sqlite3.connect(folder / INDEX_NAME) as db:
         half = db.execute("SELECT COUNT(*) FROM recordings").fetchone()[0]
     assert half < 1500, "the kill came after the rebuild: nothing tested"
-    srv = Server(folder)
+    srv = InProcess(folder)
     try:
-        assert f"{1500 - half:,} files to read" in srv.output()     # only what the killed one had not stored
+        assert f"{1500 - half:,} files to read" in capsys.readouterr().out  # only what the killed one had not stored
         assert len(every_row(srv, q="copy-1")) == 500
         assert srv.http.get("/api/recordings", params={"limit": 1}).json()["total"] == 1500
     finally:
@@ -231,9 +230,8 @@ def test_a_rebuild_killed_half_way_loses_nothing(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("damage", ["garbage", "older-schema", "truncated"])
-def test_a_damaged_or_older_index_is_rebuilt_from_the_files(folder, damage):
-    srv = Server(folder)
-    srv.close()
+def test_a_damaged_or_older_index_is_rebuilt_from_the_files(folder, damage, capsys):
+    InProcess(folder).close()
     db = folder / INDEX_NAME
     if damage == "garbage":
         db.write_bytes(b"this is not a database" * 100)
@@ -244,9 +242,11 @@ def test_a_damaged_or_older_index_is_rebuilt_from_the_files(folder, damage):
     else:
         data = db.read_bytes()
         db.write_bytes(data[:len(data) // 2])
-    srv = Server(folder)
+    capsys.readouterr()
+    srv = InProcess(folder)
     try:
-        assert "9 files to read" in srv.output(), srv.output()
+        said = capsys.readouterr().out
+        assert "9 files to read" in said, said
         assert_true_to_the_files(srv)
         assert every_row(srv, preset="lie") == []
     finally:
@@ -254,11 +254,12 @@ def test_a_damaged_or_older_index_is_rebuilt_from_the_files(folder, damage):
 
 
 @pytest.mark.slow
-def test_an_intact_index_reads_no_file_at_start(folder):
-    Server(folder).close()
-    srv = Server(folder)
+def test_an_intact_index_reads_no_file_at_start(folder, capsys):
+    InProcess(folder).close()
+    assert "files to read" in capsys.readouterr().out     # the first start built it
+    srv = InProcess(folder)
     try:
-        assert "files to read" not in srv.output()
+        assert "files to read" not in capsys.readouterr().out
         assert_true_to_the_files(srv)
     finally:
         srv.close()

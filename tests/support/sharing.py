@@ -13,7 +13,9 @@ A turnstile keeps the exclusive test from waiting forever behind a stream
 of shared ones: it takes the turnstile first and keeps it, and a shared
 test passes through the turnstile before it takes its shared lock.  Both
 are ``flock`` locks on files of this test run (xdist's ``testrunuid``), so
-two test runs on one machine never wait on each other.  Without xdist
+two test runs on one machine never wait on each other.  A worker whose
+next test is ``alone`` too keeps the machine for it (``next_alone``).
+Without xdist
 there is one process and nothing to share: no lock at all."""
 from __future__ import annotations
 
@@ -33,30 +35,68 @@ def _lock_files(config) -> tuple[Path, Path] | None:
     return folder / "turnstile", folder / "room"
 
 
-@contextlib.contextmanager
-def _flock(path: Path, mode: int):
+def _take(path: Path, mode: int) -> int:
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
     try:
         fcntl.flock(fd, mode)
-        yield
-    finally:
-        fcntl.flock(fd, fcntl.LOCK_UN)
+    except BaseException:
         os.close(fd)
+        raise
+    return fd
+
+
+def _give(fd: int) -> None:
+    fcntl.flock(fd, fcntl.LOCK_UN)
+    os.close(fd)
+
+
+_kept: tuple[int, int] | None = None
+"""The machine kept by this worker between two ``alone`` tests in a row:
+the turnstile's and the room's descriptors, both exclusive."""
+
+
+def _release() -> None:
+    global _kept
+    if _kept is not None:
+        room, turnstile = _kept[1], _kept[0]
+        _kept = None
+        _give(room)
+        _give(turnstile)
 
 
 @contextlib.contextmanager
-def machine_share(config, alone: bool):
-    """The machine for one test: to itself (``alone``) or shared."""
+def machine_share(config, alone: bool, next_alone: bool = False):
+    """The machine for one test: to itself (``alone``) or shared.
+
+    ``next_alone``: this worker's next test is ``alone`` too, so the machine
+    is kept for it rather than handed back.  Taking it again would first
+    wait for every shared test that slipped in meanwhile to end, while the
+    other cores idle behind the turnstile: one wait per ``alone`` test of a
+    module instead of one per module."""
+    global _kept
     files = _lock_files(config)
     if files is None:
         yield
         return
     turnstile, room = files
     if alone:
-        with _flock(turnstile, fcntl.LOCK_EX), _flock(room, fcntl.LOCK_EX):
+        if _kept is None:
+            t = _take(turnstile, fcntl.LOCK_EX)
+            try:
+                _kept = (t, _take(room, fcntl.LOCK_EX))
+            except BaseException:
+                _give(t)
+                raise
+        try:
             yield
-    else:
-        with _flock(turnstile, fcntl.LOCK_EX):
-            pass
-        with _flock(room, fcntl.LOCK_SH):
-            yield
+        finally:
+            if not next_alone:
+                _release()
+        return
+    _release()
+    _give(_take(turnstile, fcntl.LOCK_EX))
+    r = _take(room, fcntl.LOCK_SH)
+    try:
+        yield
+    finally:
+        _give(r)
