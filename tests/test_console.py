@@ -16,11 +16,9 @@ import warnings
 
 import numpy as np
 import pytest
-from support.browser import (ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, Page, Server, expect, field, no_watchdog, open_dashboard,
+from support.browser import (Page, Server, expect, field, no_watchdog, open_dashboard,
                              shot)
 from engine.recording import load
-from support.serving import free_port
-from support.viewer_page import wait_for_tau_hat
 
 pytestmark = pytest.mark.slow   # the console in the browser, realtime runs
 
@@ -366,48 +364,3 @@ def test_api_docs_and_redoc_work_with_no_internet(browser, server: Server):  # n
         context.close()
     assert outside == [], f"the docs tried to reach the internet: {outside}"
 
-
-
-
-def test_the_viewer_link_uses_the_name_the_browser_used_and_shows_tau_hat(browser, tmp_path):  # noqa: F811
-    """The server answers to lab-console.test (--allowed-host), which the
-    browser resolves to 127.0.0.1: the dashboard's viewer link and the gRPC
-    address inside it carry that name, not 127.0.0.1, and the viewer it opens
-    draws the run's tau_hat."""
-    name = "lab-console.test"
-    grpc, web = free_port(), free_port()
-    srv = Server(tmp_path / "recordings", "--allowed-host", name, "--grpc-port", str(grpc),
-                 "--web-port", str(web), viewer=True)
-    try:
-        health = srv.http.get("/api/health", headers={"Host": f"{name}:{srv.port}"}).json()
-        assert health["viewer"]["web_url"] == (f"http://{name}:{srv.port}/viewer/?url=rerun%2Bhttp%3A%2F%2F{name}"
-                                               f"%3A{grpc}%2Fproxy")
-        assert health["viewer"]["grpc_url"] == f"rerun+http://{name}:{grpc}/proxy"
-        assert srv.http.get("/api/health").json()["viewer"]["web_url"].startswith(f"http://127.0.0.1:{srv.port}/viewer/")
-        # a browser of its own (the same playwright), which resolves the name to this machine
-        b = browser.browser_type.launch(executable_path=str(CHROMIUM),
-                                        args=[*CHROMIUM_ARGS, f"--host-resolver-rules=MAP {name} 127.0.0.1"])
-        try:
-            pg = b.new_page(viewport={"width": 1440, "height": 900})
-            pg.goto(f"http://{name}:{srv.port}/")
-            pg.wait_for_selector("body[data-ready=true]", timeout=15_000)
-            link = pg.get_by_test_id("viewer-link")
-            expect(link).to_have_text("Open Rerun viewer ↗")
-            assert link.get_attribute("href") == health["viewer"]["web_url"]
-            pg.select_option("[data-testid=preset]", "sim3")
-            field(pg, "duration").fill("3")
-            field(pg, "mode").select_option("realtime")
-            no_watchdog(pg)
-            pg.get_by_test_id("start").click()
-            expect(pg.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=30_000)
-            with pg.context.expect_page() as opened:
-                link.click()
-            viewer = opened.value
-            viewer.set_viewport_size({"width": 1600, "height": 1000})
-            viewer.wait_for_load_state("domcontentloaded")
-            assert viewer.url.startswith(f"http://{name}:{srv.port}/viewer/")
-            wait_for_tau_hat(viewer, ARTIFACTS / "console_viewer.png")
-        finally:
-            b.close()
-    finally:
-        srv.close()

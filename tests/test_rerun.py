@@ -1,5 +1,6 @@
 """Rerun: replay to .rrd (read back with rerun's own reader), the supervised
-viewer (ports, bind address, process group) and the web viewer in Chromium."""
+viewer (ports, bind address, process group) and a live run into its gRPC
+server (the web viewer in Chromium: tests/test_offline.py)."""
 from __future__ import annotations
 
 import argparse
@@ -29,15 +30,10 @@ from server.rerun_live import LiveLogger
 from server.tap import LiveTap
 from server.viewer import Viewer, ViewerError
 from support.blueprint import view_names
-from support.viewer_page import TIMEOUT_S, wait_for_tau_hat
 
-pytestmark = pytest.mark.slow   # the Rerun viewer: live logging, a stress of 720 loggers, the web viewer in Chromium
+pytestmark = pytest.mark.slow   # the Rerun viewer: live logging, a stress of 720 loggers
 
 ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "tests" / "artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 # --- helpers -------------------------------------------------------------------
@@ -386,41 +382,24 @@ def test_viewer_through_the_wrapper_script_ends_its_whole_group():
     assert not any(_alive(p) for p in pids), pids
 
 
-# --- (c) the web viewer in headless Chromium -------------------------------------
+# --- (c) live into the viewer's gRPC server ---------------------------------------
+# (the web viewer drawing a live run's tau_hat in Chromium, through the server:
+# tests/test_offline.py, the suite's one viewer page)
 
-def test_web_viewer_shows_the_live_tau_hat_plot():
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"{CHROMIUM} is absent (Debian package chromium)")
-    from playwright.sync_api import sync_playwright
-
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / "rerun_viewer.png"
+def test_a_realtime_run_streams_every_step_into_the_supervised_viewer():
     viewer = Viewer("127.0.0.1", free_port(), free_port()).start()
     try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1600, "height": 1000})
-                page.goto(viewer.web_url, wait_until="domcontentloaded")
-                assert page.title() == "Rerun Viewer"
-                page.wait_for_selector("canvas", state="attached", timeout=TIMEOUT_S * 1000)
-
-                run = Run(build_config("sim3", sets=["duration=3", "mode=realtime", "max_consecutive_overruns=0",
-                                                              "max_overrun_fraction=1"]), out_dir=None)
-                now = datetime.now(timezone.utc).isoformat()
-                tap = LiveTap(run.config.dt, 500)
-                run.subscribe(tap.listener)
-                logger = LiveLogger(tap, run.id, recording_name("sim3", now), viewer.grpc_url)
-                worker = threading.Thread(target=run.execute, daemon=True)
-                worker.start()
-                worker.join(30)
-                tap.finish()
-                logger.join(30)
-                assert run.state == "completed" and logger.sent == 1500 and logger.error is None
-
-                wait_for_tau_hat(page, shot)
-                assert page.locator("canvas").count() >= 1
-            finally:
-                browser.close()
+        run = Run(build_config("sim3", sets=["duration=3", "mode=realtime", "max_consecutive_overruns=0",
+                                             "max_overrun_fraction=1"]), out_dir=None)
+        now = datetime.now(timezone.utc).isoformat()
+        tap = LiveTap(run.config.dt, 500)
+        run.subscribe(tap.listener)
+        logger = LiveLogger(tap, run.id, recording_name("sim3", now), viewer.grpc_url)
+        worker = threading.Thread(target=run.execute, daemon=True)
+        worker.start()
+        worker.join(30)
+        tap.finish()
+        logger.join(30)
+        assert run.state == "completed" and logger.sent == 1500 and logger.error is None
     finally:
         viewer.stop()
