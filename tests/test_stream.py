@@ -42,6 +42,17 @@ def first(ws, kind: str) -> dict:
             return msg
 
 
+def stepping(ws, timeout: float = 30.0) -> dict:
+    """The first samples message from a step of the run on: a run just
+    started may send samples before its first step (its kernels still
+    loading on a loaded machine), with last_step 0."""
+    deadline = time.monotonic() + timeout
+    while True:
+        msg = first(ws, "samples")
+        if msg["last_step"] > 0 or time.monotonic() > deadline:
+            return msg
+
+
 @pytest.mark.slow
 def test_a_client_over_the_limit_is_told_why_and_a_freed_seat_is_reused(server, live):
     url = stream_url(server, live["id"])
@@ -55,7 +66,7 @@ def test_a_client_over_the_limit_is_told_why_and_a_freed_seat_is_reused(server, 
             with pytest.raises(ConnectionClosed) as closed:
                 c.recv(timeout=10)
             assert closed.value.rcvd.code == 1013 and "too many stream clients" in closed.value.rcvd.reason
-        assert first(a, "samples")["last_step"] > 0            # the two seated clients go on
+        assert stepping(a)["last_step"] > 0                    # the two seated clients go on
     deadline = time.monotonic() + 10                          # their seats are given back
     while server.http.get("/api/health").json()["stream_clients"] and time.monotonic() < deadline:
         time.sleep(0.05)
