@@ -20,7 +20,9 @@ from websockets.sync.client import connect as ws_connect
 
 from support.serving import Server, free_port
 
-pytestmark = [pytest.mark.slow, pytest.mark.alone]   # 200 runs with the viewer
+# 200 runs with the viewer.  Not alone: what it measures (the server's own threads and
+# memory) does not depend on the load beside it, and it is no realtime test
+pytestmark = pytest.mark.slow
 
 RUNS, WARM = 200, 20
 MAX_MB_PER_RUN = 0.25
