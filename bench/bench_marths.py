@@ -3,7 +3,7 @@ the realizable verdict for every compensator, on each record, nominal plant
 plus uncertain draws, then the issue's goals checked, and the time a
 simulated second costs.
 
-    python bench/bench_marths.py [--seeds 10 | --quick] [--seconds 0] [--records PATH ...] [--alpha A1 A2]
+    python bench/bench_marths.py [--seeds 10 | --quick] [--seconds 0] [--records PATH ...] [--alpha A1 A2 | auto]
 
 The loop is ``engine.marths.trial.simulate`` (not realtime, not a run): a
 record at 0.4 of its amplitude with 10 s of rest after it, the 29-DOF
@@ -30,7 +30,9 @@ left of J7-J10 is the models' difference, not tracking.  The time per
 simulated second is beside the reference structure's alone on the same
 record, measured in this run: a shared VM, so only the ratio means much.
 ``--alpha A1 A2``: eq. (19)'s alpha of each actuator in both EADCs (the
-paper's 10 and 10 by default).
+paper's 10 and 10 by default); ``--alpha auto``: each EADC's own, chosen
+offline on the RLS-FIR's calibration trials of every record
+(``engine.marths.alpha.choose``), printed before the tables.
 """
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from engine.marths import alpha as alpha_choice
 from engine.marths import criteria, plant, rls_fir, trial
 
 GROUND_MOTIONS = ROOT.parent / "shared" / "data" / "ground-motions"
@@ -74,8 +77,9 @@ def worst(values) -> float:
     return max(values, key=abs)
 
 
-def run_record(path: Path, seeds: list, seconds: float, alpha=trial.ALPHA) -> dict:
-    """Every compensator's trials on one record; returns what the tables print."""
+def run_record(path: Path, seeds: list, seconds: float, alphas: dict) -> dict:
+    """Every compensator's trials on one record (``alphas``: each
+    compensator's alpha pair, the EADCs'); returns what the tables print."""
     xg = trial.ground_motion(path)
     if seconds > 0:
         xg = xg[:int(seconds / plant.DT)]
@@ -94,7 +98,7 @@ def run_record(path: Path, seeds: list, seconds: float, alpha=trial.ALPHA) -> di
             t0 = time.perf_counter()
             try:
                 r = trial.simulate(xg, comp, seed=seed, noise_seed=123 + (seed or 0), with_reference=ref,
-                                   calibration=calibration, alpha=alpha)
+                                   calibration=calibration, alpha=alphas.get(comp, trial.ALPHA))
             except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
                 print(f"  abort: {comp}, seed {seed}: {exc}", file=sys.stderr)
                 out["aborts"][comp] += 1
@@ -158,6 +162,24 @@ def goals(results: list[dict]) -> list[tuple[str, bool, str]]:
     return out
 
 
+def choose_alphas(records: list[Path]) -> dict:
+    """Each EADC's alpha pair, chosen on the calibration trials of every
+    record (the RLS-FIR's: 0.2 and 0.6 of the record, nominal plant, first
+    20 s); prints every pair tried."""
+    cal = alpha_choice.calibration_records([trial.ground_motion(p, scale=1.0) for p in records])
+    out = {}
+    for comp in ("eadc", "coupled"):
+        t0 = time.perf_counter()
+        choice = alpha_choice.choose(cal, comp)
+        print(f"alpha chosen offline for {comp} on {len(cal)} calibration trials ({time.perf_counter() - t0:.0f} s):")
+        for (a1, a2), sc in choice.scores.items():
+            mark = "  <- chosen" if (a1, a2) == choice.alpha else ""
+            print(f"  alpha {a1:>4g} {a2:>4g}: mean J2 {sc.j2_mean:6.2f} %, out of sync {sc.out_of_sync} "
+                  f"of {len(cal)}, worst sync {sc.sync_worst:+.0f} samples{mark}")
+        out[comp] = choice.alpha
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=10, help="uncertain plant draws 1..seeds (default 10)")
@@ -165,16 +187,28 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=0.0, help="only the record's first seconds (0: all)")
     ap.add_argument("--records", type=Path, nargs="+", default=RECORDS,
                     help="PEER .AT2 records (default: El Centro and Kobe Nishi-Akashi)")
-    ap.add_argument("--alpha", type=float, nargs=2, default=list(trial.ALPHA), metavar=("A1", "A2"),
-                    help="eq. (19)'s alpha of actuator 1 and 2 in both EADCs (default: the paper's 10 10)")
+    ap.add_argument("--alpha", nargs="+", default=[str(a) for a in trial.ALPHA], metavar="A",
+                    help="eq. (19)'s alpha of actuator 1 and 2 in both EADCs (default: the paper's 10 10), "
+                         "or 'auto': each EADC's own, chosen on the calibration trials")
     args = ap.parse_args(argv)
+    if args.alpha != ["auto"]:
+        try:
+            pair = tuple(float(a) for a in args.alpha)
+        except ValueError:
+            pair = ()
+        if len(pair) != 2 or min(pair) <= 0:
+            ap.error(f"--alpha {' '.join(args.alpha)}: give two positive numbers (actuator 1's and 2's) or 'auto'")
     n_draws = 2 if args.quick else args.seeds
     seeds = [None, *range(1, n_draws + 1)]
     # numba compiles (or loads) the estimator and compensator kernels once, outside the timing
     trial.simulate(np.zeros(64), "eadc", with_reference=False)
 
-    print(f"eq. (19)'s alpha: actuator 1 {args.alpha[0]:g}, actuator 2 {args.alpha[1]:g}\n")
-    results = [run_record(p, seeds, args.seconds, tuple(args.alpha)) for p in args.records]
+    alphas = choose_alphas(args.records) if args.alpha == ["auto"] else \
+        dict.fromkeys(("eadc", "coupled"), pair)
+    for comp, (a1, a2) in alphas.items():
+        print(f"eq. (19)'s alpha, {comp}: actuator 1 {a1:g}, actuator 2 {a2:g}")
+    print()
+    results = [run_record(p, seeds, args.seconds, alphas) for p in args.records]
     for res in results:
         print_table(res, n_draws)
     print("goals")

@@ -575,3 +575,31 @@ def test_actuator_1s_own_alpha_synchronises_the_actuators(ground_motions, compen
     assert abs(paper["sync"][0]) >= 2
     assert abs(own["sync"][0]) <= 1
     assert own["J2"][0] < paper["J2"][0] / 2 and own["J2"][1] <= paper["J2"][1]
+
+
+@pytest.mark.slow
+def test_alpha_chosen_offline_on_calibration_trials_leads_actuator_1_more(ground_motions):
+    """``alpha.choose`` on calibration trials (El Centro's first 6 s at 0.6,
+    not the test's 0.4): the paper's (10, 10) puts the actuators 2 or more
+    samples apart; the chosen pair raises actuator 1's alpha (the slower
+    actuator, its lead's pole at 29 Hz with 10), keeps them within a sample
+    and cuts the mean J2 by a third or more, on the same trials."""
+    from engine.marths import alpha
+
+    xg = trial.el_centro(ground_motions / "I-ELC180.AT2", scale=1.0)
+    records = alpha.calibration_records([xg], scales=(0.6,), seconds=6.0)
+    choice = alpha.choose(records, "coupled", grid=(40.0, 10.0))     # any order: tried upwards
+    assert list(choice.scores) == [(10.0, 10.0), (40.0, 10.0), (40.0, 40.0)]   # the coordinate search's order
+    paper = choice.scores[(10.0, 10.0)]
+    assert paper.out_of_sync == 1 and abs(paper.sync_worst) >= 2
+    assert choice.alpha[0] == 40.0
+    chosen = choice.scores[choice.alpha]
+    assert chosen.out_of_sync == 0 and chosen.j2_mean < paper.j2_mean / 1.5
+    assert all(chosen.key() <= s.key() for s in choice.scores.values())
+
+
+def test_alpha_is_chosen_for_an_eadc_only():
+    from engine.marths import alpha
+
+    with pytest.raises(ValueError, match="compensator must be 'eadc' or 'coupled', not 'rls-fir'"):
+        alpha.choose([np.zeros(8)], "rls-fir")
