@@ -21,10 +21,13 @@ One job per module (docs/marths.md has the numbers each one is tested to):
   by RLS, and its offline calibration;
 * ``trial`` -- one trial of the closed loop in fast mode (Python, not a
   run) with any of those compensators, and the calibration's trials.
+* ``alpha`` -- each actuator's eq. (19) alpha for the EADCs, chosen offline
+  on calibration trials.
 
 The data (the reference frame's K and M from SAP2000) come from
 FermandoisLab/maRTHS-bmk-RoDeAC (MIT licence, engine/data/marths-LICENSE.txt).
-Only ``trial`` and ``coupled`` import other parts of the engine (the
-estimator, the compensator, their configs and the record reader); nothing
+Only ``trial``, ``coupled`` and ``criteria`` import other parts of the engine (the
+estimator, the compensator, their configs, the record reader and the peak
+error of engine.metrics); nothing
 in the engine imports this package yet.
 """
