@@ -28,6 +28,5 @@ The data (the reference frame's K and M from SAP2000) come from
 FermandoisLab/maRTHS-bmk-RoDeAC (MIT licence, engine/data/marths-LICENSE.txt).
 Only ``trial``, ``coupled`` and ``criteria`` import other parts of the engine (the
 estimator, the compensator, their configs, the record reader and the peak
-error of engine.metrics); nothing
-in the engine imports this package yet.
+error of engine.metrics); nothing in the engine imports this package yet.
 """
