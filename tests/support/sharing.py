@@ -15,8 +15,7 @@ test passes through the turnstile before it takes its shared lock.  Both
 are ``flock`` locks on files of this test run (xdist's ``testrunuid``), so
 two test runs on one machine never wait on each other.  A worker whose
 next test is ``alone`` too keeps the machine for it (``next_alone``).
-Without xdist
-there is one process and nothing to share: no lock at all."""
+Without xdist there is one process and nothing to share: no lock at all."""
 from __future__ import annotations
 
 import contextlib
@@ -58,7 +57,7 @@ the turnstile's and the room's descriptors, both exclusive."""
 def _release() -> None:
     global _kept
     if _kept is not None:
-        room, turnstile = _kept[1], _kept[0]
+        turnstile, room = _kept
         _kept = None
         _give(room)
         _give(turnstile)
