@@ -387,8 +387,12 @@ def test_viewer_through_the_wrapper_script_ends_its_whole_group():
 # tests/test_offline.py, the suite's one viewer page)
 
 def test_a_realtime_run_streams_every_step_into_the_supervised_viewer():
+    import httpx
+
     viewer = Viewer("127.0.0.1", free_port(), free_port()).start()
     try:
+        page = httpx.get(viewer.web_url, timeout=30)           # its own web server serves the viewer's page
+        assert page.status_code == 200 and "<title>Rerun Viewer</title>" in page.text, page.text[:300]
         run = Run(build_config("sim3", sets=["duration=3", "mode=realtime", "max_consecutive_overruns=0",
                                              "max_overrun_fraction=1"]), out_dir=None)
         now = datetime.now(timezone.utc).isoformat()
@@ -397,9 +401,9 @@ def test_a_realtime_run_streams_every_step_into_the_supervised_viewer():
         logger = LiveLogger(tap, run.id, recording_name("sim3", now), viewer.grpc_url)
         worker = threading.Thread(target=run.execute, daemon=True)
         worker.start()
-        worker.join(30)
+        worker.join(120)       # generous: the kernels load first on a loaded machine (a wait, not a test)
         tap.finish()
-        logger.join(30)
+        logger.join(60)
         assert run.state == "completed" and logger.sent == 1500 and logger.error is None
     finally:
         viewer.stop()
