@@ -67,6 +67,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..compensator import compensate
 from ..compensator import make as make_compensator
@@ -105,9 +106,11 @@ class Settings:
         return cls(dt=dt, discretisation=cfg.discretisation, Q=tuple(cfg.Q), R=cfg.R,
                    tau_floor=cfg.tau_floor, k_floor=cfg.k_floor, min_excitation=cfg.min_excitation)
 
-    def Q_matrix(self) -> np.ndarray:
+    @property
+    def Q_diagonal(self) -> np.ndarray:
+        """The diagonal of eq. (11)'s Q: (z, z, tau, tau, K x 4)."""
         qz, qtau, qk = self.Q
-        return np.diag([qz, qz, qtau, qtau, qk, qk, qk, qk])
+        return np.array([qz, qz, qtau, qtau, qk, qk, qk, qk])
 
 
 def initial_state(tau0: float = 0.01, K0=None, P0=(1e-6, 1e-4, 1e-2)) -> tuple[np.ndarray, np.ndarray]:
@@ -121,68 +124,83 @@ def initial_state(tau0: float = 0.01, K0=None, P0=(1e-6, 1e-4, 1e-2)) -> tuple[n
     return x, np.diag([pz, pz, ptau, ptau, pk, pk, pk, pk])
 
 
-def model(x: np.ndarray, r: np.ndarray, dt: float, method: str) -> tuple[np.ndarray, np.ndarray]:
-    """f of eq. (5) extended (the a priori state, eq. 10) and A of eq. (12)."""
-    z, tau = x[Z], x[TAU]
-    if method == FORWARD:
-        a = 1.0 - dt / tau
-        b = dt / tau
-        da_dtau = dt * (z - r) / (tau * tau)
-    else:
-        a = np.exp(-dt / tau)
-        b = 1.0 - a
-        da_dtau = a * dt * (z - r) / (tau * tau)
+@njit(cache=True)
+def model(x, r, dt, exact):
+    """f of eq. (5) extended (the a priori state, eq. 10) and A of eq. (12);
+    ``exact``: the zero-order hold, else eq. (3)'s forward difference."""
     x_next = x.copy()
-    x_next[Z] = a * z + b * r
     A = np.eye(N_STATE)
-    A[0, 0], A[1, 1] = a
-    A[0, 2], A[1, 3] = da_dtau
+    for j in range(2):
+        z, tau = x[j], x[2 + j]
+        if exact:
+            a = np.exp(-dt / tau)
+            b = 1.0 - a
+            da_dtau = a * dt * (z - r[j]) / (tau * tau)
+        else:
+            a = 1.0 - dt / tau
+            b = dt / tau
+            da_dtau = dt * (z - r[j]) / (tau * tau)
+        x_next[j] = a * z + b * r[j]
+        A[j, j] = a
+        A[j, 2 + j] = da_dtau
     return x_next, A
 
 
-def measurement(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@njit(cache=True)
+def measurement(x):
     """h(x) = K z (eq. 6 extended) and its Jacobian H (eq. 17)."""
-    z = x[Z]
-    Km = x[K].reshape(2, 2)
+    z0, z1 = x[0], x[1]
+    h = np.array([x[4] * z0 + x[5] * z1, x[6] * z0 + x[7] * z1])
     H = np.zeros((2, N_STATE))
-    H[:, Z] = Km
-    H[0, 4:6] = z
-    H[1, 6:8] = z
-    return Km @ z, H
+    H[0, 0], H[0, 1], H[1, 0], H[1, 1] = x[4], x[5], x[6], x[7]
+    H[0, 4], H[0, 5] = z0, z1
+    H[1, 6], H[1, 7] = z0, z1
+    return h, H
+
+
+@njit(cache=True)
+def _ekf_step(x, P, Q, R, dt, exact, gate, tau_floor, k_floor, r_prev, y):
+    """``ekf_step``'s body, compiled: Q the diagonal of eq. (11)'s Q (8,), R
+    the EKF's measurement variance (the model's error included)."""
+    x_prior, A = model(x, r_prev, dt, exact)
+    P_prior = A @ P @ A.T + np.diag(Q)                          # eq. (11), L = I
+    h, H = measurement(x_prior)
+    PHt = P_prior @ H.T
+    S = H @ PHt + R * np.eye(2)                                 # eq. (14)'s bracket, M = I
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+    gain = PHt @ S_inv                                          # eq. (14): P- H^T S^-1
+    flags = 0
+    if np.all(np.abs(r_prev) < gate) and np.all(np.abs(y) < gate):
+        flags = NO_EXCITATION
+        gain[2:, :] = 0.0
+        IKH = np.eye(N_STATE) - gain @ H
+        P_post = IKH @ P_prior @ IKH.T + R * (gain @ gain.T)    # eq. (16), Joseph form for this gain
+    else:
+        P_post = (np.eye(N_STATE) - gain @ H) @ P_prior         # eq. (16)
+    x_post = x_prior + gain @ (y - h)                           # eq. (15)
+    if not (np.all(np.isfinite(x_post)) and np.all(np.isfinite(P_post))):
+        return FROZEN
+    for j in (2, 3):
+        if x_post[j] < tau_floor:
+            x_post[j] = tau_floor
+            flags |= TAU_FLOOR
+    for j in (4, 7):
+        if x_post[j] < k_floor:
+            x_post[j] = k_floor
+            flags |= K_FLOOR
+    x[:] = x_post
+    P[:, :] = 0.5 * (P_post + P_post.T)
+    return flags
 
 
 def ekf_step(x: np.ndarray, P: np.ndarray, s: Settings, r_prev: np.ndarray, y: np.ndarray) -> int:
     """One EKF step, eqs. (10)-(16) extended, in place on x (8,) and P (8, 8),
     from the commands r_{k-1} (2,) held over the last dt and the measured
     strokes y_k (2,).  Returns the guard flags (module docstring)."""
-    x_prior, A = model(x, r_prev, s.dt, s.discretisation)
-    P_prior = A @ P @ A.T + s.Q_matrix()                       # eq. (11), L = I
-    h, H = measurement(x_prior)
-    R = s.R * s.model_error
-    S = H @ P_prior @ H.T + R * np.eye(2)                      # eq. (14)'s bracket, M = I
-    gain = np.linalg.solve(S, H @ P_prior).T                    # eq. (14): P- H^T S^-1 (S, P- symmetric)
-    gate = s.min_excitation * np.sqrt(s.R)
-    flags = 0
-    if np.all(np.abs(r_prev) < gate) and np.all(np.abs(y) < gate):
-        flags = NO_EXCITATION
-        gain[2:, :] = 0.0
-        IKH = np.eye(N_STATE) - gain @ H
-        P_post = IKH @ P_prior @ IKH.T + R * gain @ gain.T     # eq. (16), Joseph form for this gain
-    else:
-        P_post = (np.eye(N_STATE) - gain @ H) @ P_prior        # eq. (16)
-    x_post = x_prior + gain @ (y - h)                          # eq. (15)
-    if not (np.all(np.isfinite(x_post)) and np.all(np.isfinite(P_post))):
-        return FROZEN
-    if np.any(x_post[TAU] < s.tau_floor):
-        x_post[TAU] = np.maximum(x_post[TAU], s.tau_floor)
-        flags |= TAU_FLOOR
-    diag = x_post[[4, 7]]
-    if np.any(diag < s.k_floor):
-        x_post[[4, 7]] = np.maximum(diag, s.k_floor)
-        flags |= K_FLOOR
-    x[:] = x_post
-    P[:] = 0.5 * (P_post + P_post.T)
-    return flags
+    return _ekf_step(x, P, s.Q_diagonal, s.R * s.model_error, s.dt, s.discretisation == EXACT,
+                     s.min_excitation * np.sqrt(s.R), s.tau_floor, s.k_floor,
+                     np.asarray(r_prev, dtype=float), np.asarray(y, dtype=float))
 
 
 def lagged_targets(K_hat: np.ndarray, d: np.ndarray, k_floor: float = 0.01,
