@@ -27,8 +27,16 @@ def compile_kernels_once() -> None:
     """A short run of every preset and compensator kind, so the kernels are
     in numba's cache (beside the sources) before any worker needs them:
     on a fresh checkout each worker, and each server it starts, would
-    otherwise compile the same kernels at the same time on two cores.  A
-    failure here only costs that time: the tests find it themselves."""
+    otherwise compile the same kernels at the same time on two cores.  The
+    kernels no preset reaches are compiled meanwhile in a second process
+    (tests/support/kernels.py), on the other core.  A failure here only
+    costs that time: the tests find it themselves."""
+    import os
+    import subprocess
+
+    rest = subprocess.Popen([sys.executable, "-m", "support.kernels"], cwd=Path(__file__).parent,
+                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         from engine.presets import PRESETS, build_config
         from engine.run import Run
@@ -43,6 +51,11 @@ def compile_kernels_once() -> None:
         import warnings
 
         warnings.warn(f"compiling the kernels before the workers failed: {exc!r}", stacklevel=1)
+    _, err = rest.communicate()
+    if rest.returncode != 0:
+        import warnings
+
+        warnings.warn(f"compiling the other kernels (tests/support/kernels.py) failed: {err[-2000:]}", stacklevel=1)
 
 
 @pytest.hookimpl(hookwrapper=True)
