@@ -117,7 +117,7 @@ def _recv_exact(conn: socket.socket, view: memoryview) -> None:
         got += n
 
 
-def _warm_kernel() -> None:
+def warm_kernel() -> None:
     """Load the compiled serving loop before listening, so the first client's
     handshake is not answered late by a kernel still loading (or compiling)."""
     a, b = socket.socketpair()
@@ -173,7 +173,7 @@ class Emulator:
         f = self.faults
         self._faults = serving.new_faults(f.latency, f.jitter, f.drop_after, f.stall_after, f.nan_after,
                                           f.out_of_range_after, f.out_of_range_value)
-        _warm_kernel()
+        warm_kernel()
         self._log = open(command_log, "a", encoding="utf-8") if command_log else None
         self._log_lock = threading.Lock()
         self._out_lock = threading.Lock()

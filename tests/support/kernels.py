@@ -31,9 +31,9 @@ def opensees_split_step() -> None:
 
 
 def emulator_serving() -> None:
-    from engine.emulator import _warm_kernel
+    from engine.emulator import warm_kernel
 
-    _warm_kernel()
+    warm_kernel()
 
 
 def marths_trial() -> None:
