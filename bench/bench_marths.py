@@ -196,12 +196,14 @@ def main(argv=None) -> int:
             pair = tuple(float(a) for a in args.alpha)
         except ValueError:
             pair = ()
-        if len(pair) != 2 or min(pair) <= 0:
-            ap.error(f"--alpha {' '.join(args.alpha)}: give two positive numbers (actuator 1's and 2's) or 'auto'")
+        if len(pair) != 2 or min(pair) <= 1:
+            ap.error(f"--alpha {' '.join(args.alpha)}: give two numbers above 1 (actuator 1's and 2's; "
+                     "eq. (19)'s alpha, compensator.alpha's range) or 'auto'")
     n_draws = 2 if args.quick else args.seeds
     seeds = [None, *range(1, n_draws + 1)]
     # numba compiles (or loads) the estimator and compensator kernels once, outside the timing
-    trial.simulate(np.zeros(64), "eadc", with_reference=False)
+    for comp in ("eadc", "coupled"):
+        trial.simulate(np.zeros(64), comp, with_reference=False)
 
     alphas = choose_alphas(args.records) if args.alpha == ["auto"] else \
         dict.fromkeys(("eadc", "coupled"), pair)
