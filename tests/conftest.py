@@ -33,6 +33,7 @@ def compile_kernels_once() -> None:
     costs that time: the tests find it themselves."""
     import os
     import subprocess
+    import warnings
 
     rest = subprocess.Popen([sys.executable, "-m", "support.kernels"], cwd=Path(__file__).parent,
                             env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])},
@@ -48,13 +49,9 @@ def compile_kernels_once() -> None:
         for cfg in configs:
             Run(cfg, out_dir=None, record=False).execute()
     except Exception as exc:  # noqa: BLE001 - the tests will say what is wrong
-        import warnings
-
         warnings.warn(f"compiling the kernels before the workers failed: {exc!r}", stacklevel=1)
     _, err = rest.communicate()
     if rest.returncode != 0:
-        import warnings
-
         warnings.warn(f"compiling the other kernels (tests/support/kernels.py) failed: {err[-2000:]}", stacklevel=1)
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import criteria, plant, trial
+from .trial import calibration_records  # noqa: F401 - the set choose() is given
 
 GRID = (10.0, 20.0, 40.0, 80.0)
 """The alphas tried for each actuator: the paper's 10 and up."""
@@ -66,14 +67,6 @@ def score(records: list[np.ndarray], alpha: tuple[float, float], compensator: st
         syncs.append(J["sync"][0])
     return Score(out_of_sync=sum(abs(s) > SYNC_LIMIT for s in syncs), j2_mean=float(np.mean(j2)),
                  sync_worst=float(max(syncs, key=abs)))
-
-
-def calibration_records(records: list[np.ndarray], scales=(0.2, 0.6), seconds: float = 20.0,
-                        dt: float = plant.DT) -> list[np.ndarray]:
-    """The calibration set of ``records`` (ground accelerations at 1 of the
-    record, sampled at dt): each at each of ``scales``, its first ``seconds``."""
-    n = int(seconds / dt) + 1
-    return [scale * xg[:n] for xg in records for scale in scales]
 
 
 def choose(records: list[np.ndarray], compensator: str = "coupled", grid=GRID, dt: float = plant.DT) -> Choice:

@@ -65,6 +65,7 @@ w_j = d_j / K_jj (each actuator's own gain, the coupling ignored).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -106,11 +107,16 @@ class Settings:
         return cls(dt=dt, discretisation=cfg.discretisation, Q=tuple(cfg.Q), R=cfg.R,
                    tau_floor=cfg.tau_floor, k_floor=cfg.k_floor, min_excitation=cfg.min_excitation)
 
-    @property
+    @cached_property
     def Q_diagonal(self) -> np.ndarray:
         """The diagonal of eq. (11)'s Q: (z, z, tau, tau, K x 4)."""
         qz, qtau, qk = self.Q
         return np.array([qz, qz, qtau, qtau, qk, qk, qk, qk])
+
+    @cached_property
+    def gate(self) -> float:
+        """The excitation gate, m: ``min_excitation`` times the sensors' noise."""
+        return self.min_excitation * float(np.sqrt(self.R))
 
 
 def initial_state(tau0: float = 0.01, K0=None, P0=(1e-6, 1e-4, 1e-2)) -> tuple[np.ndarray, np.ndarray]:
@@ -199,7 +205,7 @@ def ekf_step(x: np.ndarray, P: np.ndarray, s: Settings, r_prev: np.ndarray, y: n
     from the commands r_{k-1} (2,) held over the last dt and the measured
     strokes y_k (2,).  Returns the guard flags (module docstring)."""
     return _ekf_step(x, P, s.Q_diagonal, s.R * s.model_error, s.dt, s.discretisation == EXACT,
-                     s.min_excitation * np.sqrt(s.R), s.tau_floor, s.k_floor,
+                     s.gate, s.tau_floor, s.k_floor,
                      np.asarray(r_prev, dtype=float), np.asarray(y, dtype=float))
 
 

@@ -194,16 +194,22 @@ def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = No
     return Result(trial=trial, tau_hat=tau_hat, K_hat=K_hat)
 
 
+def calibration_records(records, scales=(0.2, 0.6), seconds: float = 20.0,
+                        dt: float = plant.DT) -> list[np.ndarray]:
+    """The offline calibration's ground accelerations, as
+    ``Offline_calibration.m`` takes them: each of ``records`` (m/s^2, at 1 of
+    the record, sampled at dt) at each of ``scales``, its first ``seconds``."""
+    n = int(seconds / dt) + 1
+    return [scale * xg[:n] for xg in records for scale in scales]
+
+
 def calibration_trials(records, scales=(0.2, 0.6), seconds: float = 20.0, seeds=(None,),
                        dt: float = plant.DT) -> list[criteria.Trial]:
-    """The offline calibration's campaign for ``rls-fir`` (``rls_fir.calibrate``),
-    as ``Offline_calibration.m`` runs it: trials without compensation on
-    each ground acceleration of ``records`` (m/s^2, at 1 of the record) at
-    each of ``scales``, on the plants of ``seeds`` (None: nominal), the
-    first ``seconds`` of each; returns their signals."""
-    n = int(seconds / dt) + 1
-    return [simulate(scale * xg[:n], "none", seed=seed, dt=dt, with_reference=False).trial
-            for xg in records for scale in scales for seed in seeds]
+    """The offline calibration's campaign for ``rls-fir`` (``rls_fir.calibrate``):
+    trials without compensation on ``calibration_records``, on the plants of
+    ``seeds`` (None: nominal); returns their signals."""
+    return [simulate(xg, "none", seed=seed, dt=dt, with_reference=False).trial
+            for xg in calibration_records(records, scales, seconds, dt) for seed in seeds]
 
 
 def reference_response(xg_dd: np.ndarray, dt: float = plant.DT) -> tuple[np.ndarray, np.ndarray]:
