@@ -166,7 +166,7 @@ def choose_alphas(records: list[Path]) -> dict:
     """Each EADC's alpha pair, chosen on the calibration trials of every
     record (the RLS-FIR's: 0.2 and 0.6 of the record, nominal plant, first
     20 s); prints every pair tried."""
-    cal = alpha_choice.calibration_records([trial.ground_motion(p, scale=1.0) for p in records])
+    cal = trial.calibration_records([trial.ground_motion(p, scale=1.0) for p in records])
     out = {}
     for comp in ("eadc", "coupled"):
         t0 = time.perf_counter()

@@ -71,7 +71,7 @@ def score(records: list[np.ndarray], alpha: tuple[float, float], compensator: st
 
 def choose(records: list[np.ndarray], compensator: str = "coupled", grid=GRID, dt: float = plant.DT) -> Choice:
     """Each actuator's alpha for ``compensator`` on the calibration
-    ``records`` (``calibration_records``), by the module's coordinate search."""
+    ``records`` (``trial.calibration_records``), by the module's coordinate search."""
     if compensator not in ("eadc", "coupled"):
         raise ValueError(f"alpha is eq. (19)'s, of the EADCs: compensator must be 'eadc' or 'coupled', "
                          f"not {compensator!r}")
