@@ -133,7 +133,11 @@ def test_a_stretched_realtime_run_is_completed_not_realtime(tmp_path):
     server = Server(tmp_path / "recordings", "--token", TOKEN)
     try:
         run = start(server, mode="realtime", duration=2, **NO_WATCHDOG)
-        server.wait_for(run["id"], states=("running",), timeout=30)
+        # "running" comes before the kernels are loaded and the clock starts:
+        # a stall then would stretch nothing, so wait for steps being taken
+        deadline = time.monotonic() + 30
+        while server.http.get(f"/api/runs/{run['id']}").json()["steps"] < 100 and time.monotonic() < deadline:
+            time.sleep(0.01)
         os.kill(server.proc.pid, signal.SIGSTOP)
         time.sleep(0.3)   # the stall itself, not a wait for a condition
         os.kill(server.proc.pid, signal.SIGCONT)
