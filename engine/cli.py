@@ -216,13 +216,25 @@ def cmd_rig_emulator(args) -> int:
     from .emulator import Emulator, Faults
 
     try:
+        marths = None
+        if args.marths:
+            given = [name for name, v in (("--rig", args.rig), ("--preset", args.preset),
+                                          ("--config", args.config), ("--set", args.set)) if v]
+            if given:
+                raise ConfigError(f"--marths serves the maRTHS plant at the benchmark's dt = 1/1024 s; "
+                                  f"{', '.join(given)} would choose a one-actuator rig: leave them out")
+            from .marths.serving import Spec
+            marths = Spec(draw=args.marths_draw, noise_seed=None if args.noise_seed < 0 else args.noise_seed,
+                          clip=args.clip)
+        elif args.marths_draw is not None or args.clip:
+            raise ConfigError("--marths-draw and --clip are options of --marths (the maRTHS plant)")
         cfg = config_from_args(args, *([f"rig.kind={args.rig}"] if args.rig else []))
         faults = Faults(
             latency=args.latency_ms * 1e-3, jitter=args.jitter_ms * 1e-3, drop_after=args.drop_after,
             stall_after=args.stall_after, nan_after=args.nan_after, out_of_range_after=args.out_of_range_after,
             out_of_range_value=args.out_of_range_value, bad_handshake=args.bad_handshake, seed=args.seed)
         emulator = Emulator(cfg, host=args.host, port=args.port, faults=faults, command_log=args.command_log,
-                            poll=args.receive == "poll")
+                            poll=args.receive == "poll", marths=marths)
     except (ConfigError, ValueError) as exc:
         _err(str(exc))
         return EXIT_CONFIG
@@ -410,6 +422,15 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     p.add_argument("--receive", choices=["block", "poll"], default="block",
                    help="wait for each message asleep in poll(2) (default) or by polling the socket in a "
                    "loop (the lowest latency, a core busy for the whole session: for benchmarks)")
+    g = p.add_argument_group("the maRTHS plant (two actuators; docs/marths.md)")
+    g.add_argument("--marths", action="store_true",
+                   help="serve the multi-axial benchmark's 2 x 2 plant: both actuators' commands and readings "
+                   "as vectors, handshake [2,0,0,0,0, 2,0,0,2,0, data_size]; no faults")
+    g.add_argument("--marths-draw", type=int, metavar="SEED",
+                   help="the plant's uncertain draw of this seed (default: the nominal plant)")
+    g.add_argument("--noise-seed", type=int, default=123, metavar="SEED",
+                   help="seed of the measurement noise (default 123, the benchmark's nominal trial; -1: no noise)")
+    g.add_argument("--clip", action="store_true", help="saturate the commands at 3.8 V (the benchmark does not)")
     g = p.add_argument_group("faults")
     g.add_argument("--latency-ms", type=float, default=0.0, metavar="MS", help="delay every reply by this much")
     g.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS", help="and by up to this much more (uniform)")

@@ -16,6 +16,10 @@ then, per message:
 
 The rig's dt must be the run's dt: the protocol does not carry it.
 
+``--marths`` serves the multi-axial benchmark's plant instead: two
+actuators of one controller, their commands and readings as vectors
+(``engine.marths.serving``), a fresh plant per session, no faults.
+
 Faults (``Faults``), counted in commands (setTrialResponse messages)
 received in the session, i.e. in the client's steps:
 
@@ -156,15 +160,25 @@ class Emulator:
         Wait for each message by polling the socket in a loop (a core busy
         all session long; for benchmarks on a machine with a core to spare)
         rather than asleep in poll(2).
+    marths : engine.marths.serving.Spec, optional
+        Serve the maRTHS plant (two actuators, ``engine.marths.serving``)
+        instead of ``config``'s rig; no faults.
     """
 
     def __init__(self, config: RunConfig, host: str = "127.0.0.1", port: int = 8090,
                  faults: Faults | None = None, command_log: str | Path | None = None,
-                 out: TextIO | None = None, idle_timeout: float = 60.0, poll: bool = False):
-        if not is_simulated(config.rig):
+                 out: TextIO | None = None, idle_timeout: float = 60.0, poll: bool = False,
+                 marths=None):
+        self.marths = marths
+        if marths is not None:
+            if faults is not None and faults.describe() != "none":
+                raise ConfigError("--marths serves the maRTHS plant without faults: the fault options "
+                                  f"({faults.describe()}) are for a one-actuator rig; leave them out")
+        elif not is_simulated(config.rig):
             raise ConfigError("the emulator serves a simulated rig: set --rig first-order, servo-hydraulic "
                               "or benchmark (rig.kind = openfresco-tcp is the client's side)")
-        make_rig(config.rig, config.dt).close()  # refuse a bad rig before listening
+        else:
+            make_rig(config.rig, config.dt).close()  # refuse a bad rig before listening
         self.config = config
         self.faults = faults or Faults()
         self.out = out or sys.stdout
@@ -173,7 +187,8 @@ class Emulator:
         f = self.faults
         self._faults = serving.new_faults(f.latency, f.jitter, f.drop_after, f.stall_after, f.nan_after,
                                           f.out_of_range_after, f.out_of_range_value)
-        warm_kernel()
+        if marths is None:
+            warm_kernel()   # the one-actuator serving loop; the maRTHS plant is served from Python
         self._log = open(command_log, "a", encoding="utf-8") if command_log else None
         self._log_lock = threading.Lock()
         self._out_lock = threading.Lock()
@@ -205,8 +220,8 @@ class Emulator:
     def serve_forever(self, max_sessions: int | None = None) -> None:
         """Accept sessions until ``shutdown`` (or ``max_sessions`` have ended)."""
         host, port = self.address
-        rig = make_rig(self.config.rig, self.config.dt)
-        self.say(f"eadc rig-emulator: listening on {host}:{port} -- {rig.description}; "
+        served = self.marths.describe() if self.marths else make_rig(self.config.rig, self.config.dt).description
+        self.say(f"eadc rig-emulator: listening on {host}:{port} -- {served}; "
                  f"faults: {self.faults.describe()}")
         threads = []
         try:
@@ -279,6 +294,9 @@ class Emulator:
         if f.bad_handshake == "echo":
             self.say(f"{who}: fault: sending the handshake back")
             conn.sendall(bytes(head))
+        if self.marths is not None:
+            self._serve_marths(conn, who, number, ctrl, daq, data_size)
+            return
         if (ctrl != CTRL_SIZES or daq[1] or daq[2] or daq[4] or daq[0] not in (0, 1) or daq[3] not in (0, 1)
                 or not 2 <= data_size <= MAX_DATA_SIZE):
             self.say(f"{who}: wrong handshake {shown}: expected [1,0,0,0,0, 1,0,0,1,0, data_size] "
@@ -326,6 +344,26 @@ class Emulator:
                 raise TimeoutError
             elif why == serving.SERVE_LOST:
                 raise OSError(int(st[serving.ERRNO]), os.strerror(int(st[serving.ERRNO])))
+
+    def _serve_marths(self, conn: socket.socket, who: str, number: int, ctrl, daq, data_size: int) -> None:
+        # scipy's plant, imported only for --marths
+        from .marths import serving as marths_serving
+
+        shown = list(ctrl + daq) + [data_size]
+        if not marths_serving.accepts(ctrl, daq, data_size) or data_size > MAX_DATA_SIZE:
+            self.say(f"{who}: wrong handshake {shown}: expected {marths_serving.expected(MAX_DATA_SIZE)}: closing")
+            return
+        self.say(f"{who}: accepted, sizes {shown}; serving {self.marths.describe()}")
+
+        def log(seq: int, code: float, values: np.ndarray) -> None:
+            if self._log is None:
+                return
+            with self._log_lock:
+                self._log.write(f"{number},{seq},{code:g}," + ",".join(repr(float(v)) for v in values) + "\n")
+                self._log.flush()
+
+        marths_serving.serve(conn, self.marths, data_size, lambda text: self.say(f"{who}: {text}"), log,
+                             self._stopping.is_set, self.idle_timeout)
 
     def _write_log(self, session: int, log: np.ndarray, st: np.ndarray) -> None:
         """Append the rows the kernel logged since the last call to the command log."""

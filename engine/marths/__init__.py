@@ -22,11 +22,16 @@ One job per module (docs/marths.md has the numbers each one is tested to):
 * ``trial`` -- one trial of the closed loop in fast mode (Python, not a
   run) with any of those compensators, and the calibration's trials.
 * ``alpha`` -- each actuator's eq. (19) alpha for the EADCs, chosen offline
-  on calibration trials.
+  on calibration trials;
+* ``serving`` -- the plant served over OpenFresco's generic TCP protocol with
+  two actuators (``eadc rig-emulator --marths``);
+* ``remote`` -- the client side: the plant behind such a server, for ``trial``.
 
 The data (the reference frame's K and M from SAP2000) come from
 FermandoisLab/maRTHS-bmk-RoDeAC (MIT licence, engine/data/marths-LICENSE.txt).
-Only ``trial``, ``coupled`` and ``criteria`` import other parts of the engine (the
-estimator, the compensator, their configs, the record reader and the peak
-error of engine.metrics); nothing in the engine imports this package yet.
+Only ``trial``, ``coupled``, ``criteria``, ``serving`` and ``remote`` import
+other parts of the engine (the estimator, the compensator, their configs,
+the record reader, the peak error of engine.metrics, the OpenFresco
+protocol); the engine imports this package only in the emulator's
+``--marths`` sessions.
 """

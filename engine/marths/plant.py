@@ -227,13 +227,19 @@ class Plant:
     def step(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hold the commands ``u`` (m) over one dt; returns the measured strokes
         at the next sample (m) and the commands' volts (before any clip)."""
+        v = self.advance(u)
+        return self.measure(), v
+
+    def advance(self, u: np.ndarray) -> np.ndarray:
+        """Hold the commands ``u`` (m) over one dt, measuring nothing (the
+        emulator measures on getDaqResponse); returns their volts."""
         u = np.asarray(u, dtype=float)
         v = volts(u)
         if self.clip:
             u = np.clip(u, self._lo, self._hi)
         # D = 0 for every entry (each is strictly proper): y_{k+1} = C x_{k+1}
         self.x = self.Ad @ self.x + self.Bd @ u
-        return self.measure(), v
+        return v
 
     def measure(self) -> np.ndarray:
         """The strokes now, with noise and quantisation, m."""

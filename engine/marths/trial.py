@@ -26,7 +26,8 @@ plant would give in the benchmark's own tool.  The reference structure is
 run beside the trial, on the same ground motion, for J7-J10.
 
 This is not a run: no rig kind, no recording, no realtime; a run with
-several actuators is issue 21's item 1.
+several actuators is issue 21's item 1.  The plant may be in another
+process, behind OpenFresco's generic TCP protocol (``remote.RemotePlant``).
 """
 from __future__ import annotations
 
@@ -139,7 +140,7 @@ class Result:
 
 def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = None,
              dt: float = plant.DT, noise_seed: int = 123, with_reference=True,
-             ideal: bool = False, calibration: Calibration | None = None, alpha=ALPHA) -> Result:
+             ideal: bool = False, calibration: Calibration | None = None, alpha=ALPHA, rig=None) -> Result:
     """One trial on the ground acceleration ``xg_dd`` (m/s^2, sampled at dt):
     ``compensator`` one of ``COMPENSATORS`` (``rls-fir`` with its
     ``calibration``, ``rls_fir.calibrate``), the plant nominal (seed None) or
@@ -149,9 +150,13 @@ def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = No
     ``reference_response`` on the same record, computed once for many trials.
     ``ideal``: perfect actuators (``plant.Ideal``) instead of the plant, the
     criteria's floor (what is left is the models' difference, not tracking).
-    ``alpha``: eq. (19)'s alpha of each actuator's lead (``eadc``, ``coupled``)."""
-    params = plant.NOMINAL if seed is None else plant.draw(seed)
-    rig = plant.Ideal() if ideal else plant.Plant(params, dt=dt, seed=noise_seed)
+    ``alpha``: eq. (19)'s alpha of each actuator's lead (``eadc``, ``coupled``).
+    ``rig``: a plant with ``plant.Plant``'s interface to use instead, at rest
+    (``remote.RemotePlant``, the plant behind a controller over the network);
+    ``seed``, ``noise_seed`` and ``ideal`` are then the rig's own business."""
+    if rig is None:
+        params = plant.NOMINAL if seed is None else plant.draw(seed)
+        rig = plant.Ideal() if ideal else plant.Plant(params, dt=dt, seed=noise_seed)
     fr = frame.build()
     num = Numerical(dt)
     est = estimator_config(dt)

@@ -10,16 +10,21 @@ The protocol (DESIGN.md, "The OpenFresco generic TCP protocol"):
 * on connect the client sends 11 int32: the control sizes of disp, vel,
   accel, force, time; the DAQ sizes of the same five; ``data_size``.  One
   actuator in displacement control reading displacement and force:
-  ``[1,0,0,0,0, 1,0,0,1,0, data_size]``;
-* ``[0] = 3`` setTrialResponse, the command r in ``[1]``; no reply;
-* ``[0] = 6`` getDaqResponse; the reply holds y in ``[0]`` and F in ``[1]``;
+  ``[1,0,0,0,0, 1,0,0,1,0, data_size]``; n actuators of one controller
+  ``[n,0,0,0,0, n,0,0,n,0, data_size]`` (``sizes``);
+* ``[0] = 3`` setTrialResponse, the command r in ``[1]`` (n actuators:
+  ``[1..n]``); no reply;
+* ``[0] = 6`` getDaqResponse; the reply holds y in ``[0]`` and F in ``[1]``
+  (n actuators: the n y's, then the n F's);
 * ``[0] = 99`` ends the session.  (1 open, 2 setup, 4 execute, 5
   commitState and 98 shutdown are the other codes; the client does not
   send them.)
 
 ``Rig`` protocol mapping: ``read()`` is getDaqResponse and its reply (the
 measurement at t_k), ``write(r)`` is setTrialResponse (r held over
-[t_k, t_k+1)), ``close()`` sends 99.  On connect the client also asks for
+[t_k, t_k+1)), ``close()`` sends 99.  With several actuators,
+``read_vector()`` and ``write_vector(r)`` are the same messages with every
+actuator's values (the maRTHS trial over the network, ``engine.marths.remote``).  On connect the client also asks for
 one reading, as OpenFresco's own setup does, which checks that the peer
 speaks the protocol before anything moves (``initial_reading``).
 
@@ -30,7 +35,6 @@ host, the port and what was received.
 """
 from __future__ import annotations
 
-import math
 import os
 import select
 import socket
@@ -63,6 +67,15 @@ MAX_PLAUSIBLE_F = 1e12    # N
 def handshake(data_size: int, ctrl=CTRL_SIZES, daq=DAQ_SIZES) -> bytes:
     """The 11 int32 the client sends on connect."""
     return HANDSHAKE.pack(*ctrl, *daq, data_size)
+
+
+def sizes(actuators: int = 1) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(control sizes, DAQ sizes) of ``actuators`` actuators of one controller
+    in displacement control, each reading its displacement and force: the
+    commands r_1..r_n in [1..n] of setTrialResponse, the reply y_1..y_n in
+    [0..n-1] and F_1..F_n in [n..2n-1] (DESIGN.md's order: disp, vel, accel,
+    force, time).  One actuator: ``CTRL_SIZES``, ``DAQ_SIZES``."""
+    return (actuators, 0, 0, 0, 0), (actuators, 0, 0, actuators, 0)
 
 
 def parse_handshake(data: bytes) -> tuple[tuple[int, ...], tuple[int, ...], int]:
@@ -131,16 +144,18 @@ class OpenFrescoRig:
     simulated = False             # a real rig may be behind it (engine.rigs.Rig)
 
     def __init__(self, sock: socket.socket, host: str, port: int, data_size: int, step_timeout: float,
-                 initial_reading: tuple[float, float], poll: bool = True):
+                 initial_reading: tuple, poll: bool = True, actuators: int = 1):
         self._sock = sock
         self.host, self.port = host, port
+        self.actuators = actuators
         self.data_size = data_size
         self.step_timeout = step_timeout
         self.poll = poll
         self.initial_reading = initial_reading
         how = "polled" if poll else "blocking"
+        each = f", {actuators} actuators" if actuators > 1 else ""
         self.description = (f"OpenFresco generic TCP server at {host}:{port} "
-                            f"(data size {data_size}, TCP_NODELAY, {how} receive)")
+                            f"(data size {data_size}{each}, TCP_NODELAY, {how} receive)")
         # the compiled exchange's state, the two messages inside it; like
         # ECGenericTCP's sData, the outgoing message is kept between messages
         sock.setblocking(False)
@@ -153,7 +168,7 @@ class OpenFrescoRig:
     # --- connecting ----------------------------------------------------------
     @classmethod
     def connect(cls, host: str, port: int, *, data_size: int = 256, connect_timeout: float = 5.0,
-                step_timeout: float = 0.5, poll: bool = True) -> "OpenFrescoRig":
+                step_timeout: float = 0.5, poll: bool = True, actuators: int = 1) -> "OpenFrescoRig":
         """Connect, send the handshake, read once; raises ``OpenFrescoError``.
 
         Parameters
@@ -170,7 +185,15 @@ class OpenFrescoRig:
             Wait for each reply by polling the socket in a loop (True: the
             lowest round trip, a core busy meanwhile) or asleep in poll(2)
             (False: pays the thread's wake-up); docs/real-rig.md.
+        actuators : int
+            Actuators of the controller, each in displacement control and
+            reading its displacement and force (``sizes``); ``read_vector``
+            and ``write_vector`` exchange them all.  ``read`` and ``write``
+            (and the run loop) drive one.
         """
+        if not (isinstance(actuators, int) and actuators >= 1 and data_size >= 2 * actuators):
+            raise ValueError(f"{actuators} actuators need a data size of at least {2 * actuators} doubles "
+                             f"(the reply holds each one's displacement and force); data_size is {data_size}")
         where = f"{host}:{port}"
         try:
             sock = socket.create_connection((host, port), timeout=connect_timeout)
@@ -191,19 +214,22 @@ class OpenFrescoRig:
             raise OpenFrescoError(message, "unreachable", message) from None
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            initial = cls._greet(sock, where, data_size, connect_timeout)
+            initial = cls._greet(sock, where, data_size, connect_timeout, actuators)
         except BaseException:
             sock.close()
             raise
-        return cls(sock, host, port, data_size, step_timeout, initial, poll)
+        return cls(sock, host, port, data_size, step_timeout, initial, poll, actuators)
 
     @staticmethod
-    def _greet(sock: socket.socket, where: str, data_size: int, timeout: float) -> tuple[float, float]:
-        """Handshake, then one getDaqResponse; checks the peer speaks the protocol."""
-        sizes = list(CTRL_SIZES + DAQ_SIZES) + [data_size]
+    def _greet(sock: socket.socket, where: str, data_size: int, timeout: float, actuators: int = 1) -> tuple:
+        """Handshake, then one getDaqResponse; checks the peer speaks the
+        protocol.  Returns (y, F): floats for one actuator, arrays of each
+        actuator's for several."""
+        ctrl, daq = sizes(actuators)
+        shown = list(ctrl + daq) + [data_size]
         need = 8 * data_size
         closed = OpenFrescoError(
-            f"the peer at {where} closed the connection after the handshake {sizes} without a reply to "
+            f"the peer at {where} closed the connection after the handshake {shown} without a reply to "
             f"getDaqResponse: it refused the sizes, it is busy with another client, or it is not an OpenFresco "
             f"generic TCP server (check rig.data_size = {data_size} against the server's)", "closed",
             f"the network rig at {where} closed the connection during the handshake: it refused the sizes, it "
@@ -213,7 +239,7 @@ class OpenFrescoRig:
         reply = bytearray()
         try:
             sock.settimeout(timeout)
-            sock.sendall(handshake(data_size))
+            sock.sendall(handshake(data_size, ctrl, daq))
             # an OpenFresco server says nothing until it is asked
             if select.select([sock], [], [], UNSOLICITED_WAIT)[0]:
                 sock.settimeout(0.2)
@@ -222,7 +248,7 @@ class OpenFrescoRig:
                     raise closed
                 raise OpenFrescoError(
                     f"the peer at {where} is not an OpenFresco generic TCP server: after the handshake "
-                    f"{sizes} it sent {show_bytes(extra)} unasked (an OpenFresco server sends nothing "
+                    f"{shown} it sent {show_bytes(extra)} unasked (an OpenFresco server sends nothing "
                     "until it gets getDaqResponse); is rig.port right?", "handshake", bad)
             request = np.zeros(data_size, dtype=DTYPE)
             request[0] = GET_DAQ_RESPONSE
@@ -257,7 +283,7 @@ class OpenFrescoRig:
             if not reply:
                 raise closed from None
         except OSError as exc:
-            message = f"the connection to {where} was lost during the handshake {sizes}: {exc.strerror or exc}"
+            message = f"the connection to {where} was lost during the handshake {shown}: {exc.strerror or exc}"
             raise OpenFrescoError(message, "lost", message) from None
         if len(reply) < need:
             if not reply:
@@ -278,12 +304,17 @@ class OpenFrescoRig:
                     f"more: {show_bytes(extra)}): it is not an OpenFresco generic TCP server, or its data size "
                     f"differs from rig.data_size = {data_size}", "handshake", bad)
         values = np.frombuffer(bytes(reply), dtype=DTYPE)
-        y, F = float(values[0]), float(values[1])
-        if not (math.isfinite(y) and math.isfinite(F) and abs(y) < MAX_PLAUSIBLE_Y and abs(F) < MAX_PLAUSIBLE_F):
+        n = actuators
+        y, F = values[:n].copy(), values[n:2 * n].copy()
+        if not (np.all(np.isfinite(values[:2 * n])) and np.all(np.abs(y) < MAX_PLAUSIBLE_Y)
+                and np.all(np.abs(F) < MAX_PLAUSIBLE_F)):
+            said = ", ".join(f"{v:g}" for v in values[:2 * n])
             raise OpenFrescoError(
-                f"the peer at {where} replied to getDaqResponse with y = {y:g}, F = {F:g} "
-                f"({show_bytes(bytes(reply[:16]))}), not a displacement and a force: it is not an OpenFresco "
-                "generic TCP server, or its DAQ sizes differ from [disp 1, force 1]", "handshake", bad)
+                f"the peer at {where} replied to getDaqResponse with y, F = {said} "
+                f"({show_bytes(bytes(reply[:16 * n]))}), not displacements and forces: it is not an OpenFresco "
+                f"generic TCP server, or its DAQ sizes differ from [disp {n}, force {n}]", "handshake", bad)
+        if n == 1:
+            return float(y[0]), float(F[0])
         return y, F
 
     # --- the Rig protocol ----------------------------------------------------
@@ -302,6 +333,27 @@ class OpenFrescoRig:
         """setTrialResponse: send the command r (m), held for one control period."""
         self._check_open()
         if not network.net_write(self.state, float(r)):
+            raise self.link_error()
+
+    def read_vector(self) -> tuple[np.ndarray, np.ndarray]:
+        """getDaqResponse: every actuator's measured y (m) and F (N), in the
+        order of ``sizes`` (the same compiled exchange as ``read``)."""
+        self._check_open()
+        ok, _, _ = network.net_read(self.state)
+        if not ok:
+            raise self.link_error()
+        n, reply = self.actuators, network.HEADER + self.data_size
+        return self.state[reply:reply + n].copy(), self.state[reply + n:reply + 2 * n].copy()
+
+    def write_vector(self, r: np.ndarray) -> None:
+        """setTrialResponse: every actuator's command r (m) in [1..n], held
+        for one control period."""
+        self._check_open()
+        r = np.asarray(r, dtype=float)
+        if r.shape != (self.actuators,):
+            raise ValueError(f"{self.actuators} commands expected, got shape {r.shape}")
+        self._out[1:1 + self.actuators] = r
+        if not network.net_write(self.state, float(r[0])):   # it sends the whole outgoing message
             raise self.link_error()
 
     def close(self) -> None:

@@ -1,0 +1,172 @@
+"""The maRTHS plant served over OpenFresco's generic TCP protocol
+(``eadc rig-emulator --marths``): one controller with two actuators, the
+controller side of ``ECGenericTCP`` with vectors.
+
+A session's client sends the handshake ``[2,0,0,0,0, 2,0,0,2,0, data_size]``
+(``engine.rigs.openfresco.sizes(2)``; a client that reads no forces,
+``[2,0,0,0,0, 2,0,0,0,0, ...]``, is served too) and gets a fresh plant at
+rest (``plant.Plant``: the nominal or a seeded draw, the noise seeded, the
+strokes quantised), then per message:
+
+    setTrialResponse (3)   hold u = [1], [2] for one dt (``Plant.advance``)
+    getDaqResponse (6)     reply y_1, y_2 measured now (``Plant.measure``), then
+                           F_1, F_2: the frame's restoring force at the loaded
+                           node shared by the coupler, J^-T (X force, theta moment)
+    terminate (99)         end of the session (98, shutdown, too)
+    1, 2, 4, 5             accepted, nothing to do
+
+The plant measures once per getDaqResponse, as ``trial.simulate`` measures
+once per step in process, so a trial over the network draws the same noise
+and gives the same strokes to the bit.  The forces are those a load cell
+would read from the benchmark's frame model (``frame.Frame``, rates by
+backward differences of the measured DOFs, as the trial computes them).
+
+Python steps this loop (not compiled): the plant is numpy's, as in
+``trial.simulate``.  No faults are injected here (those are the one-actuator
+rig's, ``engine.rigs.serving``).
+"""
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rigs.openfresco import (
+    CODE_NAMES,
+    COMMIT_STATE,
+    DTYPE,
+    EXECUTE,
+    GET_DAQ_RESPONSE,
+    OPEN,
+    SET_TRIAL_RESPONSE,
+    SETUP,
+    SHUTDOWN,
+    TERMINATE,
+    sizes,
+)
+from . import frame, geometry, plant
+
+ACTUATORS = 2
+TICK = 0.2   # s: how often a quiet session looks whether the emulator is shutting down
+
+
+@dataclass(frozen=True)
+class Spec:
+    """The plant each session gets: ``draw`` None for the nominal plant or
+    the seed of ``plant.draw``; ``noise_seed`` the measurement noise's (None:
+    no noise; the benchmark's nominal trial seeds it with 123); ``clip``
+    the commands at +-3.8 V (the benchmark does not)."""
+
+    draw: int | None = None
+    noise_seed: int | None = 123
+    clip: bool = False
+
+    def build(self) -> plant.Plant:
+        params = plant.NOMINAL if self.draw is None else plant.draw(self.draw)
+        return plant.Plant(params, dt=plant.DT, seed=self.noise_seed, clip=self.clip)
+
+    def describe(self) -> str:
+        which = "nominal" if self.draw is None else f"uncertain draw {self.draw}"
+        noise = "no noise" if self.noise_seed is None else f"noise seed {self.noise_seed}"
+        return (f"the maRTHS plant ({which}, {noise}{', clipped at 3.8 V' if self.clip else ''}), "
+                f"{ACTUATORS} actuators, dt = 1/{round(1 / plant.DT)} s")
+
+
+def accepts(ctrl: tuple[int, ...], daq: tuple[int, ...], data_size: int) -> bool:
+    """A handshake this plant can serve: two actuators in displacement
+    control reading their displacements, and their forces or none."""
+    want_ctrl, want_daq = sizes(ACTUATORS)
+    return (ctrl == want_ctrl and daq[:3] == want_daq[:3] and daq[3] in (0, ACTUATORS) and daq[4] == 0
+            and 2 * ACTUATORS <= data_size)
+
+
+def expected(max_data_size: int) -> str:
+    ctrl, daq = sizes(ACTUATORS)
+    shown = ",".join(map(str, ctrl)) + ", " + ",".join(map(str, daq))
+    return (f"[{shown}, data_size] (the maRTHS plant: {ACTUATORS} actuators in displacement control; "
+            f"DAQ disp and force; data_size {2 * ACTUATORS}..{max_data_size})")
+
+
+class Forces:
+    """Each actuator's force from the measured strokes: the frame's
+    restoring force at the loaded node (X, theta_1), by backward differences
+    as ``trial.simulate`` computes it, shared by the coupler (J^T F = f)."""
+
+    def __init__(self, dt: float):
+        self.dt = dt
+        self.frame = frame.build()
+        self.q_prev = None
+        self.v_prev = np.zeros(2)
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        q = geometry.dofs(y)
+        q_prev = q if self.q_prev is None else self.q_prev
+        v = (q - q_prev) / self.dt
+        a = (v - self.v_prev) / self.dt
+        self.q_prev, self.v_prev = q, v
+        f = self.frame.restoring_force(q, v, a)[:2]
+        return np.linalg.solve(geometry.JACOBIAN.T, f)
+
+
+def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], None],
+          log: Callable[[int, float, np.ndarray], None], stopping: Callable[[], bool],
+          idle_timeout: float) -> None:
+    """One session on ``conn`` (handshake done and accepted): messages until
+    the client ends it or closes, ``stopping()`` (checked every
+    ``TICK``), or nothing has come for ``idle_timeout`` s (TimeoutError).
+    ``log(seq, code, values)`` gets every message received; ``say`` the
+    session's lines."""
+    conn.settimeout(TICK)
+    last = time.monotonic()
+    rig = spec.build()
+    forces = Forces(rig.dt)
+    msg = np.zeros(data_size, dtype=DTYPE)
+    view = memoryview(msg).cast("B")
+    reply = np.zeros(data_size, dtype=DTYPE)
+    u = np.zeros(ACTUATORS)
+    commands = seq = 0
+    while True:
+        got = 0
+        while got < len(view):
+            try:
+                n = conn.recv_into(view[got:], len(view) - got)
+            except TimeoutError:
+                if stopping():
+                    say("the emulator is shutting down: closing")
+                    return
+                if time.monotonic() - last > idle_timeout:
+                    raise
+                continue
+            if n == 0:
+                say(f"the client closed the connection after {commands} commands"
+                    + (f" (in a message, {got} bytes)" if got else ""))
+                return
+            got += n
+            last = time.monotonic()
+        seq += 1
+        code = msg[0]
+        log(seq, float(code), msg[1:1 + ACTUATORS].copy())
+        if code == SET_TRIAL_RESPONSE:
+            commands += 1
+            new = msg[1:1 + ACTUATORS]
+            if np.all(np.isfinite(new)):
+                u = new.copy()
+            else:
+                say(f"non-finite command {new.tolist()} ignored: holding u = {u.tolist()} m")
+            rig.advance(u)
+        elif code == GET_DAQ_RESPONSE:
+            y = rig.measure()
+            reply[:ACTUATORS] = y
+            reply[ACTUATORS:2 * ACTUATORS] = forces(y)
+            conn.sendall(reply.tobytes())
+        elif code in (TERMINATE, SHUTDOWN):
+            say(f"{CODE_NAMES[int(code)]} ({int(code)}) after {commands} commands; last command "
+                f"u = {u.tolist()} m")
+            return
+        elif code in (OPEN, SETUP, EXECUTE, COMMIT_STATE):
+            continue
+        else:
+            say(f"unknown message code {code:g} ignored")

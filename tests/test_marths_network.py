@@ -1,0 +1,93 @@
+"""The maRTHS plant over OpenFresco's generic TCP protocol with vectors:
+``eadc rig-emulator --marths`` in its own process, the benchmark's trial
+driving it through ``engine.marths.remote.RemotePlant`` (issue 21, item 7)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.cli import main as eadc
+from engine.marths import frame, geometry, plant, trial
+from engine.marths.remote import RemotePlant
+from engine.rigs.openfresco import OpenFrescoError, OpenFrescoRig
+from engine.signals.synthetic import synthetic_accelerogram
+from support.emulators import started
+
+SECONDS = 2.0
+
+
+def _ground_motion() -> np.ndarray:
+    """The engine's own synthetic record at the plant's dt (no PEER file
+    needed), at 0.12 g, about the benchmark's 0.4 x El Centro."""
+    return synthetic_accelerogram(3, duration=SECONDS, dt=plant.DT, pga_g=0.12).acc
+
+
+def test_the_trial_over_the_network_gives_the_in_process_strokes_to_the_bit(tmp_path):
+    """Draw 3 of the plant with noise seed 130 in the emulator, and in
+    process: every stroke, target, volt and estimate is the same float, the
+    emulator received every command of both actuators, and the forces it
+    replies are the frame's restoring force shared by the coupler."""
+    xg = _ground_motion()
+    local = trial.simulate(xg, "coupled", seed=3, noise_seed=130, with_reference=False)
+    spec = ["--marths", "--marths-draw", "3", "--noise-seed", "130"]
+    with started({"marths": spec}, tmp_path) as emulators:
+        e = emulators["marths"]
+        with RemotePlant.connect("127.0.0.1", e.port) as rp:
+            remote = trial.simulate(xg, "coupled", rig=rp, with_reference=False)
+            forces = rp.forces
+        session = e.session_end()
+        assert "serving the maRTHS plant (uncertain draw 3, noise seed 130), 2 actuators" in "\n".join(e.lines)
+    for name in ("xa_m", "xa_t", "q_num", "q_hat", "volts"):
+        a, b = getattr(local.trial, name), getattr(remote.trial, name)
+        assert np.array_equal(a, b), (name, np.abs(a - b).max())
+    assert np.array_equal(local.tau_hat, remote.tau_hat) and np.array_equal(local.K_hat, remote.K_hat)
+    assert np.abs(local.trial.xa_m).max() > 1e-4   # the test moved the actuators
+
+    # the command log: one row per setTrialResponse, both actuators' commands
+    rows = [line.split(",") for line in (tmp_path / "marths.csv").read_text().splitlines()]
+    u = np.array([[float(v) for v in r[3:]] for r in rows if int(r[0]) == session and float(r[2]) == 3])
+    assert u.shape == (xg.size - 1, 2)
+    assert np.array_equal(plant.volts(u).T, local.trial.volts[:, :-1])
+
+    # the last reading's forces: J^T F is the frame's restoring force at
+    # (X, theta_1), from the measured strokes by backward differences
+    q = geometry.dofs(local.trial.xa_m[:, -3:])
+    v = np.diff(q, axis=1) / plant.DT
+    a = (v[:, 1] - v[:, 0]) / plant.DT
+    f = frame.build().restoring_force(q[:, 2], v[:, 1], a)[:2]
+    assert np.allclose(geometry.dof_forces(forces), f, rtol=1e-9, atol=1e-9)
+    assert np.abs(f).max() > 1.0
+
+
+def test_one_actuator_and_two_refuse_each_other_by_their_sizes(tmp_path):
+    """A one-actuator client at the maRTHS emulator, and the two-actuator
+    client at a one-actuator emulator: each emulator names the sizes it
+    serves and closes; the client says the peer refused the sizes."""
+    specs = {"marths": ["--marths"], "single": ["--rig", "first-order", "--set", f"dt={plant.DT}"]}
+    with started(specs, tmp_path) as emulators:
+        m, s = emulators["marths"], emulators["single"]
+        with pytest.raises(OpenFrescoError, match="refused the sizes") as one:
+            OpenFrescoRig.connect("127.0.0.1", m.port)
+        assert one.value.what == "closed" and "[1, 0, 0, 0, 0, 1, 0, 0, 1, 0, 256]" in str(one.value)
+        m.wait_for(r"wrong handshake \[1, 0, 0, 0, 0, 1, 0, 0, 1, 0, 256\]: expected \[2,0,0,0,0, 2,0,0,2,0, "
+                   r"data_size\] \(the maRTHS plant: 2 actuators")
+        with pytest.raises(OpenFrescoError, match="refused the sizes") as two:
+            RemotePlant.connect("127.0.0.1", s.port)
+        assert "[2, 0, 0, 0, 0, 2, 0, 0, 2, 0, 256]" in str(two.value)
+        s.wait_for(r"wrong handshake \[2, 0, 0, 0, 0, 2, 0, 0, 2, 0, 256\]: expected \[1,0,0,0,0, 1,0,0,1,0")
+        # the maRTHS emulator still serves the next client
+        with RemotePlant.connect("127.0.0.1", m.port) as rp:
+            y, _ = rp.step(np.array([1e-3, -1e-3]))
+        assert y.shape == (2,) and np.all(np.isfinite(y))
+    with pytest.raises(ValueError, match="data size of at least 4"):
+        RemotePlant.connect("127.0.0.1", m.port, data_size=3)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--marths", "--rig", "first-order"], "--rig would choose a one-actuator rig"),
+    (["--marths", "--drop-after", "5"], "without faults: the fault options (drop after 5 commands)"),
+    (["--marths-draw", "4"], "--marths-draw and --clip are options of --marths"),
+])
+def test_the_emulators_maRTHS_options_refuse_what_does_not_apply(argv, says, capsys):
+    assert eadc(["rig-emulator", "--port", "0", *argv]) == 2
+    assert says in capsys.readouterr().err
