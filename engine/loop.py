@@ -216,11 +216,12 @@ GUARD_SATURATED, GUARD_RIG_SATURATED, GUARD_VELOCITY = 32, 64, 128
 GUARDS_SATURATION = GUARD_SATURATED | GUARD_RIG_SATURATED | GUARD_VELOCITY
 
 
-def new_ring(capacity: int, event_capacity: int = 4096) -> Ring:
+def new_ring(capacity: int, event_capacity: int = 4096, width: int = N_FIELDS) -> Ring:
     """Ring of telemetry rows, the event table, and the control counters.
     An external substructure's columns (target, analysis_step,
-    analysis_t) are NaN unless its session writes them (OpenSees)."""
-    rows = np.zeros((capacity, N_FIELDS))
+    analysis_t) are NaN unless its session writes them (OpenSees).
+    ``width``: N_FIELDS, or N_FIELDS_WIDE for two actuators (engine.telemetry)."""
+    rows = np.zeros((capacity, width))
     rows[:, _TARGET] = rows[:, _ANALYSIS_STEP] = rows[:, _ANALYSIS_T] = np.nan
     return Ring(rows, np.zeros((event_capacity, 4)), np.zeros(3, dtype=np.int64))
 

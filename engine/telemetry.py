@@ -41,4 +41,27 @@ FIELDS = (
     "analysis_t",     # ... OpenSees' time sent with that step's target, s (NaN as the target)
 )
 N_FIELDS = len(FIELDS)
-COL = {name: i for i, name in enumerate(FIELDS)}
+"""The row of a run with one actuator."""
+
+# A run with two actuators (rig.kind = marths, engine.marths.run) has wider
+# rows: the columns above hold actuator 1's d, r, y, F and estimates, and
+# these follow them.  A one-actuator run's rows stop at N_FIELDS, so its
+# ring, recording and stream are what they were.
+ACTUATOR_2_FIELDS = (
+    "d_2",         # actuator 2: desired stroke for t_k, m
+    "r_2",         # ... command sent at step k, m
+    "y_2",         # ... measured stroke at t_k, m
+    "F_2",         # ... force at t_k, N
+    "tau_hat_2",   # ... its lag's estimate after step k, s
+    "k_hat_2",     # ... its gain's estimate (coupled: K_22), 1
+)
+DOF_FIELDS = (
+    "X_target",      # the specimen's DOFs the numerical substructure asks for at t_k: translation, m
+    "theta_target",  # ... rotation, rad
+    "X",             # the DOFs imposed, from the measured strokes (the coupler's inverse): translation, m
+    "theta",         # ... rotation, rad
+)
+WIDE_FIELDS = FIELDS + ACTUATOR_2_FIELDS + DOF_FIELDS
+N_FIELDS_WIDE = len(WIDE_FIELDS)
+"""The row of a run with two actuators."""
+COL = {name: i for i, name in enumerate(WIDE_FIELDS)}

@@ -45,9 +45,21 @@ from typing import IO, Any, Iterable
 
 import numpy as np
 
-from engine.telemetry import FIELDS
+from engine.telemetry import WIDE_FIELDS as FIELDS
 
-from .layout import COMPENSATOR, ESTIMATES, OPENSEES, SIGNALS, SUBSTRUCTURE, TIMING, TOPICS, UNITS, RecordingWarning
+from .layout import (
+    ACTUATOR_2,
+    COMPENSATOR,
+    DOFS,
+    ESTIMATES,
+    OPENSEES,
+    SIGNALS,
+    SUBSTRUCTURE,
+    TIMING,
+    TOPICS,
+    UNITS,
+    RecordingWarning,
+)
 from .reader import load, summary
 
 builtins_open = builtins.open
@@ -57,7 +69,7 @@ SUFFIXES = {"parquet": ".parquet", "csv": ".csv", "mat": ".mat", "h5": ".h5"}
 MEDIA_TYPES = {"parquet": "application/vnd.apache.parquet", "csv": "text/csv",
                "mat": "application/x-matlab-data", "h5": "application/x-hdf5"}
 _TOPIC_FIELDS = {ch.topic: ch.fields for ch in (SIGNALS, ESTIMATES, SUBSTRUCTURE, TIMING, COMPENSATOR,
-                                                         OPENSEES)}
+                                                         OPENSEES, ACTUATOR_2, DOFS)}
 
 
 class ExportError(ValueError):

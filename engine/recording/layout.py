@@ -34,6 +34,8 @@ UNITS = {
     "x_top": "m", "lateness": "s", "rtt": "s", "t_wall": "s", "a0": "1", "a1": "s", "a2": "s^2",
     "guards": "1", "tau_c": "s", "k_c": "1", "stability_margin": "1",
     "target": "m", "analysis_step": "1", "analysis_t": "s",
+    "d_2": "m", "r_2": "m", "y_2": "m", "F_2": "N", "tau_hat_2": "s", "k_hat_2": "1",
+    "X_target": "m", "theta_target": "rad", "X": "m", "theta": "rad",
 }
 
 
@@ -226,21 +228,28 @@ EVENTS_ID, EVENTS_TOPIC = 5, "/eadc/events"
 COMPENSATOR = StepChannel(6, "/eadc/compensator", "Compensator", ("t", "a0", "a1", "a2"))  # ATS coefficients
 # an OpenSees run (substructure.kind = opensees): the target each step heads for, its analysis step and time
 OPENSEES = StepChannel(7, "/eadc/opensees", "OpenSees", ("t", "target", "analysis_step", "analysis_t"))
+# a run with two actuators (rig.kind = marths): actuator 2's signals and estimates (actuator 1's are on
+# /eadc/signals and /eadc/estimates), and the specimen's DOFs, asked for and imposed
+ACTUATOR_2 = StepChannel(8, "/eadc/actuator2", "Actuator2", ("t", "d_2", "r_2", "y_2", "F_2", "tau_hat_2",
+                                                            "k_hat_2"))
+DOFS = StepChannel(9, "/eadc/dofs", "Dofs", ("t", "X_target", "theta_target", "X", "theta"))
 TOPICS = (SIGNALS.topic, ESTIMATES.topic, SUBSTRUCTURE.topic, TIMING.topic, EVENTS_TOPIC, COMPENSATOR.topic,
-          OPENSEES.topic)
+          OPENSEES.topic, ACTUATOR_2.topic, DOFS.topic)
 
 
 def step_channels(substructure: bool, timing: bool, version: int = FORMAT_VERSION,
-                  compensator: bool = False, opensees: bool = False) -> tuple[StepChannel, ...]:
+                  compensator: bool = False, opensees: bool = False,
+                  actuators: int = 1) -> tuple[StepChannel, ...]:
     """The per-step channels of a run, in the order of a step's messages:
     signals, estimates, then the substructure's, the timing, the
-    compensator's coefficients (an ATS compensator) and OpenSees' targets
-    (an OpenSees run) where the run has them."""
+    compensator's coefficients (an ATS compensator), OpenSees' targets
+    (an OpenSees run) and actuator 2's and the DOFs' (two actuators) where
+    the run has them."""
     timing_channel = TIMING if version >= 2 else TIMING_V1
     estimates = ESTIMATES if version >= 3 else ESTIMATES_V2
     return ((SIGNALS, estimates) + ((SUBSTRUCTURE,) if substructure else ())
             + ((timing_channel,) if timing else ()) + ((COMPENSATOR,) if compensator else ())
-            + ((OPENSEES,) if opensees else ()))
+            + ((OPENSEES,) if opensees else ()) + ((ACTUATOR_2, DOFS) if actuators > 1 else ()))
 
 
 def schema_records(channels: tuple[StepChannel, ...]) -> list[bytes]:
@@ -350,9 +359,13 @@ def iso(ns: int) -> str:
 
 
 def run_metadata(run_id: str, config: dict, info: dict, substructure: bool,
-                 timing: bool, start_ns: int, compensator: bool = False, opensees: bool = False) -> dict[str, str]:
+                 timing: bool, start_ns: int, compensator: bool = False, opensees: bool = False,
+                 actuators: int = 1) -> dict[str, str]:
     """The "run" Metadata record.  ``info`` and ``config`` are stored whole
-    as JSON; the keys a recordings list shows are also stored flat."""
+    as JSON; the keys a recordings list shows are also stored flat.
+    ``actuators`` is written only when above 1, so a one-actuator run's
+    file is what it was."""
+    extra = {"actuators": str(actuators)} if actuators > 1 else {}
     return {
         "format": "eadc-lab",
         "format_version": str(FORMAT_VERSION),
@@ -367,6 +380,7 @@ def run_metadata(run_id: str, config: dict, info: dict, substructure: bool,
         "timing": "true" if timing else "false",
         "compensator": "true" if compensator else "false",
         "opensees": "true" if opensees else "false",
+        **extra,
         "config": dumps(config),
         "info": dumps(info),
     }

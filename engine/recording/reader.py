@@ -66,6 +66,7 @@ class Recording:
     timing: bool = False
     compensator: bool = False
     opensees: bool = False
+    actuators: int = 1
     write_error: str | None = None
     format_version: int = FORMAT_VERSION
     damage: list[dict] = field(default_factory=list)
@@ -246,13 +247,14 @@ class _RunMeta:
             self.timing = meta["timing"] == "true"
             self.compensator = meta.get("compensator") == "true"   # written since the ATS compensator
             self.opensees = meta.get("opensees") == "true"         # written since OpenSees' targets
+            self.actuators = int(meta.get("actuators", "1"))      # written for two actuators only
             self.config = _stored_config(json.loads(meta["config"]))
             self.info = json.loads(meta["info"])
         except (KeyError, ValueError) as exc:
             raise RecordingError(f"{path}: the \"run\" metadata is damaged ({exc})") from None
         self.start_time = meta.get("start_time", "")
         self.layout = StepLayout(step_channels(self.substructure, self.timing, self.version, self.compensator,
-                                                  self.opensees))
+                                                  self.opensees, self.actuators))
 
 
 class _ChunkError(Exception):
@@ -442,7 +444,7 @@ def load(path, steps=None) -> Recording:
                      metrics=metrics, n_steps=decoded.n_read, complete=walked.complete,
                      recovered_note=note, start_ns=run.start_ns,
                      substructure=run.substructure, timing=run.timing, compensator=run.compensator,
-                     opensees=run.opensees,
+                     opensees=run.opensees, actuators=run.actuators,
                      write_error=(run_end or {}).get("write_error") or None, format_version=run.version,
                      damage=damage)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.telemetry import COL, N_FIELDS
+from engine.telemetry import COL, N_FIELDS, N_FIELDS_WIDE
 
 from .layout import RECOVERED_REASON, RecordingError, RecordingWarning
 from .reader import Recording, load
@@ -74,10 +74,10 @@ def recover(path, out=None) -> Path:
 def _rewrite(rec: Recording, tmp: Path, original: str) -> None:
     w = RecordingWriter(tmp, run_id=rec.run_id, config=rec.config, info=rec.info,
                         substructure=rec.substructure, timing=rec.timing, start_ns=rec.start_ns,
-                        compensator=rec.compensator, opensees=rec.opensees,
+                        compensator=rec.compensator, opensees=rec.opensees, actuators=rec.actuators,
                         chunk_seconds=math.inf)
     try:
-        rows = np.zeros((rec.n_steps, N_FIELDS))
+        rows = np.zeros((rec.n_steps, N_FIELDS if rec.actuators == 1 else N_FIELDS_WIDE))
         for name, values in rec.signals.items():
             rows[:, COL[name]] = values
         t = rows[:, COL["t"]]

@@ -28,7 +28,7 @@ import numpy as np
 import zstandard
 
 from engine import __version__
-from engine.telemetry import COL, N_FIELDS
+from engine.telemetry import COL, N_FIELDS, N_FIELDS_WIDE
 
 from .layout import (
     EVENTS_ID, MAGIC, OP_CHUNK, OP_CHUNK_INDEX, OP_DATA_END, OP_FOOTER, OP_HEADER, OP_MESSAGE, OP_MESSAGE_INDEX,
@@ -121,7 +121,8 @@ class RecordingWriter:
 
     def __init__(self, path, *, run_id: str, config: dict, info: dict, substructure: bool,
                  timing: bool, start_ns: int | None = None, chunk_seconds: float = 1.0,
-                 chunk_bytes: int = 4 << 20, compensator: bool = False, opensees: bool = False):
+                 chunk_bytes: int = 4 << 20, compensator: bool = False, opensees: bool = False,
+                 actuators: int = 1):
         self.path = Path(path)
         self.run_id = run_id
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
@@ -133,7 +134,9 @@ class RecordingWriter:
         self.events_on_disk = 0
         self.closed = False
         self.error: RecordingWriteError | None = None   # the first write error, if any
-        self._layout = StepLayout(step_channels(substructure, timing, compensator=compensator, opensees=opensees))
+        self._layout = StepLayout(step_channels(substructure, timing, compensator=compensator, opensees=opensees,
+                                                actuators=actuators))
+        self._width = N_FIELDS if actuators == 1 else N_FIELDS_WIDE   # the rows write_block takes
         self._lock = threading.RLock()
         self._cctx = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._chunk: _OpenChunk | None = None
@@ -158,7 +161,7 @@ class RecordingWriter:
         head = [MAGIC, record(OP_HEADER, pack_string("") + pack_string(f"eadc-lab {__version__}")),
                 *self._schemas, *self._channels]
         head.append(self._metadata("run", run_metadata(run_id, config, info, substructure, timing, self.start_ns,
-                                                            compensator, opensees),
+                                                            compensator, opensees, actuators),
                                    at=sum(map(len, head))))
         try:
             self._emit(head)
@@ -183,9 +186,9 @@ class RecordingWriter:
             A chunk could not be written (or an earlier one could not).
         """
         rows = np.asarray(rows, dtype=np.float64)
-        if rows.ndim != 2 or rows.shape[1] != N_FIELDS:
-            raise ValueError(f"write_block wants rows of shape (n, {N_FIELDS}) in the order of "
-                             f"engine.telemetry.FIELDS, got shape {rows.shape}")
+        if rows.ndim != 2 or rows.shape[1] != self._width:
+            raise ValueError(f"write_block wants rows of shape (n, {self._width}) in the order of "
+                             f"engine.telemetry.WIDE_FIELDS, got shape {rows.shape}")
         if len(rows) == 0:
             return
         t = rows[:, COL["t"]]
