@@ -65,6 +65,13 @@ def format_metrics(metrics: dict) -> str:
         ("peak base acceleration", "peak_base_acceleration", "m/s^2"),
         ("peak isolator displacement", "peak_isolator_displacement", "m"),
         ("stability margin (least)", "stability_margin", ""),
+        # a run with two actuators (rig.kind = marths): the benchmark's criteria
+        ("J1 delay, actuator 1", "J1_1", "s"), ("J1 delay, actuator 2", "J1_2", "s"),
+        ("J2 NRMS, actuator 1", "J2_1", "%"), ("J2 NRMS, actuator 2", "J2_2", "%"),
+        ("inter-actuator delay", "sync", "samples"),
+        ("J5 NRMS of X (imposed)", "J5_X", "%"), ("J5 NRMS of theta", "J5_theta", "%"),
+        ("J7 NRMS of X vs reference", "J7_X", "%"), ("J7 NRMS of theta", "J7_theta", "%"),
+        ("largest command", "max_volts", "V"), ("realizable (<= 3.8 V)", "realizable", ""),
         ("overruns", "overrun_pct", "%"), ("lateness p99", "lateness_p99_us", "us"),
         ("steps", "steps", ""), ("wall time", "wall_s", "s"),
     ]

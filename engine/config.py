@@ -231,7 +231,7 @@ class SubstructureConfig(_KindSection):
     PRESENT: ClassVar[bool] = True          # a numerical substructure (none: not)
     NEEDS_GROUND_MOTION: ClassVar[bool] = True   # the loop integrates it from xg_dd
     EXTERNAL: ClassVar[bool] = False   # another program integrates it and sends targets (OpenSees)
-    kind: Literal["none", "base-isolated", "mdof", "opensees"] = "none"
+    kind: Literal["none", "base-isolated", "mdof", "opensees", "marths"] = "none"
 
 
 class NoSubstructure(SubstructureConfig):
@@ -352,8 +352,22 @@ class OpenSeesSubstructure(SubstructureConfig):
                               key="substructure.extrapolation", value=self.extrapolation)
 
 
+class MarthsSubstructure(SubstructureConfig):
+    """The multi-axial benchmark's 29-DOF numerical substructure (the
+    3-storey 4-bay reference frame minus the physical frame's partition,
+    Newmark average acceleration; engine.marths, docs/marths.md)."""
+
+    kind: Literal["marths"] = "marths"
+
+    def check_run(self, run: RunConfig) -> None:
+        if run.rig.ACTUATORS != 2:
+            raise ConfigError("substructure.kind = marths is loaded at its interface by two actuators: set "
+                              "rig.kind = marths (or take the preset marths)", key="substructure.kind",
+                              value="marths")
+
+
 Substructure = _kinds(SubstructureConfig, NoSubstructure, BaseIsolatedSubstructure, MdofSubstructure,
-                      OpenSeesSubstructure)
+                      OpenSeesSubstructure, MarthsSubstructure)
 
 
 class ScheduleStep(_Section):
@@ -487,7 +501,9 @@ class RigConfig(_KindSection):
 
     SECTION: ClassVar[str] = "rig"
     DEFAULT_KIND: ClassVar[str] = "first-order"
-    kind: Literal["first-order", "servo-hydraulic", "benchmark", "identified", "openfresco-tcp"] = "first-order"
+    ACTUATORS: ClassVar[int] = 1   # actuators the rig drives in one step
+    kind: Literal["first-order", "servo-hydraulic", "benchmark", "identified", "openfresco-tcp",
+                  "marths"] = "first-order"
     stroke: float = Field(0.25, gt=0, le=5.0, description="command saturation |r| <= stroke, m")
     max_velocity: float | None = Field(
         None, gt=0, le=100.0,
@@ -568,7 +584,46 @@ class OpenFrescoTcpRig(RigConfig):
                        "docs/real-rig.md")
 
 
-Rig = _kinds(RigConfig, FirstOrderRig, ServoHydraulicRig, BenchmarkRig, IdentifiedRig, OpenFrescoTcpRig)
+class MarthsRig(RigConfig):
+    """The multi-axial benchmark's rig (engine.marths, docs/marths.md): two
+    actuators through a coupler on a one-storey frame, the 2 x 2 control
+    plant with its noise, 18-bit quantisation and the 3.8 V command limit;
+    the frame's restoring force fed back.  Fast mode only; the safety limits
+    apply to each actuator."""
+
+    ACTUATORS: ClassVar[int] = 2
+    kind: Literal["marths"] = "marths"
+    seed: int | None = Field(None, ge=0, le=SEED_MAX,
+                             description="marths: the uncertain plant drawn with this seed (engine.marths.plant.draw); "
+                             "none: the nominal plant")
+    noise_seed: int | None = Field(123, ge=0, le=SEED_MAX,
+                                   description="marths: seed of the strokes' measurement noise (123: the benchmark's "
+                                   "nominal trial); none: no noise")
+    clip: StrictBool = Field(False, description="marths: saturate the commands at 3.8 V before the plant (the "
+                             "benchmark does not; it judges a trial that exceeds them not realizable)")
+
+    def check_run(self, run: RunConfig) -> None:
+        if run.substructure.kind != "marths":
+            raise ConfigError("rig.kind = marths closes its loop through the benchmark's numerical substructure: "
+                              "set substructure.kind = marths (or take the preset marths)",
+                              key="substructure.kind", value=run.substructure.kind)
+        if run.mode != "fast":
+            raise ConfigError("rig.kind = marths runs in fast mode only: its step is Python (about 0.1-0.2 ms), "
+                              "and a realtime loop for several actuators is not built yet; set mode = fast",
+                              key="mode", value=run.mode)
+        if run.compensator.kind not in ("none", "eadc", "coupled"):
+            raise ConfigError(f"compensator.kind = {run.compensator.kind} drives one actuator; with rig.kind = "
+                              "marths choose none, eadc (one EKF and eq. (19) per actuator) or coupled",
+                              key="compensator.kind", value=run.compensator.kind)
+        c = run.compensator
+        if c.kind == "eadc" and (c.inverse != "eq19" or c.feedback != "none"):
+            raise ConfigError("with rig.kind = marths the eadc compensator is eq. (19) per actuator: "
+                              "compensator.inverse = eq19 and compensator.feedback = none",
+                              key="compensator.inverse" if c.inverse != "eq19" else "compensator.feedback")
+
+
+Rig = _kinds(RigConfig, FirstOrderRig, ServoHydraulicRig, BenchmarkRig, IdentifiedRig, OpenFrescoTcpRig,
+             MarthsRig)
 
 
 class EstimatorConfig(_Section):
@@ -627,7 +682,7 @@ class CompensatorConfig(_KindSection):
 
     SECTION: ClassVar[str] = "compensator"
     DEFAULT_KIND: ClassVar[str] = "eadc"
-    kind: Literal["eadc", "none", "model-based", "polynomial", "ats"] = "eadc"
+    kind: Literal["eadc", "none", "model-based", "polynomial", "ats", "coupled"] = "eadc"
 
 
 class EadcCompensator(CompensatorConfig):
@@ -727,8 +782,23 @@ class AtsCompensator(CompensatorConfig):
                               "1,000,000 steps", key="compensator.window", value=self.window)
 
 
+class CoupledCompensator(CompensatorConfig):
+    """Several actuators on one specimen (rig.kind = marths): one EKF of
+    each actuator's lag and the gain matrix K, K_hat^-1 d, then eq. (19) per
+    actuator (engine.marths.coupled, docs/marths.md)."""
+
+    kind: Literal["coupled"] = "coupled"
+    alpha: float = _alpha()
+
+    def check_run(self, run: RunConfig) -> None:
+        if run.rig.ACTUATORS < 2:
+            raise ConfigError("compensator.kind = coupled compensates several actuators together: it needs "
+                              "rig.kind = marths; for one actuator choose eadc", key="compensator.kind",
+                              value="coupled")
+
+
 Compensator = _kinds(CompensatorConfig, EadcCompensator, NoCompensator, ModelBasedCompensator,
-                     PolynomialCompensator, AtsCompensator)
+                     PolynomialCompensator, AtsCompensator, CoupledCompensator)
 
 # the sections with kinds, by their key in the run config
 KIND_SECTIONS: dict[str, type[_KindSection]] = {
@@ -777,6 +847,7 @@ class RunConfig(_Section):
                               "set excitation.kind = ground-motion", key="substructure.kind")
         # each kind's rules against dt and the rig (opensees' analysis_dt, ats' window, the eadc's feedback)
         self.substructure.check_run(self)
+        self.rig.check_run(self)
         self.compensator.check_run(self)
         if self.n_steps > MAX_STEPS:
             raise ValueError(f"duration / dt = {self.n_steps} steps is too many: allowed at most {MAX_STEPS:,}")

@@ -99,6 +99,19 @@ PRESETS: dict[str, dict[str, Any]] = {
     "test-c": _merge(_SHEAR_TEST, {"excitation": {"amplitude": 0.05, "frequency": 1.0}, "rig": {"kp": 800.0}}),
     "case1": _RTHS,
     "case2": _merge(_RTHS, {"substructure": {"isolated_period": 2.0}}),
+    # the multi-axial benchmark (docs/marths.md): two actuators, the coupled
+    # EADC, at the benchmark's dt; the embedded synthetic record at 0.12 g
+    # (about its 0.4 x El Centro) and 5 s of decay after it.  A PEER record:
+    # --set excitation.file=I-ELC180.AT2 --set excitation.pga=0.125
+    "marths": {
+        "duration": 15.0, "dt": 1 / 1024,
+        "excitation": {"kind": "ground-motion", "file": None, "seed": 1, "pga": 0.12},
+        "substructure": {"kind": "marths"},
+        "rig": {"kind": "marths"},
+        "compensator": {"kind": "coupled", "alpha": 10.0},
+        # R the strokes' noise variance (the Band-Limited White Noise's 1.5e-7 mm^2 s at dt)
+        "estimator": {"tau0": 0.01, "k0": 1.0, "R": 1.536e-10, "P0": [1e-6, 1e-4, 1e-2]},
+    },
 }
 
 DESCRIPTIONS = {
@@ -111,6 +124,7 @@ DESCRIPTIONS = {
     "test-c": "isolator shear test: sine 0.05 m at 1 Hz, Kp=800",
     "case1": "RTHS base-isolated building, isolated period 1 s, dt=0.1 ms, 10 s ground motion",
     "case2": "RTHS base-isolated building, isolated period 2 s, dt=0.1 ms, 10 s ground motion",
+    "marths": "multi-axial benchmark: 2 actuators on a frame, coupled EADC, 29-DOF substructure, fast mode",
 }
 
 

@@ -67,8 +67,10 @@ def mdof(cfg: SubstructureConfig) -> Structure:
     return Structure(M, C, K, cfg.interface_dof, f"{len(M)}-DOF linear model, interface DOF {cfg.interface_dof}")
 
 
-# substructure kind -> the structure the loop integrates (none and opensees: none in the loop)
-_STRUCTURES = {"none": lambda cfg: None, "base-isolated": base_isolated, "mdof": mdof, "opensees": lambda cfg: None}
+# substructure kind -> the structure the loop integrates (none and opensees: none in the loop;
+# marths: the maRTHS run's own, engine.marths.run)
+_STRUCTURES = {"none": lambda cfg: None, "base-isolated": base_isolated, "mdof": mdof, "opensees": lambda cfg: None,
+               "marths": lambda cfg: None}
 
 
 def stable_dt(structure: Structure) -> float:

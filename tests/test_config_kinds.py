@@ -98,7 +98,7 @@ def test_a_kind_that_is_none_of_the_sections_is_refused_with_the_choices():
     with pytest.raises(ConfigError) as err:
         build_config("sim3", sets=["compensator.kind=lead"])
     assert err.value.key == "compensator.kind" and err.value.value == "lead"
-    assert "allowed: 'eadc', 'none', 'model-based', 'polynomial' or 'ats'" in err.value.errors[0]["message"]
+    assert "allowed: 'eadc', 'none', 'model-based', 'polynomial', 'ats' or 'coupled'" in err.value.errors[0]["message"]
 
 
 def test_a_section_without_kind_is_its_default_kind():
@@ -131,9 +131,9 @@ def test_a_file_or_body_layer_changes_a_kind_as_a_set_does():
 
 
 def test_fields_given_with_the_kind_or_after_it_are_checked_strictly():
-    with pytest.raises(ConfigError, match="compensator.alpha is an eadc or model-based field"):
+    with pytest.raises(ConfigError, match="compensator.alpha is an eadc or model-based or coupled field"):
         build_config("sim3", sets=["compensator.kind=none", "compensator.alpha=20"])
-    with pytest.raises(ConfigError, match="compensator.alpha is an eadc or model-based field"):
+    with pytest.raises(ConfigError, match="compensator.alpha is an eadc or model-based or coupled field"):
         build_config("sim3", {"compensator": {"kind": "none", "alpha": 20.0}})
     # given in a layer before the one that changes the kind: the replaced kind's, dropped
     assert build_config("sim3", sets=["compensator.alpha=20", "compensator.kind=none"]).compensator.kind == "none"
@@ -190,7 +190,7 @@ def test_every_literal_kind_has_its_model_and_its_builder():
         assert tuple(base.KINDS) == typing.get_args(base.model_fields["kind"].annotation)
     assert set(RigConfig.KINDS) == set(rigs._BUILDERS) | set(KIND_CODES)
     assert set(rigs._DESCRIBE) == set(KIND_CODES)
-    assert set(CompensatorConfig.KINDS) == set(compensator.KINDS)
+    assert set(CompensatorConfig.KINDS) == set(compensator.KINDS) | set(compensator.SEVERAL_ACTUATORS)
     assert set(ExcitationConfig.KINDS) == set(factory._BUILDERS)
     assert set(SubstructureConfig.KINDS) == set(substructure._STRUCTURES)
 

@@ -98,7 +98,7 @@ def is_simulated(cfg: RigConfig | dict) -> bool:
     as the ``simulated`` attribute of the rig it builds, before any rig is
     built or connected (a plan, a server's permission check, a replay)."""
     kind = cfg.get("kind", "first-order") if isinstance(cfg, dict) else cfg.kind
-    return kind in KIND_CODES
+    return kind in KIND_CODES or kind in _PYTHON_SIMULATED
 
 
 def make_rig(cfg: RigConfig, dt: float) -> Rig:
@@ -167,5 +167,13 @@ def _simulated_rig(cfg: RigConfig, dt: float) -> Rig:
     return SimulatedRig(kind, simulated.initial_state(kind), par, rng, f"{text}; {', '.join(extras)}")
 
 
+def _marths_rig(cfg: RigConfig, dt: float) -> Rig:
+    from ..marths.run import MarthsRig  # scipy's plant: only for these runs
+
+    return MarthsRig(cfg, dt)
+
+
 # rig kind -> the function that builds it (a simulated kind, not listed: ``_simulated_rig``)
-_BUILDERS = {"openfresco-tcp": _openfresco_rig}
+_BUILDERS = {"openfresco-tcp": _openfresco_rig, "marths": _marths_rig}
+# simulated rigs in Python, not compiled kernels (their kind has no KIND_CODES entry)
+_PYTHON_SIMULATED = ("marths",)

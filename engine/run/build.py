@@ -32,6 +32,7 @@ class Parts:
     lp: loop.Loop
     stability: stability.StabilityMonitor | None  # RTHS runs: the live margin
     site: object = None   # engine.opensees.ElementSite: OpenSees integrates the structure
+    marths: object = None  # engine.marths.run.Benchmark: two actuators (rig.kind = marths)
 
     @property
     def simulated(self) -> bool:
@@ -60,6 +61,8 @@ def build(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, da
     rig to use instead of building one, ``data_dirs`` the only folders
     ``excitation.file`` may name (None: any file)."""
     n = cfg.n_steps
+    if cfg.rig.ACTUATORS > 1:
+        return build_marths(cfg, safety_par, stop, rig, data_dirs)
     from_opensees = isinstance(cfg.substructure, OpenSeesSubstructure)
     # OpenSees integrates the structure with its own record: the targets
     # it sends are written into the prescribed d as they come (engine.opensees_run)
@@ -116,6 +119,27 @@ def build(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, da
         est=loop.Estimator(x0, P0, estimator.make_par(cfg.estimator, cfg.dt)),
         ns=loop.Substructure(ns_par, ns_state), comp=loop.Compensator(comp_par, comp_state), lp=lp,
         stability=monitor, site=site)
+
+
+def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, data_dirs=None) -> Parts:
+    """The parts of a run with the maRTHS benchmark's two actuators
+    (``engine.marths.run``): the compiled skeleton's loop and ring, the
+    benchmark's plant, substructure and compensators in Python."""
+    from ..marths import run as marths_run  # scipy's plant: only for these runs
+
+    n = cfg.n_steps
+    # n + 1 samples: the step toward t_k+1 takes the ground acceleration there
+    exc = make_excitation(cfg.excitation, cfg.dt, n + 1, data_dirs)
+    structure = marths_run.Structure(cfg.dt)
+    rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
+    lp = loop.new_loop(cfg.dt, n, False, False, cfg.watchdog_consecutive, cfg.watchdog_window,
+                       cfg.max_overrun_fraction, safety_par)._replace(stop=stop)
+    empty = np.zeros(0)
+    return Parts(
+        excitation=exc, structure=structure, rig=rig, compiled=None, drive=loop.Drive(exc.xg_dd, empty),
+        est=loop.Estimator(np.zeros(3), np.zeros((3, 3)), empty), ns=loop.Substructure(empty, empty),
+        comp=loop.Compensator(empty, empty), lp=lp, stability=None,
+        marths=marths_run.Benchmark(cfg, exc.xg_dd, rig, structure))
 
 
 def check_start(rig, safety_par: np.ndarray) -> None:

@@ -27,6 +27,7 @@ from .. import __version__, loop, opensees_run, safety
 from ..config import AtsCompensator, RunConfig
 from ..jsonable import jsonable
 from ..rigs import is_simulated
+from ..telemetry import N_FIELDS, N_FIELDS_WIDE
 from . import outcome, plan
 from .build import Parts, build, rig_simulated
 from .drain import Drain, Recorder, empty_columns
@@ -263,7 +264,8 @@ class Run:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         return RecordingWriter(
             self.path, run_id=self.id, config=cfg.model_dump(mode="json"), info=self._info(parts),
-            substructure=parts.structure is not None,
+            substructure=parts.structure is not None and parts.marths is None,
+            actuators=cfg.rig.ACTUATORS,
             timing=cfg.mode == "realtime" or not parts.simulated,
             compensator=isinstance(cfg.compensator, AtsCompensator),
             opensees=parts.site is not None)
@@ -281,7 +283,8 @@ class Run:
             realtime = cfg.mode == "realtime"
             capacity = self._ring_capacity or (
                 max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17)
-            return Drain(cfg, loop.new_ring(capacity), recorder, Health(cfg, timed=not parts.simulated),
+            ring = loop.new_ring(capacity, width=N_FIELDS if parts.marths is None else N_FIELDS_WIDE)
+            return Drain(cfg, ring, recorder, Health(cfg, timed=not parts.simulated),
                          StabilityGate(cfg, parts.stability, self._stop), parts.lp.state, self._listeners,
                          self._operator_events)
         except BaseException as exc:
@@ -369,7 +372,10 @@ class Run:
                 self._link_error = p.rig.link_error()
             return
         loop.start_clock(p.lp, time.monotonic() + 0.001)
-        if p.compiled is not None:
+        if p.marths is not None:
+            from ..marths.run import steps as marths_steps
+            marths_steps(p, ring)
+        elif p.compiled is not None:
             loop.run_steps(0, p.drive, p.est, p.ns, p.comp, p.compiled, p.lp, ring)
             if p.lp.state[loop.L_END] == loop.END_NETWORK:
                 self._link_error = p.rig.link_error()
@@ -409,6 +415,8 @@ class Run:
             drain.add_event(n * cfg.dt, "abort", reason, {"step": n_test, "steps": n})
         kept = {name: col[:n] for name, col in drain.kept.items()}
         self.metrics = outcome.run_metrics(cfg, kept, n, n_test)
+        if parts.marths is not None:   # the benchmark's criteria (J1-J10, sync, realizable)
+            self.metrics = parts.marths.metrics(self.metrics, n_test)
         gate = drain.gate
         if gate.margin_min is not None:
             # the run's least margin (above 1: stable; None: stable whatever the delay)

@@ -1,0 +1,263 @@
+"""A run with the maRTHS benchmark's two actuators (``rig.kind = marths``):
+the rig, the parts and the step, inside the engine's run (``engine.run``:
+its thread, ring, drain, recording, events and end).
+
+Step k is ``trial.simulate``'s (read -> estimate -> integrate -> compensate
+-> write), with the interlocks of ``engine.loop.guarded_step`` on each
+actuator:
+
+    read        y_k (both strokes) from the plant; F_k, each actuator's
+                force: the frame's restoring force at (X, theta_1) from the
+                measured DOFs, shared by the coupler (J^T F = f)
+    check       each actuator's reading (engine.safety.check_reading)
+    estimate    the compensator's EKFs on (r_{k-1}, y_k)
+    integrate   the 29-DOF substructure one Newmark step under xg_dd(t_k+1)
+                and f -> the target (X, theta)_{k+1} -> strokes d_{k+1}
+    compensate  r_k: none (r = d), eadc (eq. (19) per actuator) or coupled
+                (K_hat^-1 d, then eq. (19) per actuator)
+    check       each actuator's command (engine.safety.check_command)
+    write       r_k to the plant, held over [t_k, t_k+1)
+
+The skeleton around it is the engine's, compiled (``loop.begin_step``,
+``loop.end_step``: stop requests, the ring's room, overruns, the row
+published), called from a Python loop as ``engine.run.steps.python_loop``.
+The actuators share one safe state: a trip of either, or a stop, holds both
+commands and ramps both to rest on one schedule, planned for the actuator
+farthest from rest (``loop.state[L_R_PREV]`` holds its command, which the
+compiled planners read), so the other ramps more slowly and both arrive at
+the same step.
+
+Rows are ``telemetry.N_FIELDS_WIDE`` wide: actuator 1 in the usual columns
+(d, r, y, F, tau_hat, k_hat), actuator 2 and the DOFs X, theta after them.
+The benchmark's criteria J1-J10, the synchronisation figures and the
+realizable verdict are the run's metrics (``metrics``), over the test's
+steps, with the reference structure run on the same record afterwards.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .. import loop, safety
+from ..config import RunConfig
+from ..telemetry import COL
+from . import criteria, frame, geometry, plant, reference, trial
+from .substructure import Numerical
+
+ACTUATORS = 2
+_NAN_COLUMNS = [COL[c] for c in ("P_y", "P_tau", "P_k", "innovation", "tau_true", "k_true", "a0", "a1", "a2",
+                                 "tau_c", "k_c", "a_abs", "x_top")]
+_A1 = [COL[c] for c in ("d", "r", "y", "F", "tau_hat", "k_hat")]
+_A2 = [COL[c] for c in ("d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2")]
+_DOFS = [COL[c] for c in ("X_target", "theta_target", "X", "theta")]
+_T, _XG_DD, _GUARDS = COL["t"], COL["xg_dd"], COL["guards"]
+
+
+class MarthsRig:
+    """The benchmark's plant as a run's rig (``engine.rigs.make_rig``): two
+    strokes read, two commands written; simulated."""
+
+    simulated = True
+    actuators = ACTUATORS
+
+    def __init__(self, cfg, dt: float):
+        params = plant.NOMINAL if cfg.seed is None else plant.draw(cfg.seed)
+        self.plant = plant.Plant(params, dt=dt, seed=cfg.noise_seed, clip=cfg.clip)
+        which = "nominal" if cfg.seed is None else f"uncertain draw {cfg.seed}"
+        noise = "no noise" if cfg.noise_seed is None else f"noise seed {cfg.noise_seed}"
+        self.description = (f"maRTHS benchmark plant ({which}, {noise}{', clipped at 3.8 V' if cfg.clip else ''}): "
+                            "2 actuators through a coupler on a one-storey frame")
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class Structure:
+    """The 29-DOF numerical substructure, as ``Parts.structure``."""
+
+    description = ("maRTHS numerical substructure: 29 DOFs (the 3-storey 4-bay frame minus the physical "
+                   "frame's partition), Newmark average acceleration")
+
+    def __init__(self, dt: float):
+        self.numerical = Numerical(dt)
+
+
+class Benchmark:
+    """The maRTHS parts of a run (``Parts.marths``) and what the step keeps:
+    the commands, the safe state's holds, and the test's signals for the
+    criteria."""
+
+    def __init__(self, cfg: RunConfig, xg_dd: np.ndarray, rig: MarthsRig, structure: Structure):
+        dt, n = cfg.dt, cfg.n_steps
+        self.dt, self.n = dt, n
+        self.xg = xg_dd               # n + 1 samples: the step toward t_k+1 takes xg_dd(t_k+1)
+        self.plant = rig.plant
+        self.frame = frame.build()
+        self.num = structure.numerical
+        alpha = (cfg.compensator.alpha,) * ACTUATORS if hasattr(cfg.compensator, "alpha") else trial.ALPHA
+        self.controller = trial.make_controller(cfg.compensator.kind, dt, cfg.estimator, None, alpha)
+        self.rest = cfg.rig.safety.rest_position
+        self.r_prev = np.zeros(ACTUATORS)
+        self.hold = np.zeros(ACTUATORS)
+        self.plan_k0 = -1.0
+        self.y = np.zeros(ACTUATORS)
+        self.d = np.zeros(ACTUATORS)          # the targets for t_k
+        self.q_target = np.zeros(2)
+        self.q_prev = None
+        self.v_prev = np.zeros(2)
+        # the test's signals, sampled as trial.simulate's (criteria.Trial)
+        self.xa_t = np.zeros((2, n + 1))
+        self.xa_m = np.zeros((2, n + 1))
+        self.q_hat = np.zeros((2, n + 1))
+        self.q_num = np.zeros((2, n + 1))
+        self.storeys = np.zeros((4, n + 1))
+        self.volts = np.zeros((2, n + 1))
+
+    # --- one step ------------------------------------------------------------
+    def read(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """y_k, each actuator's force F_k, and the DOFs' restoring force f."""
+        y = self.plant.measure() if k == 0 else self.y
+        self.y = y
+        q = geometry.dofs(y)
+        q_prev = q if self.q_prev is None else self.q_prev
+        v = (q - q_prev) / self.dt
+        a = (v - self.v_prev) / self.dt
+        self.q_prev, self.v_prev = q, v
+        f = self.frame.restoring_force(q, v, a)
+        return y, np.linalg.solve(geometry.JACOBIAN.T, f[:2]), f
+
+    def step(self, k: int, lp: loop.Loop, row: np.ndarray, ring: loop.Ring) -> tuple[np.ndarray, bool]:
+        """Step k between read and write, interlocks included; returns
+        (r_k, done): done once the safe state has brought both to rest."""
+        ls, sp = lp.state, lp.safety
+        y, F, f = self.read(k)
+        if ls[loop.L_SAFE] == 0:
+            tripped = self._check(k, [safety.check_reading(sp, y[i], F[i], self.r_prev[i])
+                                      for i in range(ACTUATORS)], lp, ring)
+            if not tripped:
+                target = self.num.step(self.xg[k + 1], f)
+                d_next = geometry.strokes(target)
+                r = self.controller.command(d_next, y)
+                tripped = self._check(k, [safety.check_command(sp, r[i], self.r_prev[i], self.dt)
+                                          for i in range(ACTUATORS)], lp, ring)
+                if not tripped:
+                    self._publish(k, row, y, F, r, self.xg[k])
+                    self.xa_t[:, k + 1] = d_next
+                    self.q_num[:, k + 1] = target
+                    self.storeys[:, k + 1] = reference.storeys(self.num.u)
+                    self.d, self.q_target = d_next, target
+                    self._sent(r, lp)
+                    return r, False
+        return self._safe(k, lp, row, ring, y, F)
+
+    def wrote(self, k: int, r: np.ndarray, safe: bool) -> None:
+        """r_k held over one dt: the plant moves to t_k+1 (the write)."""
+        self.y, v = self.plant.step(r)
+        if not safe:
+            self.volts[:, k] = v
+            self.xa_m[:, k + 1] = self.y
+            self.q_hat[:, k + 1] = geometry.dofs(self.y)
+
+    def _check(self, k, results, lp, ring) -> bool:
+        """The first actuator's trip of ``results`` (code, a, b), as
+        ``guarded_step`` records one; the tripped command is never sent."""
+        for code, a, b in results:
+            if code != safety.TRIP_NONE:
+                loop._event(ring, k, loop.EV_TRIP + code, a, b)
+                ls = lp.state
+                ls[loop.L_TRIP], ls[loop.L_TRIP_A], ls[loop.L_TRIP_B] = code, a, b
+                loop.enter_safe_state(k, loop.END_TRIP, lp, ring)
+                return True
+        return False
+
+    def _sent(self, r: np.ndarray, lp: loop.Loop) -> None:
+        self.r_prev = np.array(r, dtype=float)
+        # the compiled planners (a stop's safe state, an emergency's re-plan)
+        # read one command: the one farthest from rest, so the ramp is long enough for both
+        far = int(np.argmax(np.abs(self.r_prev - self.rest)))
+        lp.state[loop.L_R_PREV] = self.r_prev[far]
+
+    def _safe(self, k, lp, row, ring, y, F) -> tuple[np.ndarray, bool]:
+        ls = lp.state
+        if ls[loop.L_PLAN_K0] != self.plan_k0:   # a new plan: a stop, a trip, an emergency stop
+            self.plan_k0 = ls[loop.L_PLAN_K0]
+            self.hold = self.r_prev.copy()
+        j = k - ls[loop.L_PLAN_K0]
+        out = [safety.safe_command(lp.safety, j, self.hold[i], ls[loop.L_RAMP], ls[loop.L_HOLD_N])
+               for i in range(ACTUATORS)]
+        r = np.array([c for c, _ in out])
+        done = all(d for _, d in out)
+        self._publish(k, row, y, F, r, math.nan)
+        row[_A1[0]] = row[_A2[0]] = row[_DOFS[0]] = row[_DOFS[1]] = math.nan   # no target: the test is over
+        self._sent(r, lp)
+        if done:
+            loop._event(ring, k, loop.EV_SAFE_DONE, r[0], y[0])
+        return r, done
+
+    def _publish(self, k, row, y, F, r, xg) -> None:
+        tau, K = self.controller.estimates()
+        row[_T] = k * self.dt
+        row[_XG_DD] = xg
+        row[_NAN_COLUMNS] = math.nan
+        row[_GUARDS] = 0.0
+        row[_A1] = (self.d[0], r[0], y[0], F[0], tau[0], K[0, 0])
+        row[_A2] = (self.d[1], r[1], y[1], F[1], tau[1], K[1, 1])
+        q = geometry.dofs(y)
+        row[_DOFS] = (self.q_target[0], self.q_target[1], q[0], q[1])
+
+    # --- the end ---------------------------------------------------------------
+    def metrics(self, generic: dict, n_test: int) -> dict:
+        """The run's metrics: ``generic`` (``engine.metrics``' on the usual
+        columns, actuator 1's) without the one-actuator substructure's
+        (base acceleration, isolator displacement), and the benchmark's
+        criteria over the test's ``n_test`` steps (the safe state's
+        excluded): J1-J10 per actuator or DOF, ``sync`` and the DOFs' delays
+        (samples), the largest command in volts and ``realizable`` (1 when
+        no command passed 3.8 V, else 0).  Keys as the bench prints them:
+        J1_1 and J1_2 (actuators, s), J5_X and J5_theta (DOFs, %), J8_x2 ...
+        (the upper storeys, %)."""
+        out = {k: v for k, v in generic.items() if k not in _ONE_ACTUATOR_METRICS}
+        m = n_test + 1
+        if n_test < 2:
+            return out
+        xg = self.xg[:m]
+        q_ref, storeys_ref = trial.reference_response(xg, self.dt)
+        t = criteria.Trial(fs=1 / self.dt, xa_t=self.xa_t[:, :m], xa_m=self.xa_m[:, :m],
+                           q_hat=self.q_hat[:, :m], q_num=self.q_num[:, :m], volts=self.volts[:, :m],
+                           q_ref=q_ref, storeys_num=self.storeys[:, :m], storeys_ref=storeys_ref)
+        for name, values in criteria.evaluate(t).items():
+            for part, v in zip(_PARTS[len(values)] if name not in _DOF_CRITERIA else ("X", "theta"), values):
+                out[f"{name}_{part}" if name != "sync" else name] = float(v)
+        out["max_volts"] = float(np.max(np.abs(self.volts[:, :m])))
+        out["realizable"] = 0.0 if criteria.saturated(self.volts[:, :m]) else 1.0
+        return out
+
+
+_PARTS = {1: ("",), 2: ("1", "2"), 4: ("x2", "theta2", "x3", "theta3")}
+_ONE_ACTUATOR_METRICS = ("peak_base_acceleration", "peak_isolator_displacement")
+_DOF_CRITERIA = ("J5", "J6", "J7", "J9", "dof_delay")
+
+
+def steps(p, ring: loop.Ring) -> None:
+    """The run's loop: ``engine.run.steps.python_loop``'s skeleton around
+    the maRTHS step and the plant's write."""
+    b, lp = p.marths, p.lp
+    cap = ring.rows.shape[0]
+    lp.state[loop.L_END] = loop.END_DONE
+    k = 0
+    while True:
+        code = loop.begin_step(k, lp, ring)
+        if code == loop.BEGIN_END:
+            return
+        if code == loop.BEGIN_WAIT:
+            time.sleep(0.0005)
+            continue
+        row = ring.rows[k % cap]
+        safe_before = lp.state[loop.L_SAFE] != 0
+        r, done = b.step(k, lp, row, ring)
+        b.wrote(k, r, safe_before or lp.state[loop.L_SAFE] != 0)
+        if loop.end_step(k, lp, row, ring, 0.0, math.nan, math.nan, done):
+            return
+        k += 1

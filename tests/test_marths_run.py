@@ -1,0 +1,149 @@
+"""A run with the maRTHS benchmark's two actuators (``rig.kind = marths``,
+``engine.marths.run``): the fast-mode trial inside the engine's run, its
+interlocks on each actuator, its recording and its criteria (issue 21)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from engine.config import ConfigError
+from engine.marths import criteria, plant, trial
+from engine.presets import build_config
+from engine.recording import load
+from engine.recording.layout import step_channels
+from engine.run import Run
+from engine.signals import make_excitation
+from engine.telemetry import N_FIELDS
+
+
+def _run(tmp_path, *sets: str, record: bool = True):
+    cfg = build_config("marths", {}, ["duration=2", *sets])
+    run = Run(cfg, out_dir=tmp_path if record else None, record=record)
+    status = run.execute()
+    return cfg, run, status
+
+
+def test_a_marths_run_is_the_fast_mode_trial_to_the_bit(tmp_path):
+    """The run (its loop, interlocks, ring and drain around the benchmark's
+    step) and ``trial.simulate`` on the same record, plant and noise give
+    the same strokes, targets and commands, float for float, and the run's
+    J1-J7 are the trial's."""
+    cfg, _, status = _run(tmp_path)
+    assert status["state"] == "completed", status
+    n = cfg.n_steps
+    xg = make_excitation(cfg.excitation, cfg.dt, n + 1).xg_dd
+    ref = trial.simulate(xg, "coupled", seed=None, noise_seed=123, dt=cfg.dt)
+    rec = load(status["recording"])
+    s = rec.signals
+    assert rec.n_steps == n and rec.actuators == 2
+    # row k holds step k's y_k, d_k and r_k; the trial keeps y_k, d_k from k = 1
+    # (its sample 0 is the rest before the first reading) and r_k as volts
+    y = np.stack((s["y"], s["y_2"]))
+    d = np.stack((s["d"], s["d_2"]))
+    r = np.stack((s["r"], s["r_2"]))
+    assert np.array_equal(y[:, 1:], ref.trial.xa_m[:, 1:n])
+    assert np.array_equal(d[:, 1:], ref.trial.xa_t[:, 1:n])
+    assert np.array_equal(plant.volts(r.T).T, ref.trial.volts[:, :n])
+    assert np.array_equal(np.stack((s["X_target"], s["theta_target"]))[:, 1:], ref.trial.q_num[:, 1:n])
+    assert np.array_equal(np.stack((s["tau_hat"], s["tau_hat_2"])), ref.tau_hat[:, :n])
+    J = criteria.evaluate(ref.trial)
+    m = status["metrics"]
+    for name in ("J1", "J2", "J3"):
+        assert [m[f"{name}_1"], m[f"{name}_2"]] == J[name]
+    for name in ("J5", "J7"):
+        assert [m[f"{name}_X"], m[f"{name}_theta"]] == J[name]
+    assert m["sync"] == J["sync"][0] and m["realizable"] == 1.0 and m["max_volts"] < 3.8
+    assert 0 < m["J2_1"] < 20 and 0 < m["J2_2"] < 20   # the coupled EADC tracks both
+    assert "peak_isolator_displacement" not in m
+
+
+def test_the_recording_has_both_actuators_and_the_dofs_for_the_stock_reader(tmp_path):
+    cfg, _, status = _run(tmp_path, "duration=0.5")
+    path = status["recording"]
+    counts, schemas = {}, {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            schemas[channel.topic] = schema.name
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["run"]
+    n = cfg.n_steps
+    assert counts["/eadc/actuator2"] == counts["/eadc/dofs"] == counts["/eadc/signals"] == n
+    assert schemas["/eadc/actuator2"] == "eadc.Actuator2" and schemas["/eadc/dofs"] == "eadc.Dofs"
+    assert meta["actuators"] == "2" and json.loads(meta["config"])["rig"]["kind"] == "marths"
+    rec = load(path)
+    assert set(rec.signals) >= {"d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2", "X", "theta"}
+    # the imposed DOFs are the coupler's inverse of the measured strokes
+    X = (rec.signals["y"] + rec.signals["y_2"]) / 2
+    assert np.allclose(rec.signals["X"], X, rtol=0, atol=1e-15)
+
+
+def test_a_one_actuator_run_keeps_its_rows_channels_and_metadata(tmp_path):
+    """The single-actuator layout is what it was: rows N_FIELDS wide, no
+    actuator-2 or DOF channel, no "actuators" key in the file."""
+    run = Run(build_config("sim3", {}, ["duration=0.2"]), out_dir=tmp_path)
+    status = run.execute()
+    with open(status["recording"], "rb") as f:
+        reader = make_reader(f)
+        topics = {c.topic for c in reader.get_summary().channels.values()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["run"]
+    assert topics == {ch.topic for ch in step_channels(False, False)} | {"/eadc/events"}
+    assert "actuators" not in meta and load(status["recording"]).actuators == 1
+    assert run._drain is not None and run._drain.ring.rows.shape[1] == N_FIELDS
+
+
+def test_a_trip_of_one_actuator_brings_both_to_rest_on_one_schedule(tmp_path):
+    """A stroke limit that an actuator reaches: the run trips on it, holds
+    both commands, ramps both to rest together and is aborted.  The ramp is
+    planned for the actuator farthest from rest (here the rate limit, not
+    ramp_time, sets its length), so neither ramps faster than max_rate."""
+    max_rate = 0.1
+    cfg, _, status = _run(tmp_path, "duration=4", "rig.safety.max_y=0.0004", "rig.safety.hold_time=0.1",
+                            "rig.safety.ramp_time=0", f"rig.safety.max_rate={max_rate}")
+    assert status["state"] == "aborted" and "exceeds rig.safety.max_y" in status["reason"], status["reason"]
+    trips = [e for e in status["events"] if e["kind"] == "interlock"]
+    assert len(trips) == 1 and "0.0004" in trips[0]["message"], trips
+    s = load(status["recording"]).signals
+    k0 = status["metrics"]["test_steps"]
+    r = np.stack((s["r"], s["r_2"]))[:, k0:]
+    hold = round(0.1 / cfg.dt)
+    assert np.all(r[:, :hold] == r[:, :1])                 # both held at their last commands
+    assert np.all(r[:, -1] == 0.0) and np.all(r[:, -2] != 0.0)   # at rest on the same, last step
+    rate = np.abs(np.diff(r, axis=1)) / cfg.dt
+    assert rate.max() <= max_rate * (1 + 1e-9), rate.max()
+    assert r.shape[1] - hold >= 4   # the rate limit set the ramp (ramp_time 0)
+    assert np.all(np.isnan(s["d"][k0:])) and np.all(np.isnan(s["d_2"][k0:]))
+
+
+def test_a_stop_request_takes_both_actuators_to_rest(tmp_path):
+    cfg = build_config("marths", {}, ["duration=3", "rig.safety.hold_time=0.05", "rig.safety.ramp_time=0.2"])
+    run = Run(cfg, out_dir=tmp_path)
+    run.subscribe(lambda block: run.stop("operator") if block[-1, 0] > 1.0 else None)
+    status = run.execute()
+    assert status["state"] == "stopped", status
+    s = load(status["recording"]).signals
+    assert s["r"][-1] == cfg.rig.safety.rest_position and s["r_2"][-1] == cfg.rig.safety.rest_position
+    assert status["metrics"]["test_steps"] < cfg.n_steps
+
+
+@pytest.mark.parametrize("sets, says", [
+    (["rig.kind=first-order", "substructure.kind=none", "excitation.kind=sine"],
+     "compensator.kind = coupled compensates several actuators together"),
+    (["mode=realtime"], "rig.kind = marths runs in fast mode only"),
+    (["compensator.kind=ats"], "compensator.kind = ats drives one actuator"),
+    (["substructure.kind=mdof"], "substructure.mass is required"),
+    (["compensator.kind=eadc", "compensator.inverse=exact"], "the eadc compensator is eq. (19) per actuator"),
+])
+def test_what_a_marths_run_cannot_be_is_refused_by_name(sets, says):
+    with pytest.raises((ConfigError, ValueError), match=None) as exc:
+        build_config("marths", {}, sets)
+    assert says in str(exc.value), str(exc.value)
+
+
+def test_the_marths_substructure_needs_the_marths_rig():
+    with pytest.raises(ValueError) as exc:
+        build_config("case1", {}, ["substructure.kind=marths"])
+    assert "substructure.kind = marths is loaded at its interface by two actuators" in str(exc.value)
