@@ -615,6 +615,9 @@ class MarthsRig(RigConfig):
             raise ConfigError(f"compensator.kind = {run.compensator.kind} drives one actuator; with rig.kind = "
                               "marths choose none, eadc (one EKF and eq. (19) per actuator) or coupled",
                               key="compensator.kind", value=run.compensator.kind)
+        if self.max_velocity is not None:
+            raise ConfigError("rig.max_velocity is not checked by a maRTHS run (its commands are judged in volts, "
+                              "the realizable metric); remove it", key="rig.max_velocity", value=self.max_velocity)
         c = run.compensator
         if c.kind == "eadc" and (c.inverse != "eq19" or c.feedback != "none"):
             raise ConfigError("with rig.kind = marths the eadc compensator is eq. (19) per actuator: "

@@ -50,6 +50,8 @@ _TEXT = {
                          "to the rest position {b:.6g} m", ("r_hold", "rest_position")),
     loop.EV_SAFE_DONE: ("safe-state", "info", "safe state complete: command at the rest position {a:.6g} m",
                         ("r", "y")),
+    loop.EV_ACTUATOR: ("interlock", "alarm", "the interlock tripped on actuator {a:.0f} of {b:.0f}: every actuator "
+                       "goes to its safe state", ("actuator", "actuators")),
 }
 
 # events the run itself adds (not from the loop's table), by kind

@@ -209,6 +209,7 @@ EV_LATE_FRACTION = 13    # values: overrun fraction of the window, its limit
 EV_EMERGENCY = 14        # values: r_hold, ramp steps
 EV_RIG_SATURATED, EV_RIG_SATURATED_OFF = 15, 16      # values: y, r_{k-1}
 EV_VELOCITY, EV_VELOCITY_OFF = 17, 18                # values: the velocity asked for, rig.max_velocity
+EV_ACTUATOR = 19         # several actuators: the trip just before was this one's; values: actuator (1, 2, ...), actuators
 EV_TRIP = 20             # + engine.safety TRIP_* code; values as TRIP_TEXT
 # guard bits beside the estimator's (TAU_FLOOR 1, K_FLOOR 2, FROZEN 4,
 # NO_EXCITATION 8, HELD 16): the saturations (module docstring)

@@ -105,9 +105,13 @@ def test_a_trip_of_one_actuator_brings_both_to_rest_on_one_schedule(tmp_path):
                             "rig.safety.ramp_time=0", f"rig.safety.max_rate={max_rate}")
     assert status["state"] == "aborted" and "exceeds rig.safety.max_y" in status["reason"], status["reason"]
     trips = [e for e in status["events"] if e["kind"] == "interlock"]
-    assert len(trips) == 1 and "0.0004" in trips[0]["message"], trips
+    assert len(trips) == 2 and "0.0004" in trips[0]["message"], trips
+    which = int(trips[1]["values"]["actuator"])
+    assert trips[1]["message"] == f"the interlock tripped on actuator {which} of 2: every actuator goes to its safe state"
     s = load(status["recording"]).signals
     k0 = status["metrics"]["test_steps"]
+    y = s["y"] if which == 1 else s["y_2"]
+    assert abs(y[k0]) > 0.0004 and np.all(np.abs(y[:k0]) <= 0.0004)   # that actuator's stroke tripped it
     r = np.stack((s["r"], s["r_2"]))[:, k0:]
     hold = round(0.1 / cfg.dt)
     assert np.all(r[:, :hold] == r[:, :1])                 # both held at their last commands
@@ -136,6 +140,7 @@ def test_a_stop_request_takes_both_actuators_to_rest(tmp_path):
     (["compensator.kind=ats"], "compensator.kind = ats drives one actuator"),
     (["substructure.kind=mdof"], "substructure.mass is required"),
     (["compensator.kind=eadc", "compensator.inverse=exact"], "the eadc compensator is eq. (19) per actuator"),
+    (["rig.max_velocity=0.5"], "rig.max_velocity is not checked by a maRTHS run"),
 ])
 def test_what_a_marths_run_cannot_be_is_refused_by_name(sets, says):
     with pytest.raises((ConfigError, ValueError), match=None) as exc:

@@ -1,5 +1,5 @@
 """The multi-axial RTHS benchmark (maRTHS; Condori Uribe et al., Front. Built
-Environ. 9:1270996, 2023) as models: numbers and kernels, no run.
+Environ. 9:1270996, 2023): its models, numbers and kernels, and a run of it.
 
 One job per module (docs/marths.md has the numbers each one is tested to):
 
@@ -25,13 +25,17 @@ One job per module (docs/marths.md has the numbers each one is tested to):
   on calibration trials;
 * ``serving`` -- the plant served over OpenFresco's generic TCP protocol with
   two actuators (``eadc rig-emulator --marths``);
-* ``remote`` -- the client side: the plant behind such a server, for ``trial``.
+* ``remote`` -- the client side: the plant behind such a server, for ``trial``;
+* ``run`` -- the benchmark as a run of the engine (``rig.kind = marths``):
+  the rig, the parts and the step inside ``engine.run``.
 
 The data (the reference frame's K and M from SAP2000) come from
 FermandoisLab/maRTHS-bmk-RoDeAC (MIT licence, engine/data/marths-LICENSE.txt).
 Only ``trial``, ``coupled``, ``criteria``, ``serving`` and ``remote`` import
 other parts of the engine (the estimator, the compensator, their configs,
 the record reader, the peak error of engine.metrics, the OpenFresco
-protocol); the engine imports this package only in the emulator's
-``--marths`` sessions.
+protocol), and ``run`` the loop, the safety rules and the telemetry; the
+engine imports this package only where the benchmark is asked for (a run
+of ``rig.kind = marths``, the emulator's ``--marths`` sessions), never at
+its own import (scipy's plant).
 """

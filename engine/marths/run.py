@@ -163,9 +163,10 @@ class Benchmark:
     def _check(self, k, results, lp, ring) -> bool:
         """The first actuator's trip of ``results`` (code, a, b), as
         ``guarded_step`` records one; the tripped command is never sent."""
-        for code, a, b in results:
+        for i, (code, a, b) in enumerate(results):
             if code != safety.TRIP_NONE:
                 loop._event(ring, k, loop.EV_TRIP + code, a, b)
+                loop._event(ring, k, loop.EV_ACTUATOR, i + 1, ACTUATORS)
                 ls = lp.state
                 ls[loop.L_TRIP], ls[loop.L_TRIP_A], ls[loop.L_TRIP_B] = code, a, b
                 loop.enter_safe_state(k, loop.END_TRIP, lp, ring)

@@ -25,8 +25,9 @@ sample; J1 here is therefore one sample (0.98 ms) smaller than the same
 plant would give in the benchmark's own tool.  The reference structure is
 run beside the trial, on the same ground motion, for J7-J10.
 
-This is not a run: no rig kind, no recording, no realtime; a run with
-several actuators is issue 21's item 1.  The plant may be in another
+This is not a run: no recording, no interlocks, no events; ``run`` steps
+the same loop inside a run of the engine (``rig.kind = marths``), and its
+signals are this function's to the bit.  The plant may be in another
 process, behind OpenFresco's generic TCP protocol (``remote.RemotePlant``).
 """
 from __future__ import annotations
