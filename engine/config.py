@@ -502,6 +502,7 @@ class RigConfig(_KindSection):
     SECTION: ClassVar[str] = "rig"
     DEFAULT_KIND: ClassVar[str] = "first-order"
     ACTUATORS: ClassVar[int] = 1   # actuators the rig drives in one step
+    NOISE_SEED: ClassVar[str] = "seed"   # the field that seeds its measurement noise (a campaign's repeats)
     kind: Literal["first-order", "servo-hydraulic", "benchmark", "identified", "openfresco-tcp",
                   "marths"] = "first-order"
     stroke: float = Field(0.25, gt=0, le=5.0, description="command saturation |r| <= stroke, m")
@@ -592,6 +593,7 @@ class MarthsRig(RigConfig):
     apply to each actuator."""
 
     ACTUATORS: ClassVar[int] = 2
+    NOISE_SEED: ClassVar[str] = "noise_seed"
     kind: Literal["marths"] = "marths"
     seed: int | None = Field(None, ge=0, le=SEED_MAX,
                              description="marths: the uncertain plant drawn with this seed (engine.marths.plant.draw); "

@@ -23,6 +23,13 @@ METRIC_NAMES = (
     "stretched_s", "stretched_pct", "min_step_gap_us",
     "rtt_p50_us", "rtt_p99_us", "rtt_max_us",
     "stability_margin",
+) + (
+    # a run with two actuators (rig.kind = marths, engine.marths.run): the benchmark's criteria, per
+    # actuator (_1, _2), per DOF (_X, _theta) or per upper storey (_x2 ... _theta3); null for one actuator
+    "J1_1", "J1_2", "J2_1", "J2_2", "J3_1", "J3_2", "J4_1", "J4_2",
+    "J5_X", "J5_theta", "J6_X", "J6_theta", "J7_X", "J7_theta", "J9_X", "J9_theta",
+    "J8_x2", "J8_theta2", "J8_x3", "J8_theta3", "J10_x2", "J10_theta2", "J10_x3", "J10_theta3",
+    "sync", "dof_delay_X", "dof_delay_theta", "max_volts", "realizable",
 )
 # the metrics among them that are counts (integers); the others are floats
 COUNT_METRICS = frozenset({"steps", "test_steps", "safe_state_steps", "overruns"})

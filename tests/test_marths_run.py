@@ -4,13 +4,18 @@ interlocks on each actuator, its recording and its criteria (issue 21)."""
 from __future__ import annotations
 
 import json
+import tomllib
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from mcap.reader import make_reader
 
+from engine.campaign import parse_spec, run_campaign
+
 from engine.config import ConfigError
 from engine.marths import criteria, plant, trial
+from engine.metrics import METRIC_NAMES
 from engine.presets import build_config
 from engine.recording import load
 from engine.recording.layout import step_channels
@@ -152,3 +157,30 @@ def test_the_marths_substructure_needs_the_marths_rig():
     with pytest.raises(ValueError) as exc:
         build_config("case1", {}, ["substructure.kind=marths"])
     assert "substructure.kind = marths is loaded at its interface by two actuators" in str(exc.value)
+
+
+@pytest.mark.slow
+def test_a_campaign_over_plant_draws_tabulates_the_benchmarks_criteria(tmp_path):
+    """The bench's shape as a campaign: compensators x uncertain plant draws,
+    one row each with the benchmark's criteria, each the metrics of the run
+    of its config; a campaign's repeats count up the noise seed, not the draw."""
+    spec = parse_spec(tomllib.loads("""
+preset = "marths"
+[set]
+duration = 1.5
+[grid]
+"compensator.kind" = ["none", "coupled"]
+"rig.seed" = [1, 2]
+"""))
+    run_campaign(spec, tmp_path / "c", workers=1)
+    rows = pq.read_table(tmp_path / "c" / "results.parquet").to_pylist()
+    assert len(rows) == 4 and all(r["state"] == "completed" for r in rows), rows
+    by = {(r["compensator.kind"], r["rig.seed"]): r for r in rows}
+    for draw in (1, 2):
+        none, coupled = by["none", draw], by["coupled", draw]
+        assert coupled["J2_1"] < none["J2_1"] and coupled["J2_2"] < none["J2_2"], (none, coupled)
+        assert none["seed"] == coupled["seed"] == 123 and none["realizable"] == coupled["realizable"] == 1.0
+    row = by["coupled", 2]
+    m = Run(build_config(None, json.loads(row["config"])), out_dir=None, record=False).execute()["metrics"]
+    assert all(row[k] == m[k] for k in ("J1_1", "J2_1", "J2_2", "J7_X", "sync", "max_volts"))
+    assert set(m) <= set(METRIC_NAMES), set(m) - set(METRIC_NAMES)   # every criterion has its column

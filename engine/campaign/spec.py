@@ -3,7 +3,8 @@
 ::
 
     preset = "sim3"              # or config = "base.toml" (relative to the spec)
-    repeats = 2                  # seeds per point: rig.seed = its base value + 0, 1, ...
+    repeats = 2                  # seeds per point: rig.seed = its base value + 0, 1, ... (rig.kind = marths:
+                                 # rig.noise_seed; its rig.seed is the plant's draw)
     keep_files = false           # true: record every sample's MCAP under DIR/runs/
     rehearse = "earlier.mcap"    # optional: run on the rig identified from this recording
     [set]                        # fixed overrides, dotted keys as in --set
@@ -351,13 +352,18 @@ def iter_plan(spec: CampaignSpec, identified=None):
                                 "rehearse = \"RECORDING.mcap\" to run on a rig identified from a recording")
             tree = cfg.model_dump(mode="json")
             tree["mode"] = "fast"
-            base_seed = tree["rig"]["seed"]
+            noise = cfg.rig.NOISE_SEED   # rig.seed; the maRTHS rig's is rig.noise_seed (its rig.seed is a plant draw)
+            base_seed = tree["rig"][noise]
+            if base_seed is None and spec.repeats > 1:
+                raise SpecError(f"campaign sample {json.dumps(point) if point else '(base)'}: repeats = "
+                                f"{spec.repeats} counts up rig.{noise}, which is none (no measurement noise): "
+                                f"set rig.{noise} in [set], or repeats = 1")
             for i in range(spec.repeats):
                 tree = copy.deepcopy(tree)
-                tree["rig"]["seed"] = base_seed + i
+                tree["rig"][noise] = base_seed + i if base_seed is not None else None
                 try:
                     RunConfig.model_validate(tree)
                 except ValidationError as err:
                     raise SpecError(f"campaign sample {json.dumps(point)}: {format_validation_error(err)}") from None
-                seed = tree["rig"]["seed"]
+                seed = tree["rig"][noise]
                 yield Sample(key=sample_key(tree, seed), point=point, seed=seed, config=tree)
