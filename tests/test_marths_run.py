@@ -12,7 +12,6 @@ import pytest
 from mcap.reader import make_reader
 
 from engine.campaign import parse_spec, run_campaign
-
 from engine.config import ConfigError
 from engine.marths import criteria, plant, trial
 from engine.metrics import METRIC_NAMES
