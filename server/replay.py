@@ -26,7 +26,9 @@ from .rerun_stream import close_stream, free_orphans, open_stream, send
 __all__ = ["replay"]
 
 # the signals the view needs, in this order in a replay's rows
-_NAMES = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true", "target")
+_NAMES = ("t", "d", "r", "y", "F", "tau_hat", "k_hat", "tau_true", "k_true", "target",
+          # two actuators (engine.telemetry.WIDE_FIELDS; NaN in a one-actuator recording, not sent)
+          "d_2", "r_2", "y_2", "tau_hat_2", "k_hat_2", "X_target", "theta_target", "X", "theta")
 _I = {name: i for i, name in enumerate(_NAMES)}
 
 
@@ -84,21 +86,22 @@ def replay(path, speed=1, connect: str | None = None, save: str | Path | None = 
     recording_id = f"{rec.run_id}-replay-{stamp}-{secrets.token_hex(2)}"
     label = "max" if math.isinf(factor) else f"x{factor:g}"
     name = recording_name(rec.info.get("preset"), rec.info.get("start_time"), kind=f"replay {label}")
-    stream = open_stream(recording_id, name, simulated, force, connect, save, window_s, opensees=rec.opensees)
+    stream = open_stream(recording_id, name, simulated, force, connect, save, window_s, opensees=rec.opensees,
+                         actuators=rec.actuators)
     try:
         t = rows[:, _I["t"]]
         if math.isinf(factor):
             for i in range(0, len(rows), 50_000):
                 if stop is not None and stop.is_set():
                     break
-                send(stream, _columns(rows[i:i + 50_000]), simulated, force, rec.opensees)
+                send(stream, _columns(rows[i:i + 50_000]), simulated, force, rec.opensees, rec.actuators)
         elif len(rows):     # every batch_s, what is due by then at ``factor`` x real time
             t0, wall0, done = t[0], time.monotonic(), 0
             while done < len(rows) and not (stop is not None and stop.is_set()):
                 due = t0 + (time.monotonic() - wall0) * factor
                 upto = int(np.searchsorted(t, due, side="right"))
                 if upto > done:
-                    send(stream, _columns(rows[done:upto]), simulated, force, rec.opensees)
+                    send(stream, _columns(rows[done:upto]), simulated, force, rec.opensees, rec.actuators)
                     done = upto
                 if done < len(rows):
                     if stop is not None:

@@ -34,13 +34,14 @@ class LiveLogger:
 
     def __init__(self, tap: LiveTap, run_id: str, name: str, grpc_url: str | None = None,
                  simulated: bool = True, save_path: str | Path | None = None, *, force: bool = True,
-                 opensees: bool = False,
+                 opensees: bool = False, actuators: int = 1,
                  window_s: float | None = WINDOW_S, batch_s: float = 0.1, flush_timeout: float = 10.0):
         self.tap = tap
         self.run_id = run_id
         self.simulated = simulated
         self.force = force
         self.opensees = opensees     # an OpenSees run: its target too
+        self.actuators = actuators   # two: the second's and the DOFs' (a tap of as many)
         self.batch_s = batch_s
         self.flush_timeout = flush_timeout
         self.sent = 0
@@ -61,7 +62,7 @@ class LiveLogger:
     def _run(self, name, grpc_url, save_path, window_s) -> None:
         try:
             self._stream = open_stream(self.run_id, name, self.simulated, self.force, grpc_url, save_path, window_s,
-                                       opensees=self.opensees)
+                                       opensees=self.opensees, actuators=self.actuators)
         except Exception as exc:  # the run goes on without its live view
             self.error = exc
             log.warning("run %s: no live Rerun view (%s)", self.run_id, exc)
@@ -90,7 +91,7 @@ class LiveLogger:
         if len(w) == 0:
             return False
         try:
-            send(self._stream, w.column, self.simulated, self.force, self.opensees)
+            send(self._stream, w.column, self.simulated, self.force, self.opensees, self.actuators)
         except Exception as exc:  # logging must never take the server down
             self.error = exc
             log.warning("Rerun logging of run %s stopped: %s", self.run_id, exc)

@@ -18,8 +18,8 @@ import rerun as rr
 from rerun_bindings import flush_and_cleanup_orphaned_recordings
 
 from .replay_cli import DEFAULT_GRPC_URL
-from .rerun_blueprint import (APP_ID, ERROR_SERIES, FORCE_XY, MM, OPENSEES_SERIES, SERIES, TIMELINE, TRUE_SERIES, XY,
-                              blueprint)
+from .rerun_blueprint import (ACTUATOR_2_SERIES, APP_ID, DOF_SERIES, ERROR_SERIES, FORCE_XY, MM, OPENSEES_SERIES,
+                              SERIES, TIMELINE, TRUE_SERIES, XY, blueprint, shows_true)
 
 __all__ = ["close_stream", "free_orphans", "open_stream", "send"]
 
@@ -34,10 +34,11 @@ _SDK = threading.Lock()
 
 
 def open_stream(recording_id: str, name: str, simulated: bool, force: bool, grpc_url: str | None,
-          save_path: str | Path | None, window_s: float | None, *, opensees: bool = False) -> rr.RecordingStream:
+          save_path: str | Path | None, window_s: float | None, *, opensees: bool = False,
+          actuators: int = 1) -> rr.RecordingStream:
     with _SDK:
         stream = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        view = blueprint(simulated, window_s, force, opensees)
+        view = blueprint(simulated, window_s, force, opensees, actuators)
         if save_path is not None:
             stream.save(save_path)
             stream.send_blueprint(view, make_active=True, make_default=True)
@@ -50,9 +51,8 @@ def open_stream(recording_id: str, name: str, simulated: bool, force: bool, grpc
             # its own gRPC stream is released as soon as it is sent
             view.connect_grpc(APP_ID, url=url, make_active=True, make_default=True)
     stream.send_recording_name(name)
-    for entity, (_col, _scale, label, colour) in SERIES.items():
-        if simulated or entity not in TRUE_SERIES:
-            stream.log(entity, rr.SeriesLines(names=label, colors=[colour]), static=True)
+    for entity, (_col, _scale, label, colour) in _series(simulated, actuators).items():
+        stream.log(entity, rr.SeriesLines(names=label, colors=[colour]), static=True)
     stream.log(ERROR_SERIES[0], rr.SeriesLines(names=ERROR_SERIES[1], colors=[ERROR_SERIES[2]]), static=True)
     if opensees:
         entity, _col, _scale, label, colour = OPENSEES_SERIES
@@ -94,13 +94,23 @@ def _xy(force: bool) -> dict:
     return {e: v for e, v in XY.items() if force or e not in FORCE_XY}
 
 
-def send(stream: rr.RecordingStream, col, simulated: bool, force: bool, opensees: bool = False) -> None:
+def _series(simulated: bool, actuators: int) -> dict:
+    """The series a run's view has (``server.rerun_blueprint``)."""
+    true = shows_true(simulated, actuators)
+    out = {e: v for e, v in SERIES.items() if true or e not in TRUE_SERIES}
+    if actuators > 1:
+        out.update(ACTUATOR_2_SERIES)
+        out.update(DOF_SERIES)
+    return out
+
+
+def send(stream: rr.RecordingStream, col, simulated: bool, force: bool, opensees: bool = False,
+         actuators: int = 1) -> None:
     """One batch of rows as columns, in the units of ``SERIES``;
     ``col(name)`` gives the array of a signal of ``_NAMES`` (SI)."""
     index = [rr.TimeColumn(TIMELINE, duration=col("t"))]
-    for entity, (name, scale, _label, _colour) in SERIES.items():
-        if simulated or entity not in TRUE_SERIES:
-            stream.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=col(name) * scale))
+    for entity, (name, scale, _label, _colour) in _series(simulated, actuators).items():
+        stream.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=col(name) * scale))
     stream.send_columns(ERROR_SERIES[0], indexes=index,
                         columns=rr.Scalars.columns(scalars=(col("y") - col("d")) * MM))
     if opensees:

@@ -57,6 +57,11 @@ DERIVED = ("abs_r", "abs_y", "abs_F", "abs_error", "rate")
 SIGNALS = COLUMNS + DERIVED
 INDEX = {name: i for i, name in enumerate(SIGNALS)}
 _COLS = np.array([COL[name] for name in COLUMNS])
+# a tap of a run with two actuators (rig.kind = marths) also keeps these, after SIGNALS
+# (engine.telemetry's ACTUATOR_2_FIELDS and DOF_FIELDS, for the live Rerun view)
+WIDE = ("d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2", "X_target", "theta_target", "X", "theta")
+WIDE_INDEX = {name: len(SIGNALS) + i for i, name in enumerate(WIDE)}
+_WIDE_COLS = np.array([COL[name] for name in WIDE])
 _R, _Y, _F, _T_WALL = COL["r"], COL["y"], COL["F"], COL["t_wall"]
 
 
@@ -81,7 +86,9 @@ class Windows:
         return len(self.k)
 
     def column(self, name: str) -> np.ndarray:
-        return self.value[:, INDEX[name]]
+        """A signal's first value of each window (``SIGNALS``; ``WIDE`` in a
+        tap of two actuators)."""
+        return self.value[:, INDEX[name] if name in INDEX else WIDE_INDEX[name]]
 
 
 class LiveTap:
@@ -96,15 +103,19 @@ class LiveTap:
     capacity : int
         Windows kept at most (an even number): the tap's memory is fixed at
         about ``capacity * (3 * len(SIGNALS) + 2) * 8`` bytes.
+    actuators : int
+        The run's (``rig.ACTUATORS``): with two, the tap keeps ``WIDE`` too.
     """
 
-    def __init__(self, dt: float, points_per_s: float, capacity: int = 1 << 14):
+    def __init__(self, dt: float, points_per_s: float, capacity: int = 1 << 14, actuators: int = 1):
         if capacity < 2 or capacity % 2:
             raise ValueError(f"capacity = {capacity}: the tap needs an even number of windows, at least 2")
         self.dt = float(dt)
         self.capacity = capacity
         self.every = max(1, int(round(1.0 / (dt * points_per_s))))
-        width = len(SIGNALS)
+        self.wide = actuators > 1
+        width = len(SIGNALS) + (len(WIDE) if self.wide else 0)
+        self.width = width
         self._k = np.zeros(capacity, dtype=np.int64)
         self._wall = np.zeros(capacity)
         self._value = np.zeros((capacity, width))
@@ -128,7 +139,8 @@ class LiveTap:
         rows = np.asarray(rows)
         first = self._seen
         self._seen += n
-        vals = np.concatenate((rows[:, _COLS], self._derived(rows)), axis=1)
+        vals = np.concatenate((rows[:, _COLS], self._derived(rows))
+                              + ((rows[:, _WIDE_COLS],) if self.wide else ()), axis=1)
         # t_wall is on the monotonic clock of the run: the last row was
         # written just before the drain read it, so now - its t_wall bounds
         # the epoch of t_wall = 0 from above, and the minimum over blocks
@@ -228,7 +240,7 @@ class LiveTap:
         newest.  The run still holds ``listener`` and a late reader may
         still hold the tap; both now see an empty, finished tap."""
         with self._lock:
-            width = len(SIGNALS)
+            width = self.width
             self._k, self._wall = np.zeros(0, dtype=np.int64), np.zeros(0)
             self._value, self._lo, self._hi = (np.zeros((0, width)) for _ in range(3))
             self._n, self._open, self.capacity = 0, None, 0

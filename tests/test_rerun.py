@@ -151,6 +151,33 @@ def test_a_rig_without_force_gets_no_f_y_diagram_and_one_with_force_does(sim3_mc
     np.testing.assert_allclose(xy[:, 1], rec.signals["F"][::every] * 1e-3, rtol=1e-6)    # kN
 
 
+def test_a_replay_of_two_actuators_shows_each_and_the_dofs_and_no_true_values(tmp_path):
+    """A maRTHS recording: actuator 2's d, r, y and estimates and the DOFs X
+    and theta (asked for and imposed) are in the view, in mm and mrad, with
+    the recorded values; its plant has no first-order truth, so no true
+    series; a one-actuator view has none of its panels."""
+    from server.rerun_blueprint import blueprint
+
+    run = Run(build_config("marths", sets=["duration=0.5"]), out_dir=tmp_path)
+    assert run.execute()["state"] == "completed"
+    out = tmp_path / "marths.rrd"
+    replay(run.path, speed="max", save=out)
+    rec = load(run.path)
+    every = max(1, round(1.0 / (500 * rec.config["dt"])))
+    for entity, field, scale in (("/actuator2/y", "y_2", 1e3), ("/actuator2/r", "r_2", 1e3),
+                                 ("/tau/tau_hat_2", "tau_hat_2", 1e3), ("/dofs/X/imposed", "X", 1e3),
+                                 ("/dofs/theta/asked", "theta_target", 1e3), ("/displacement/y", "y", 1e3)):
+        t, v = rrd_series(out, entity)
+        np.testing.assert_allclose(t, rec.signals["t"][::every], atol=1e-9)
+        np.testing.assert_allclose(v, rec.signals[field][::every] * scale, rtol=1e-12, equal_nan=True)
+    entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
+    assert "/tau/tau_true" not in entities and "/k/k_true" not in entities
+    names = view_names(blueprint(simulated=True, actuators=2))
+    assert {"actuator 1: d, r, y (mm)", "actuator 2: d, r, y (mm)", "X asked for and imposed (mm)",
+            "theta asked for and imposed (mrad)"} <= set(names)
+    assert not {n for n in view_names(blueprint(simulated=True)) if "actuator" in n or "theta" in n}
+
+
 def test_a_replay_of_many_chunks_shows_every_step_the_live_view_showed(tmp_path):
     """Replay reads chunk by chunk and keeps steps 0, m, 2m, ... wherever a
     chunk starts: case1 for 5 s (50,000 steps in several chunks) at the
@@ -217,6 +244,29 @@ def test_live_logger_to_rrd_keeps_one_recording_per_run(tmp_path):
     for entity in ("/tau/tau_hat", "/tau/tau_true", "/k/k_hat", "/displacement/y", "/error/y_minus_d"):
         t, _ = rrd_series(out, entity)
         np.testing.assert_allclose(t, rec_t, atol=1e-9, err_msg=entity)     # the tap's windows, each once
+
+
+def test_a_live_run_of_two_actuators_logs_each_and_the_dofs(tmp_path):
+    """The live view of a maRTHS run: its tap keeps actuator 2's and the
+    DOFs' columns, and the logger sends them with the run's values."""
+    run = Run(build_config("marths", sets=["duration=0.5"]), out_dir=tmp_path)
+    out = tmp_path / "live.rrd"
+    tap = LiveTap(run.config.dt, 500, actuators=2)
+    logger = LiveLogger(tap, run.id, recording_name("marths", None), save_path=out, actuators=2)
+    run.subscribe(tap.listener)
+    assert run.execute()["state"] == "completed"
+    tap.finish()
+    logger.join(30)
+    assert logger.done and logger.error is None
+    rec = load(run.path)
+    for entity, field, scale in (("/actuator2/y", "y_2", 1e3), ("/dofs/theta/imposed", "theta", 1e3),
+                                 ("/k/k_hat_2", "k_hat_2", 1.0)):
+        t, v = rrd_series(out, entity)
+        k = np.rint(t / run.config.dt).astype(int)
+        assert len(k) > 100, entity
+        np.testing.assert_allclose(v, rec.signals[field][k] * scale, rtol=1e-12, err_msg=entity)
+    entities = {c.entity_path for c in RrdReader(out).stream() if not c.is_static}
+    assert "/tau/tau_true" not in entities
 
 
 def test_a_real_rig_gets_no_true_values(tmp_path):

@@ -201,7 +201,7 @@ class RunService:
             if busy is not None and busy.tap is not None:
                 busy.tap.release()       # only the newest run keeps its tap (the old run still holds its listener)
                 busy.tap = None
-            entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate))
+            entry = RunEntry(run, LiveTap(cfg.dt, self.settings.display_rate, actuators=cfg.rig.ACTUATORS))
             run.subscribe(entry.tap.listener)
             run.on_end(lambda final, entry=entry, tap=entry.tap: self._ended(entry, tap, final))
             self.recordings.begin_writing(run.path, run.id)
@@ -263,7 +263,7 @@ class RunService:
             if tap is not None:
                 self.viewer.follow(run.id, run.config.preset, run.simulated,
                                    reports_force(run.config.rig.model_dump(mode="json")), tap,
-                                   opensees=run.config.substructure.EXTERNAL)
+                                   opensees=run.config.substructure.EXTERNAL, actuators=run.config.rig.ACTUATORS)
             return
         with self._lock:
             self._runs.pop(run.id, None)

@@ -101,17 +101,18 @@ class ViewerService:
 
     # --- live ----------------------------------------------------------------
     def follow(self, run_id: str, preset: str | None, simulated: bool, force: bool, tap: LiveTap,
-               opensees: bool = False) -> None:
+               opensees: bool = False, actuators: int = 1) -> None:
         """Log a live run into the viewer from its tap, in the logger's own
         thread: the caller never waits on Rerun (no viewer: nothing; a
         logger that cannot start: a warning, the run goes on).  ``force``: the
         rig reports a specimen force (else no F-y panel); ``opensees``: an
-        OpenSees run (its target panel)."""
+        OpenSees run (its target panel); ``actuators``: two, the second's and
+        the DOFs' panels."""
         if self.viewer is None:
             return
         name = recording_name(preset, datetime.now(timezone.utc).isoformat())
         logger = LiveLogger(tap, run_id, name, self.viewer.grpc_url, simulated=simulated, force=force,
-                            opensees=opensees)
+                            opensees=opensees, actuators=actuators)
         with self._lock:
             self._loggers = [x for x in self._loggers if not x.done] + [logger]
 
