@@ -4,7 +4,10 @@
 * ``tracking`` -- d, r and y against time, and the tracking error y - d (Figs. 5-7, 22, 26);
 * ``r-y`` and ``d-y`` -- the controller's and the compensation's diagrams (Figs. 14-17, 23, 27);
 * ``F-y`` -- the specimen's force-displacement loop (Fig. 18), for runs with a specimen;
-* ``accelerations`` -- ground and base acceleration (Figs. 20, 24), for runs with a substructure.
+* ``accelerations`` -- ground and base acceleration (Figs. 20, 24), for runs with a substructure;
+* ``actuators`` and ``dofs`` -- a run with two actuators (``rig.kind = marths``): each actuator's
+  target and stroke with their errors, and the specimen's X and theta asked for and imposed, titled
+  with the benchmark's J2, inter-actuator delay and J5 (docs/marths.md).
 
 A run that ended early (stopped, aborted, failed, a cut file) still gets
 every figure: its title says where and why the run ended, and what cannot
@@ -21,7 +24,7 @@ import numpy as np
 from .recording import Recording, load_every, summary
 from .rigs import reports_force
 
-FIGURES = ("estimates", "tracking", "r-y", "d-y", "F-y", "accelerations")
+FIGURES = ("estimates", "tracking", "r-y", "d-y", "F-y", "accelerations", "actuators", "dofs")
 _MAX_POINTS = 20_000
 
 
@@ -34,7 +37,17 @@ def figures_for(config: dict, substructure: bool) -> tuple[str, ...]:
         names.append("F-y")
     if substructure:
         names.append("accelerations")
+    if actuators_of(config) > 1:
+        names += ["actuators", "dofs"]
     return tuple(names)
+
+
+def actuators_of(config: dict) -> int:
+    """The actuators of a run of this config (its rig kind's ``ACTUATORS``)."""
+    from .config import RigConfig
+
+    model = RigConfig.KINDS.get((config.get("rig") or {}).get("kind", RigConfig.DEFAULT_KIND))
+    return model.ACTUATORS if model is not None else 1
 
 
 def available(rec: Recording) -> tuple[str, ...]:
@@ -204,6 +217,50 @@ def _accelerations(fig, rec):
     ax.set_title(_title(rec, "ground and base acceleration"))
 
 
+def _criteria(rec: Recording, *names: str) -> str:
+    """': J2_1 7.39 %, J2_2 3.26 %, sync -2 samples', from the run's metrics
+    (none for a run that did not finish them)."""
+    m = rec.metrics or {}
+    parts = [f"{n} {m[n]:.3g} {'samples' if n == 'sync' else '%'}" for n in names if m.get(n) is not None]
+    return (": " + ", ".join(parts)) if parts else ""
+
+
+def _actuators(fig, rec):
+    s = rec.signals
+    t, d1, y1, d2, y2 = _thin(s["t"], s["d"], s["y"], s["d_2"], s["y_2"])
+    axes = fig.subplots(3, 1, sharex=True)
+    for ax, d, y, i in ((axes[0], d1, y1, 1), (axes[1], d2, y2, 2)):
+        ax.plot(t, d * 1e3, label=f"d{i} target")
+        ax.plot(t, y * 1e3, "--", label=f"y{i} measured")
+        ax.set_ylabel(f"actuator {i} (mm)")
+        ax.legend(loc="best")
+    axes[2].plot(t, (y1 - d1) * 1e3, label="actuator 1")
+    axes[2].plot(t, (y2 - d2) * 1e3, label="actuator 2", alpha=0.8)
+    axes[2].set_ylabel("y - d (mm)")
+    axes[2].set_xlabel("time (s)")
+    axes[2].legend(loc="best")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(_title(rec, "both actuators" + _criteria(rec, "J2_1", "J2_2", "sync")))
+
+
+def _dofs(fig, rec):
+    s = rec.signals
+    t, xa, x, ta, th = _thin(s["t"], s["X_target"], s["X"], s["theta_target"], s["theta"])
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    ax1.plot(t, xa * 1e3, label="X asked for")
+    ax1.plot(t, x * 1e3, "--", label="X imposed")
+    ax1.set_ylabel("X (mm)")
+    ax2.plot(t, ta * 1e3, label="theta asked for")
+    ax2.plot(t, th * 1e3, "--", label="theta imposed")
+    ax2.set_ylabel("theta (mrad)")
+    ax2.set_xlabel("time (s)")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best")
+    ax1.set_title(_title(rec, "the specimen's DOFs" + _criteria(rec, "J5_X", "J5_theta")))
+
+
 _DRAW = {
     "estimates": _estimates,
     "tracking": _tracking,
@@ -211,6 +268,8 @@ _DRAW = {
     "d-y": _xy("d-y", "d", "d desired (mm)", "y", "y measured (mm)"),
     "F-y": _xy("F-y", "y", "y displacement (mm)", "F", "F force (kN)", 1e3, 1e-3),
     "accelerations": _accelerations,
+    "actuators": _actuators,
+    "dofs": _dofs,
 }
 
 
@@ -222,7 +281,7 @@ def draw(rec: Recording, name: str):
         raise KeyError(f"figure {name!r} does not apply to run {rec.run_id}: it has {', '.join(available(rec))}")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8, 6) if name in ("estimates", "tracking") else (6.5, 6), dpi=100,
+    fig = Figure(figsize=(8, 6) if name in ("estimates", "tracking", "actuators", "dofs") else (6.5, 6), dpi=100,
                  layout="constrained")
     if rec.n_steps == 0:
         _nothing(fig, rec, "the run recorded no step")

@@ -105,3 +105,26 @@ def test_figures_read_every_mth_step_chunk_by_chunk_and_match_those_of_the_whole
 def test_the_force_diagram_is_offered_where_the_rig_measures_a_force(rig, has_f_y):
     """The same rule as the live view's and the compare view's (engine.rigs.reports_force)."""
     assert ("F-y" in report.figures_for({"rig": rig}, substructure=False)) == has_f_y
+
+
+def test_a_run_of_two_actuators_gets_each_actuator_and_the_dofs_drawn(tmp_path):
+    """A maRTHS run: the actuators and dofs figures, their curves the
+    recorded ones (both actuators, X and theta in mm and mrad), titled with
+    the benchmark's criteria; a one-actuator run is not offered them."""
+    run = Run(build_config("marths", sets=["duration=1"]), out_dir=tmp_path)
+    status = run.execute()
+    rec = load(run.path)
+    assert {"actuators", "dofs"} <= set(report.available(rec))
+    assert "actuators" not in report.figures_for(build_config("sim3").model_dump(mode="json"), False)
+    fig = report.draw(rec, "actuators")
+    m = status["metrics"]
+    assert f"J2_1 {m['J2_1']:.3g} %, J2_2 {m['J2_2']:.3g} %, sync {m['sync']:.3g} samples" in titles(fig)
+    curves = {ln.get_label(): ln.get_ydata() for ax in fig.axes for ln in ax.lines}
+    np.testing.assert_array_equal(curves["y2 measured"], rec.signals["y_2"] * 1e3)
+    np.testing.assert_array_equal(curves["d1 target"], rec.signals["d"] * 1e3)
+    curves = {ln.get_label(): ln.get_ydata() for ax in report.draw(rec, "dofs").axes for ln in ax.lines}
+    np.testing.assert_array_equal(curves["theta imposed"], rec.signals["theta"] * 1e3)
+    np.testing.assert_array_equal(curves["X asked for"], rec.signals["X_target"] * 1e3)
+    written = report.write_report(run.path, tmp_path / "report")
+    assert {p.name for p in written} >= {f"{rec.run_id}-actuators.png", f"{rec.run_id}-dofs.png"}
+    assert all(p.read_bytes().startswith(PNG) for p in written)
