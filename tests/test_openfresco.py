@@ -57,7 +57,7 @@ def test_tracking_over_the_network_matches_the_in_process_rig(emulators, tmp_pat
     emu = emulators[preset]
     local = Run(build_config(preset), out_dir=None).execute()
     remote = Run(network(preset, emu.port), out_dir=tmp_path, run_id="net").execute()
-    assert remote["state"] == "completed"
+    assert remote["state"] == "completed", remote["reason"]
     assert abs(remote["metrics"]["nrms_pct"] - local["metrics"]["nrms_pct"]) < 0.5
     rec = load(tmp_path / "net.mcap")
     assert rec.timing and np.all(rec.signals["rtt"] > 0) and np.all(np.isnan(rec.signals["tau_true"]))

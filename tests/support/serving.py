@@ -88,8 +88,10 @@ class Server(Api):
              # campaigns beside the recordings, never in the checkout
              *([] if "--campaigns" in extra else ["--campaigns", str(recordings.parent / "campaigns")]), *extra],
             cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        # generous: on a loaded 2-core machine an answer can take more than 10 s (a wait, never an assertion)
-        self.http = httpx.Client(base_url=self.url, timeout=60.0)
+        # generous: on a loaded 2-core machine an answer can take more than 10 s (a wait, never an assertion).
+        # No kept-alive connection: uvicorn closes one idle for 5 s, and a request sent on it as it
+        # closes is reset (a test that waited on the browser between two requests failed so)
+        self.http = httpx.Client(base_url=self.url, timeout=60.0, limits=httpx.Limits(max_keepalive_connections=0))
         deadline = time.monotonic() + timeout  # a cold numba cache compiles the loop first
         while True:
             if self.proc.poll() is not None:
