@@ -585,6 +585,21 @@ class OpenFrescoTcpRig(RigConfig):
                        "docs/real-rig.md")
 
 
+class ActuatorCompensator(_Section):
+    """What one actuator's compensator does not share with the others."""
+
+    alpha: float | None = Field(None, gt=1.0, le=1000.0,
+                                description="eq. (19) pole/zero ratio of this actuator's lead, > 1; none: "
+                                "compensator.alpha")
+
+
+class ActuatorConfig(_Section):
+    """One actuator of a rig with several (rig.actuators): its own settings;
+    what it does not set is the run's."""
+
+    compensator: ActuatorCompensator = Field(default_factory=ActuatorCompensator)
+
+
 class MarthsRig(RigConfig):
     """The multi-axial benchmark's rig (engine.marths, docs/marths.md): two
     actuators through a coupler on a one-storey frame, the 2 x 2 control
@@ -603,6 +618,24 @@ class MarthsRig(RigConfig):
                                    "nominal trial); none: no noise")
     clip: StrictBool = Field(False, description="marths: saturate the commands at 3.8 V before the plant (the "
                              "benchmark does not; it judges a trial that exceeds them not realizable)")
+    actuators: list[ActuatorConfig] = Field(
+        default_factory=list, max_length=2,
+        description="marths: actuator 1's and actuator 2's own settings (compensator.alpha), in that order; "
+        "empty: both the run's")
+
+    @model_validator(mode="after")
+    def _both_or_none(self):
+        if len(self.actuators) not in (0, 2):
+            raise ConfigError(f"rig.actuators has {len(self.actuators)} entry: give one per actuator (2: "
+                              "actuator 1's, then actuator 2's), or none", key="rig.actuators",
+                              value=len(self.actuators))
+        return self
+
+    def alphas(self, run: RunConfig) -> tuple[float, ...]:
+        """Eq. (19)'s alpha of each actuator: its own, or compensator.alpha."""
+        shared = getattr(run.compensator, "alpha", None)
+        own = [a.compensator.alpha for a in self.actuators] or [None] * self.ACTUATORS
+        return tuple(shared if a is None else a for a in own)
 
     def check_run(self, run: RunConfig) -> None:
         if run.substructure.kind != "marths":
@@ -621,6 +654,11 @@ class MarthsRig(RigConfig):
             raise ConfigError("rig.max_velocity is not checked by a maRTHS run (its commands are judged in volts, "
                               "the realizable metric); remove it", key="rig.max_velocity", value=self.max_velocity)
         c = run.compensator
+        own = [i + 1 for i, a in enumerate(self.actuators) if a.compensator.alpha is not None]
+        if own and not hasattr(c, "alpha"):
+            raise ConfigError(f"rig.actuators[{own[0] - 1}].compensator.alpha: compensator.kind = {c.kind} has no "
+                              "alpha (eq. (19)'s lead); choose eadc or coupled, or remove it",
+                              key=f"rig.actuators.{own[0] - 1}.compensator.alpha")
         if c.kind == "eadc" and (c.inverse != "eq19" or c.feedback != "none"):
             raise ConfigError("with rig.kind = marths the eadc compensator is eq. (19) per actuator: "
                               "compensator.inverse = eq19 and compensator.feedback = none",

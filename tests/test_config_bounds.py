@@ -73,9 +73,9 @@ def test_every_float_refuses_nan_and_infinity_and_every_int_has_an_upper_bound()
         for bad in (math.nan, math.inf, -math.inf):
             arity = len(info.default) if isinstance(info.default, tuple) else 3
             value = [bad] + [0.0] * (arity - 1) if "tuple" in str(ann) else [[bad]] if "list" in str(ann) else bad
-            if ".0." in key:   # rig.schedule.0.t: a field of a list of sections
+            if ".0." in key:   # rig.schedule.0.t, rig.actuators.0.compensator.alpha: in a list of sections
                 section, name = key.split(".0.")
-                overrides = _nested(section, [{name: value}])
+                overrides = _nested(section, [_nested(name, value)])
             else:
                 overrides = _nested(key, value)
             for kind_key, kind in kinds:   # the field's kind, where its section has kinds

@@ -64,6 +64,24 @@ def test_a_marths_run_is_the_fast_mode_trial_to_the_bit(tmp_path):
     assert "peak_isolator_displacement" not in m
 
 
+def test_each_actuator_may_have_its_own_alpha(tmp_path):
+    """rig.actuators: the bench's offline choice for the coupled EADC (80 for
+    actuator 1, 20 for actuator 2, docs/marths.md) in a run is the trial with
+    those alphas to the bit, and it puts the actuators in sync (|sync| <= 1
+    sample) where the paper's 10 for both leaves them 2 samples apart."""
+    own = 'rig.actuators=[{"compensator": {"alpha": 80}}, {"compensator": {"alpha": 20}}]'
+    cfg, _, tuned = _run(tmp_path, "duration=4", own)
+    _, _, paper = _run(tmp_path, "duration=4", record=False)
+    n = cfg.n_steps
+    ref = trial.simulate(make_excitation(cfg.excitation, cfg.dt, n + 1).xg_dd, "coupled", alpha=(80.0, 20.0),
+                         dt=cfg.dt, with_reference=False)
+    s = load(tuned["recording"]).signals
+    assert np.array_equal(np.stack((s["y"], s["y_2"]))[:, 1:], ref.trial.xa_m[:, 1:n])
+    t, p = tuned["metrics"], paper["metrics"]
+    assert abs(t["sync"]) <= 1 < abs(p["sync"]), (t["sync"], p["sync"])
+    assert t["J2_1"] < p["J2_1"] and t["J2_2"] < p["J2_2"]
+
+
 def test_the_recording_has_both_actuators_and_the_dofs_for_the_stock_reader(tmp_path):
     cfg, _, status = _run(tmp_path, "duration=0.5")
     path = status["recording"]
@@ -145,6 +163,9 @@ def test_a_stop_request_takes_both_actuators_to_rest(tmp_path):
     (["substructure.kind=mdof"], "substructure.mass is required"),
     (["compensator.kind=eadc", "compensator.inverse=exact"], "the eadc compensator is eq. (19) per actuator"),
     (["rig.max_velocity=0.5"], "rig.max_velocity is not checked by a maRTHS run"),
+    (['rig.actuators=[{"compensator": {"alpha": 80}}]'], "rig.actuators has 1 entry: give one per actuator"),
+    (["compensator.kind=none", 'rig.actuators=[{"compensator": {"alpha": 80}}, {}]'],
+     "compensator.kind = none has no alpha"),
 ])
 def test_what_a_marths_run_cannot_be_is_refused_by_name(sets, says):
     with pytest.raises((ConfigError, ValueError), match=None) as exc:

@@ -96,7 +96,7 @@ class Benchmark:
         self.plant = rig.plant
         self.frame = frame.build()
         self.num = structure.numerical
-        alpha = (cfg.compensator.alpha,) * ACTUATORS if hasattr(cfg.compensator, "alpha") else trial.ALPHA
+        alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
         self.controller = trial.make_controller(cfg.compensator.kind, dt, cfg.estimator, None, alpha)
         self.rest = cfg.rig.safety.rest_position
         self.r_prev = np.zeros(ACTUATORS)
