@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import geometry
+
 INCH = 0.0254
 LB = 0.762
 """Beam length, m."""
@@ -150,6 +152,32 @@ class Frame:
     @property
     def _expand(self) -> np.ndarray:
         return np.vstack((np.eye(2), self.recover))
+
+
+class Feedback:
+    """The frame's restoring force fed back each step, from the measured
+    strokes only (as the benchmark's ``physicalFrame_feedbackForce``): (X,
+    theta_1) by the coupler's inverse, their rates by backward differences
+    (at rest before the first reading), ``Frame.restoring_force``; and each
+    actuator's share of it, the force its load cell reads (J^T F = f at the
+    node)."""
+
+    def __init__(self, dt: float, frame: Frame | None = None):
+        self.dt = dt
+        self.frame = frame or build()
+        self.q_prev = None
+        self.v_prev = np.zeros(2)
+
+    def __call__(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f, F): the restoring force (X force, theta_1 and theta_2
+        moments) for the strokes ``y`` (m), and each actuator's force (N)."""
+        q = geometry.dofs(y)
+        q_prev = q if self.q_prev is None else self.q_prev
+        v = (q - q_prev) / self.dt
+        a = (v - self.v_prev) / self.dt
+        self.q_prev, self.v_prev = q, v
+        f = self.frame.restoring_force(q, v, a)
+        return f, np.linalg.solve(geometry.JACOBIAN.T, f[:2])
 
 
 def build() -> Frame:

@@ -252,6 +252,19 @@ class Plant:
         return y
 
 
+def build(seed: int | None, noise_seed: int | None, clip: bool = False, dt: float = DT) -> Plant:
+    """The plant of a test: the nominal one (``seed`` None) or the draw of
+    ``seed``, its noise seeded by ``noise_seed`` (None: no noise)."""
+    return Plant(NOMINAL if seed is None else draw(seed), dt=dt, seed=noise_seed, clip=clip)
+
+
+def describe(seed: int | None, noise_seed: int | None, clip: bool = False) -> str:
+    """'nominal, noise seed 123' and the like, for a session or a recording."""
+    which = "nominal" if seed is None else f"uncertain draw {seed}"
+    noise = "no noise" if noise_seed is None else f"noise seed {noise_seed}"
+    return f"{which}, {noise}{', clipped at 3.8 V' if clip else ''}"
+
+
 @dataclass
 class Ideal:
     """Perfect actuators, the floor of every criterion: the strokes are the

@@ -63,11 +63,8 @@ class MarthsRig:
     actuators = ACTUATORS
 
     def __init__(self, cfg, dt: float):
-        params = plant.NOMINAL if cfg.seed is None else plant.draw(cfg.seed)
-        self.plant = plant.Plant(params, dt=dt, seed=cfg.noise_seed, clip=cfg.clip)
-        which = "nominal" if cfg.seed is None else f"uncertain draw {cfg.seed}"
-        noise = "no noise" if cfg.noise_seed is None else f"noise seed {cfg.noise_seed}"
-        self.description = (f"maRTHS benchmark plant ({which}, {noise}{', clipped at 3.8 V' if cfg.clip else ''}): "
+        self.plant = plant.build(cfg.seed, cfg.noise_seed, cfg.clip, dt)
+        self.description = (f"maRTHS benchmark plant ({plant.describe(cfg.seed, cfg.noise_seed, cfg.clip)}): "
                             "2 actuators through a coupler on a one-storey frame")
 
     def close(self) -> None:
@@ -91,10 +88,10 @@ class Benchmark:
 
     def __init__(self, cfg: RunConfig, xg_dd: np.ndarray, rig: MarthsRig, structure: Structure):
         dt, n = cfg.dt, cfg.n_steps
-        self.dt, self.n = dt, n
+        self.dt = dt
         self.xg = xg_dd               # n + 1 samples: the step toward t_k+1 takes xg_dd(t_k+1)
         self.plant = rig.plant
-        self.frame = frame.build()
+        self.feedback = frame.Feedback(dt)
         self.num = structure.numerical
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
         self.controller = trial.make_controller(cfg.compensator.kind, dt, cfg.estimator, None, alpha)
@@ -105,8 +102,6 @@ class Benchmark:
         self.y = np.zeros(ACTUATORS)
         self.d = np.zeros(ACTUATORS)          # the targets for t_k
         self.q_target = np.zeros(2)
-        self.q_prev = None
-        self.v_prev = np.zeros(2)
         # the test's signals, sampled as trial.simulate's (criteria.Trial)
         self.xa_t = np.zeros((2, n + 1))
         self.xa_m = np.zeros((2, n + 1))
@@ -118,15 +113,10 @@ class Benchmark:
     # --- one step ------------------------------------------------------------
     def read(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """y_k, each actuator's force F_k, and the DOFs' restoring force f."""
-        y = self.plant.measure() if k == 0 else self.y
-        self.y = y
-        q = geometry.dofs(y)
-        q_prev = q if self.q_prev is None else self.q_prev
-        v = (q - q_prev) / self.dt
-        a = (v - self.v_prev) / self.dt
-        self.q_prev, self.v_prev = q, v
-        f = self.frame.restoring_force(q, v, a)
-        return y, np.linalg.solve(geometry.JACOBIAN.T, f[:2]), f
+        if k == 0:
+            self.y = self.plant.measure()
+        f, F = self.feedback(self.y)
+        return self.y, F, f
 
     def step(self, k: int, lp: loop.Loop, row: np.ndarray, ring: loop.Ring) -> tuple[np.ndarray, bool]:
         """Step k between read and write, interlocks included; returns
@@ -229,8 +219,8 @@ class Benchmark:
                            q_hat=self.q_hat[:, :m], q_num=self.q_num[:, :m], volts=self.volts[:, :m],
                            q_ref=q_ref, storeys_num=self.storeys[:, :m], storeys_ref=storeys_ref)
         for name, values in criteria.evaluate(t).items():
-            for part, v in zip(_PARTS[len(values)] if name not in _DOF_CRITERIA else ("X", "theta"), values):
-                out[f"{name}_{part}" if name != "sync" else name] = float(v)
+            for part, v in zip(("X", "theta") if name in _DOF_CRITERIA else _PARTS[len(values)], values):
+                out[f"{name}_{part}" if part else name] = float(v)
         out["max_volts"] = float(np.max(np.abs(self.volts[:, :m])))
         out["realizable"] = 0.0 if criteria.saturated(self.volts[:, :m]) else 1.0
         return out
@@ -256,9 +246,8 @@ def steps(p, ring: loop.Ring) -> None:
             time.sleep(0.0005)
             continue
         row = ring.rows[k % cap]
-        safe_before = lp.state[loop.L_SAFE] != 0
         r, done = b.step(k, lp, row, ring)
-        b.wrote(k, r, safe_before or lp.state[loop.L_SAFE] != 0)
+        b.wrote(k, r, lp.state[loop.L_SAFE] != 0)   # set once, by this step or before it
         if loop.end_step(k, lp, row, ring, 0.0, math.nan, math.nan, done):
             return
         k += 1

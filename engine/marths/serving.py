@@ -18,8 +18,8 @@ strokes quantised), then per message:
 The plant measures once per getDaqResponse, as ``trial.simulate`` measures
 once per step in process, so a trial over the network draws the same noise
 and gives the same strokes to the bit.  The forces are those a load cell
-would read from the benchmark's frame model (``frame.Frame``, rates by
-backward differences of the measured DOFs, as the trial computes them).
+would read from the benchmark's frame model (``frame.Feedback``, as the
+trial and a run compute the force they feed back).
 
 Python steps this loop (not compiled): the plant is numpy's, as in
 ``trial.simulate``.  No faults are injected here (those are the one-actuator
@@ -47,7 +47,7 @@ from ..rigs.openfresco import (
     TERMINATE,
     sizes,
 )
-from . import frame, geometry, plant
+from . import frame, plant
 
 ACTUATORS = 2
 TICK = 0.2   # s: how often a quiet session looks whether the emulator is shutting down
@@ -65,13 +65,10 @@ class Spec:
     clip: bool = False
 
     def build(self) -> plant.Plant:
-        params = plant.NOMINAL if self.draw is None else plant.draw(self.draw)
-        return plant.Plant(params, dt=plant.DT, seed=self.noise_seed, clip=self.clip)
+        return plant.build(self.draw, self.noise_seed, self.clip)
 
     def describe(self) -> str:
-        which = "nominal" if self.draw is None else f"uncertain draw {self.draw}"
-        noise = "no noise" if self.noise_seed is None else f"noise seed {self.noise_seed}"
-        return (f"the maRTHS plant ({which}, {noise}{', clipped at 3.8 V' if self.clip else ''}), "
+        return (f"the maRTHS plant ({plant.describe(self.draw, self.noise_seed, self.clip)}), "
                 f"{ACTUATORS} actuators, dt = 1/{round(1 / plant.DT)} s")
 
 
@@ -90,27 +87,6 @@ def expected(max_data_size: int) -> str:
             f"DAQ disp and force; data_size {2 * ACTUATORS}..{max_data_size})")
 
 
-class Forces:
-    """Each actuator's force from the measured strokes: the frame's
-    restoring force at the loaded node (X, theta_1), by backward differences
-    as ``trial.simulate`` computes it, shared by the coupler (J^T F = f)."""
-
-    def __init__(self, dt: float):
-        self.dt = dt
-        self.frame = frame.build()
-        self.q_prev = None
-        self.v_prev = np.zeros(2)
-
-    def __call__(self, y: np.ndarray) -> np.ndarray:
-        q = geometry.dofs(y)
-        q_prev = q if self.q_prev is None else self.q_prev
-        v = (q - q_prev) / self.dt
-        a = (v - self.v_prev) / self.dt
-        self.q_prev, self.v_prev = q, v
-        f = self.frame.restoring_force(q, v, a)[:2]
-        return np.linalg.solve(geometry.JACOBIAN.T, f)
-
-
 def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], None],
           log: Callable[[int, float, np.ndarray], None], stopping: Callable[[], bool],
           idle_timeout: float) -> None:
@@ -122,7 +98,7 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
     conn.settimeout(TICK)
     last = time.monotonic()
     rig = spec.build()
-    forces = Forces(rig.dt)
+    feedback = frame.Feedback(rig.dt)
     msg = np.zeros(data_size, dtype=DTYPE)
     view = memoryview(msg).cast("B")
     reply = np.zeros(data_size, dtype=DTYPE)
@@ -160,7 +136,7 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
         elif code == GET_DAQ_RESPONSE:
             y = rig.measure()
             reply[:ACTUATORS] = y
-            reply[ACTUATORS:2 * ACTUATORS] = forces(y)
+            reply[ACTUATORS:2 * ACTUATORS] = feedback(y)[1]
             conn.sendall(reply.tobytes())
         elif code in (TERMINATE, SHUTDOWN):
             say(f"{CODE_NAMES[int(code)]} ({int(code)}) after {commands} commands; last command "

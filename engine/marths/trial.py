@@ -7,9 +7,9 @@ compensate -> write; engine/loop.py):
 1. read the measured strokes y_k (``plant.Plant``);
 2. estimate: the compensator's estimator on (r_{k-1}, y_k) (the EKFs of
    ``eadc`` and ``coupled``, the RLS of ``rls-fir``), inside its ``command``;
-3. integrate: the physical part's (X, theta) from y_k (``geometry.dofs``), its
-   restoring force (``frame.Frame.restoring_force``, rates by backward
-   differences), and the numerical substructure one step under the ground
+3. integrate: the physical part's restoring force from y_k (``frame.Feedback``:
+   (X, theta) by ``geometry.dofs``, rates by backward differences), and the
+   numerical substructure one step under the ground
    acceleration of t_{k+1} -> the target (X, theta)_{k+1} -> strokes
    d_{k+1} (``geometry.strokes``);
 4. compensate: r_k from d_{k+1}, by the trial's compensator (``COMPENSATORS``):
@@ -156,9 +156,8 @@ def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = No
     (``remote.RemotePlant``, the plant behind a controller over the network);
     ``seed``, ``noise_seed`` and ``ideal`` are then the rig's own business."""
     if rig is None:
-        params = plant.NOMINAL if seed is None else plant.draw(seed)
-        rig = plant.Ideal() if ideal else plant.Plant(params, dt=dt, seed=noise_seed)
-    fr = frame.build()
+        rig = plant.Ideal() if ideal else plant.build(seed, noise_seed, dt=dt)
+    feedback = frame.Feedback(dt)
     num = Numerical(dt)
     est = estimator_config(dt)
     controller = make_controller(compensator, dt, est, calibration, alpha)
@@ -172,14 +171,8 @@ def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = No
     tau_hat = np.zeros((2, n))
     K_hat = np.zeros((2, 2, n))
     y = rig.measure()
-    q_prev = geometry.dofs(y)
-    v_prev = np.zeros(2)
     for k in range(n - 1):
-        q = geometry.dofs(y)
-        v = (q - q_prev) / dt
-        a = (v - v_prev) / dt
-        q_prev, v_prev = q, v
-        f = fr.restoring_force(q, v, a)
+        f, _ = feedback(y)
         target = num.step(xg_dd[k + 1], f)
         d_next = geometry.strokes(target)
         r = controller.command(d_next, y)
