@@ -89,5 +89,6 @@ def test_one_actuator_and_two_refuse_each_other_by_their_sizes(tmp_path):
     (["--marths-draw", "4"], "--marths-draw and --clip are options of --marths"),
 ])
 def test_the_emulators_maRTHS_options_refuse_what_does_not_apply(argv, says, capsys):
-    assert eadc(["rig-emulator", "--port", "0", *argv]) == 2
+    # --max-sessions 0: an emulator that wrongly starts exits at once instead of serving on
+    assert eadc(["rig-emulator", "--port", "0", "--max-sessions", "0", *argv]) == 2
     assert says in capsys.readouterr().err
