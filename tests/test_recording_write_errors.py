@@ -6,6 +6,7 @@ mid-run, read back with the stock mcap reader and with engine.recording."""
 from __future__ import annotations
 
 import errno
+import json
 import math
 import pickle
 import subprocess
@@ -167,6 +168,38 @@ def test_with_room_for_the_end_record_only_close_finishes_the_file_without_the_k
     assert rec.complete and (rec.state, rec.n_steps, rec.write_error) == ("aborted", flushed, err.message)
     with path.open("rb") as f:
         assert sum(1 for _ in make_reader(f).iter_messages(topics=["/eadc/timing"])) == flushed
+
+
+def test_a_chunk_that_would_leave_no_room_for_the_end_is_refused_so_close_finishes_the_file(disk, tmp_path):
+    rows = noise_rows(2 * BLOCK)
+    metrics = {f"metric_{i}": i / 7 for i in range(400)}      # an end record of ~10 kB
+    sizes = []                     # the second chunk's size, from the same rows on a roomy disk
+    with RecordingWriter(tmp_path / "roomy.mcap", run_id="full", config={"dt": DT}, info={}, substructure=True,
+                         timing=True, start_ns=1_700_000_000_000_000_000, chunk_seconds=math.inf) as roomy:
+        for k in (0, BLOCK):
+            roomy.write_block(rows[k:k + BLOCK])
+            roomy.flush()
+            sizes.append((tmp_path / "roomy.mcap").stat().st_size)
+    chunk = sizes[1] - sizes[0]
+    path = disk / "run.mcap"
+    w = RecordingWriter(path, run_id="full", config={"dt": DT}, info={}, substructure=True, timing=True,
+                        start_ns=1_700_000_000_000_000_000, chunk_seconds=math.inf)
+    w.write_block(rows[:BLOCK])
+    w.flush()
+    fill(disk / "filler")
+    with (disk / "filler").open("r+b") as f:   # room for the chunk and 4-12 kB: not for the end as well
+        f.truncate(max(0, (disk / "filler").stat().st_size - chunk - (4 << 10)))
+    w.write_block(rows[BLOCK:])
+    with pytest.raises(RecordingWriteError, match="the next chunk and the file's end need") as err:
+        w.flush()
+    assert err.value.errno == errno.ENOSPC and err.value.steps_on_disk == BLOCK
+    w.close("aborted", "the recording disk is full", metrics)
+    with path.open("rb") as f:   # finished: end record, summary and footer, for the stock reader too
+        reader = make_reader(f)
+        assert sum(1 for _ in reader.iter_messages(topics=["/eadc/signals"])) == BLOCK
+        end = {m.name: m.metadata for m in reader.iter_metadata()}["run_end"]
+    assert end["state"] == "aborted" and json.loads(end["metrics"]) == metrics
+    assert "the next chunk and the file's end need" in end["write_error"]
 
 
 def test_a_recording_that_cannot_even_start_leaves_no_file(disk):

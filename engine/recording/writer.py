@@ -16,6 +16,7 @@ boundary and ``load`` / ``recover`` read every chunk written before.
 """
 from __future__ import annotations
 
+import errno
 import math
 import os
 import struct
@@ -36,6 +37,22 @@ from .layout import (
     StepLayout, channel_records, dumps, iso, pack_string, pack_string_map, pack_u16_u64_map, record,
     run_metadata, schema_records, step_channels,
 )
+
+
+# Room kept on the disk, beside the summary, for what ``close`` writes after
+# the last chunk: the end record with its metrics (a maRTHS run's ~3 kB),
+# DataEnd, SummaryOffsets, Statistics and the footer.
+END_ROOM = 16 << 10
+
+
+def _free_bytes(fd: int) -> int | None:
+    """Bytes this process may still write on the file's disk (root may use
+    the blocks kept for it); None where the filesystem does not say."""
+    try:
+        st = os.fstatvfs(fd)
+    except OSError:
+        return None
+    return (st.f_bfree if os.geteuid() == 0 else st.f_bavail) * st.f_frsize
 
 
 class RecordingWriteError(OSError):
@@ -419,9 +436,21 @@ class RecordingWriter:
 
     def _write_chunk(self, c: "_OpenChunk") -> OSError | None:
         """Write ``c``'s records where the file now ends and count it as on
-        disk; the OSError where the disk refused them (nothing counted)."""
+        disk; the OSError where the disk refused them (nothing counted).
+
+        A chunk that would leave the disk too little room for the file's
+        end (``_end_room``) is refused as a full disk before it is written:
+        so when the disk fills up, ``close`` can still write the end record
+        and summary, and every stock reader opens the file (one that ends
+        without its footer only reads record by record)."""
+        parts = self._chunk_records(c, self._pos)
+        need = sum(map(len, parts)) + self._end_room()
+        free = _free_bytes(self._fd)
+        if free is not None and free < need:
+            return OSError(errno.ENOSPC, f"No space left on device ({free} bytes free; the next chunk and "
+                                         f"the file's end need {need})")
         try:
-            self._emit(self._chunk_records(c, self._pos))
+            self._emit(parts)
         except OSError as exc:
             return exc
         self._commit(c)
@@ -471,6 +500,13 @@ class RecordingWriter:
             self._time_range = [c.t_min, c.t_max]
 
     # -- end of file
+    def _end_room(self) -> int:
+        """Bytes ``close`` writes after the last chunk, at most: the summary
+        as it stands and ``END_ROOM`` for the end record (its metrics) and
+        the rest."""
+        return END_ROOM + sum(len(r) for group in (self._schemas, self._channels, self._chunk_indexes,
+                                                   self._metadata_indexes) for r in group)
+
     def _summary(self, summary_start: int) -> bytes:
         """Summary section, SummaryOffsets and Footer, to be written at
         ``summary_start``."""
