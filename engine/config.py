@@ -642,10 +642,6 @@ class MarthsRig(RigConfig):
             raise ConfigError("rig.kind = marths closes its loop through the benchmark's numerical substructure: "
                               "set substructure.kind = marths (or take the preset marths)",
                               key="substructure.kind", value=run.substructure.kind)
-        if run.mode != "fast":
-            raise ConfigError("rig.kind = marths runs in fast mode only: its step is Python (about 0.1-0.2 ms), "
-                              "and a realtime loop for several actuators is not built yet; set mode = fast",
-                              key="mode", value=run.mode)
         if run.compensator.kind not in ("none", "eadc", "coupled"):
             raise ConfigError(f"compensator.kind = {run.compensator.kind} drives one actuator; with rig.kind = "
                               "marths choose none, eadc (one EKF and eq. (19) per actuator) or coupled",

@@ -4,7 +4,10 @@ interlocks on each actuator, its recording and its criteria (issue 21)."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -21,6 +24,8 @@ from engine.recording.layout import step_channels
 from engine.run import Run
 from engine.signals import make_excitation
 from engine.telemetry import N_FIELDS
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(tmp_path, *sets: str, record: bool = True):
@@ -62,6 +67,27 @@ def test_a_marths_run_is_the_fast_mode_trial_to_the_bit(tmp_path):
     assert m["sync"] == J["sync"][0] and m["realizable"] == 1.0 and m["max_volts"] < 3.8
     assert 0 < m["J2_1"] < 20 and 0 < m["J2_2"] < 20   # the coupled EADC tracks both
     assert "peak_isolator_displacement" not in m
+
+
+@pytest.mark.slow
+def test_a_realtime_run_paces_both_actuators_on_one_schedule(tmp_path):
+    """Realtime: the compiled skeleton releases each step at k dt, and one
+    step reads, compensates and writes both actuators.  The plant is
+    simulated per step, so with the watchdog off (a busy machine may make
+    steps late) the strokes and commands are the fast run's, bit for bit."""
+    from support.safety import NO_WATCHDOG
+
+    cfg, _, fast = _run(tmp_path / "fast", "duration=1")
+    _, _, status = _run(tmp_path / "realtime", "duration=1", "mode=realtime", *NO_WATCHDOG)
+    assert status["state"] == "completed", status["reason"]
+    a, b = load(fast["recording"]).signals, load(status["recording"]).signals
+    for name in ("d", "r", "y", "F", "tau_hat", "d_2", "r_2", "y_2", "F_2", "tau_hat_2", "X", "theta"):
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
+    # paced at dt: each step is released dt after the one before, or later
+    # after a late step (time is never compressed), never earlier
+    gap = np.diff(b["t_wall"] - b["lateness"])
+    assert abs(np.median(gap) - cfg.dt) < 1e-6 and gap.min() > cfg.dt - 1e-6, (np.median(gap), gap.min())
+    assert np.all(b["rtt"] > 0) and np.median(b["rtt"]) < cfg.dt   # the step's own time, within dt
 
 
 def test_each_actuator_may_have_its_own_alpha(tmp_path):
@@ -155,10 +181,44 @@ def test_a_stop_request_takes_both_actuators_to_rest(tmp_path):
     assert status["metrics"]["test_steps"] < cfg.n_steps
 
 
+_LOADED_IN_THE_CLOCK = """
+import sys
+import numba
+from engine.presets import build_config
+from engine.run import Run, life
+from engine.marths import run as marths_run
+
+def loaded():
+    # every compiled kernel of the engine's modules, with each signature it has loaded
+    return {(m.__name__, name, sig) for m in list(sys.modules.values()) if getattr(m, "__name__", "").startswith("engine")
+            for name, f in vars(m).items() if isinstance(f, numba.core.registry.CPUDispatcher) for sig in f.signatures}
+
+seen = {}
+warm, steps = life.warm, marths_run.steps
+life.warm = lambda p, dt: (warm(p, dt), seen.setdefault("warm", loaded()))
+marths_run.steps = lambda p, ring: (steps(p, ring), seen.setdefault("steps", loaded()))
+status = Run(build_config("marths", {}, sys.argv[1:])).execute()
+assert status["state"] == "aborted", status["reason"]
+print(sorted(map(str, seen["steps"] - seen["warm"])))
+"""
+
+
+def test_every_kernel_a_step_calls_is_loaded_before_the_clock_starts():
+    """A kernel first called in a step (the interlocks', the coupled EKF's,
+    the safe state's on a trip) is loaded there, or on a fresh machine
+    compiled, and holds the loop seconds late: ``warm`` loads them all
+    before the clock starts.  Counted in a new process, where nothing is
+    loaded yet, over a run that trips and ramps to rest."""
+    proc = subprocess.run([sys.executable, "-c", _LOADED_IN_THE_CLOCK, "duration=1", "rig.safety.max_y=0.0002",
+                           "rig.safety.hold_time=0.05", "rig.safety.ramp_time=0.05"],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip() == "[]", f"loaded inside the loop's clock: {proc.stdout}"
+
+
 @pytest.mark.parametrize("sets, says", [
     (["rig.kind=first-order", "substructure.kind=none", "excitation.kind=sine"],
      "compensator.kind = coupled compensates several actuators together"),
-    (["mode=realtime"], "rig.kind = marths runs in fast mode only"),
     (["compensator.kind=ats"], "compensator.kind = ats drives one actuator"),
     (["substructure.kind=mdof"], "substructure.mass is required"),
     (["compensator.kind=eadc", "compensator.inverse=exact"], "the eadc compensator is eq. (19) per actuator"),

@@ -37,12 +37,13 @@ from __future__ import annotations
 
 import math
 import time
+from copy import deepcopy
 
 import numpy as np
 
 from .. import loop, safety
 from ..config import RunConfig
-from ..telemetry import COL
+from ..telemetry import COL, N_FIELDS_WIDE
 from . import criteria, frame, geometry, plant, reference, trial
 from .substructure import Numerical
 
@@ -109,6 +110,21 @@ class Benchmark:
         self.q_num = np.zeros((2, n + 1))
         self.storeys = np.zeros((4, n + 1))
         self.volts = np.zeros((2, n + 1))
+
+    def warm(self, lp: loop.Loop) -> None:
+        """Load every kernel a step calls (the skeleton's, the interlocks',
+        the compensator's, a trip's and the safe state's) before the clock
+        starts: a kernel first called in the test would be loaded, or on a
+        fresh machine compiled, inside a step, seconds late.  ``lp`` is a
+        throwaway loop of zero steps; the step runs on a copy of the parts."""
+        ring = loop.new_ring(2, 1, width=N_FIELDS_WIDE)
+        copy = deepcopy(self)
+        loop.begin_step(0, lp, ring)
+        r, _ = copy.step(0, lp, ring.rows[0], ring)
+        copy.wrote(0, r, False)
+        loop.end_step(0, lp, ring.rows[0], ring, 0.0, math.nan, math.nan, True)
+        copy._check(1, [(safety.TRIP_Y, 1.0, 0.5)], lp, ring)   # a trip, then the safe state's step
+        copy._safe(1, lp, ring.rows[1], ring, copy.y, np.zeros(ACTUATORS))
 
     # --- one step ------------------------------------------------------------
     def read(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -246,8 +262,10 @@ def steps(p, ring: loop.Ring) -> None:
             time.sleep(0.0005)
             continue
         row = ring.rows[k % cap]
+        t0 = time.perf_counter()
         r, done = b.step(k, lp, row, ring)
         b.wrote(k, r, lp.state[loop.L_SAFE] != 0)   # set once, by this step or before it
-        if loop.end_step(k, lp, row, ring, 0.0, math.nan, math.nan, done):
+        # rtt: the step's own time (read to write), as python_loop's for a rig without a link
+        if loop.end_step(k, lp, row, ring, time.perf_counter() - t0, math.nan, math.nan, done):
             return
         k += 1

@@ -132,7 +132,8 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
     exc = make_excitation(cfg.excitation, cfg.dt, n + 1, data_dirs)
     structure = marths_run.Structure(cfg.dt)
     rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
-    lp = loop.new_loop(cfg.dt, n, False, False, cfg.watchdog_consecutive, cfg.watchdog_window,
+    # realtime: the compiled skeleton paces the Python step (one schedule for both actuators)
+    lp = loop.new_loop(cfg.dt, n, cfg.mode == "realtime", False, cfg.watchdog_consecutive, cfg.watchdog_window,
                        cfg.max_overrun_fraction, safety_par)._replace(stop=stop)
     empty = np.zeros(0)
     return Parts(

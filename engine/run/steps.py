@@ -25,9 +25,8 @@ def warm(p: Parts, dt: float) -> None:
     a loop of zero steps and on throwaway copies of the arrays."""
     lp = loop.new_loop(dt, 0, False, False, 0, 1, 1.0, p.lp.safety)
     ring = loop.new_ring(1, 1)
-    if p.marths is not None:   # its step is Python; the skeleton's two kernels
-        loop.begin_step(0, lp, ring)
-        loop.end_step(0, lp, ring.rows[0], ring, 0.0, math.nan, math.nan, True)
+    if p.marths is not None:   # its step is Python, around kernels it calls one by one
+        p.marths.warm(lp)
         return
     if p.site is not None:
         # the split step (engine.opensees_run) on throwaway copies: step 0, then the end.
