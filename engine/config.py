@@ -215,6 +215,23 @@ class GroundMotionExcitation(ExcitationConfig):
     units: Literal["g", "m/s2"] = Field("g", description="acceleration units of a text file")
     pga: float | None = Field(
         None, gt=0, le=3.0, description="scale the ground motion to this peak, g; none: as recorded")
+    record: Literal["el-centro", "kobe", "morgan-hill"] | None = Field(
+        None, description="one of the maRTHS benchmark's records, embedded (m/s^2, with their free decay); "
+        "none: excitation.file, or the synthetic accelerogram")
+    scale: float | None = Field(
+        None, gt=0, le=10.0, description="multiply the ground motion by this factor (the maRTHS benchmark's "
+        "intensity, 0.4); none: as recorded, or excitation.pga")
+
+    @model_validator(mode="after")
+    def _one_source_one_scaling(self):
+        if self.record is not None and self.file is not None:
+            raise ConfigError(f"excitation.record = {self.record} and excitation.file are two ground motions: "
+                              "give one (remove excitation.file for the embedded record)", key="excitation.file",
+                              value=self.file)
+        if self.scale is not None and self.pga is not None:
+            raise ConfigError("excitation.scale and excitation.pga both scale the ground motion: give one",
+                              key="excitation.scale", value=self.scale)
+        return self
 
 
 Excitation = _kinds(ExcitationConfig, SineExcitation, NoiseExcitation, GroundMotionExcitation)

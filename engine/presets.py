@@ -113,6 +113,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "estimator": {"tau0": 0.01, "k0": 1.0, "R": 1.536e-10, "P0": [1e-6, 1e-4, 1e-2]},
     },
 }
+# the benchmark's own tests: its three records, embedded, at its intensity
+# 0.4 (main_vmaRTHS.m: EQ_intensity), each run to its last sample (S1_Input_Data.m: tend)
+_MARTHS_RECORDS = {"elcentro": ("el-centro", 41.18), "kobe": ("kobe", 50.94), "morgan": ("morgan-hill", 39.97)}
+for _name, (_record, _tend) in _MARTHS_RECORDS.items():
+    PRESETS[f"marths-{_name}"] = _merge(PRESETS["marths"], {
+        "duration": _tend, "excitation": {"record": _record, "scale": 0.4, "pga": None}})
 
 DESCRIPTIONS = {
     "sim1": "EKF identification: 20 Hz band-limited noise, plant k=0.2, tau=0.02 s",
@@ -124,7 +130,10 @@ DESCRIPTIONS = {
     "test-c": "isolator shear test: sine 0.05 m at 1 Hz, Kp=800",
     "case1": "RTHS base-isolated building, isolated period 1 s, dt=0.1 ms, 10 s ground motion",
     "case2": "RTHS base-isolated building, isolated period 2 s, dt=0.1 ms, 10 s ground motion",
-    "marths": "multi-axial benchmark: 2 actuators on a frame, coupled EADC, 29-DOF substructure, fast mode",
+    "marths": "multi-axial benchmark: 2 actuators on a frame, coupled EADC, 29-DOF substructure, synthetic record",
+    "marths-elcentro": "multi-axial benchmark on its El Centro record x 0.4 (41.2 s)",
+    "marths-kobe": "multi-axial benchmark on its Kobe record x 0.4 (50.9 s)",
+    "marths-morgan": "multi-axial benchmark on its Morgan Hill record x 0.4 (40.0 s)",
 }
 
 

@@ -161,7 +161,11 @@ def test_a_flat_config_stored_before_the_unions_loads(name):
         assert cfg == build_config(name)
     for section, base in KIND_SECTIONS.items():
         kept = getattr(cfg, section).model_dump(mode="json")
-        assert kept == {k: v for k, v in flat[section].items() if k in base.KINDS[kept["kind"]].model_fields}
+        model = base.KINDS[kept["kind"]]
+        assert {k: v for k, v in kept.items() if k in flat[section]} == \
+            {k: v for k, v in flat[section].items() if k in model.model_fields}
+        newer = {k: v for k, v in kept.items() if k not in flat[section]}   # fields added since: their defaults
+        assert newer == {k: model.model_fields[k].default for k in newer}
 
 
 # ---- the schema ------------------------------------------------------------------

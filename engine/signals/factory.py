@@ -11,7 +11,9 @@ import numpy as np
 
 from ..jsonable import jsonable
 from .laws import NOISE_FILTER_ORDER, band_limited_noise, fade_in, sine
-from .records import SignalFileError, check_grid, read_at2, read_text, resample, scale_to_pga
+from .records import (
+    SignalFileError, benchmark_record, check_grid, read_at2, read_text, resample, scale_by, scale_to_pga,
+)
 from .synthetic import synthetic_accelerogram
 
 if TYPE_CHECKING:  # the config tree is only needed for the factory's signature
@@ -123,7 +125,10 @@ def _config_error(message: str, key: str, value) -> ValueError:
 def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
                               data_dirs: Sequence[str | os.PathLike] | None) -> Excitation:
     notes: list[str] = []
-    if cfg.file is None:
+    if cfg.record is not None:
+        gm = benchmark_record(cfg.record)
+        fmt, label = "embedded", gm.source
+    elif cfg.file is None:
         gm = synthetic_accelerogram(cfg.seed)
         fmt, label = "synthetic", f"synthetic accelerogram (seed {cfg.seed})"
     else:
@@ -147,6 +152,9 @@ def _ground_motion_excitation(cfg: "ExcitationConfig", dt: float, n_steps: int,
         except ValueError as exc:  # a zero record: the file's fault, not the config's
             raise SignalFileError(cfg.file, f"{exc}; check the file or remove excitation.pga") from None
         pga_text = f"scaled to PGA {cfg.pga:g} g (recorded {pga_recorded:.3g} g)"
+    elif cfg.scale is not None:
+        gm = scale_by(gm, cfg.scale)
+        pga_text = f"x {cfg.scale:g}: PGA {gm.pga_g:.3g} g (recorded {pga_recorded:.3g} g)"
     else:
         pga_text = f"PGA {pga_recorded:.3g} g as recorded" if fmt != "synthetic" else f"PGA {pga_recorded:.3g} g"
     xg_dd = resample(gm, dt, n_steps)

@@ -315,6 +315,36 @@ def read_text(path: str | os.PathLike, dt: float | None = None, units: str = "g"
 # Scaling and resampling
 
 
+BENCHMARK_RECORDS = {
+    "el-centro": "El Centro",
+    "kobe": "Kobe",
+    "morgan-hill": "Morgan Hill",
+}
+"""The maRTHS benchmark's three ground motions, embedded (``excitation.record``):
+its ``*AccelNoScaling.mat`` records, m/s^2, each with its free decay
+(FermandoisLab/maRTHS-bmk-RoDeAC, MIT licence: engine/data/marths-LICENSE.txt)."""
+
+
+def benchmark_record(name: str) -> GroundMotion:
+    """One of ``BENCHMARK_RECORDS``, unscaled, from engine/data/marths_records.npz."""
+    from importlib import resources
+
+    if name not in BENCHMARK_RECORDS:
+        raise ValueError(f"no embedded record {name!r}: choose one of {', '.join(BENCHMARK_RECORDS)}")
+    with resources.files("engine").joinpath("data/marths_records.npz").open("rb") as f, np.load(f) as z:
+        acc, dt = np.array(z[name], dtype=float), float(z[f"{name}.dt"])
+    return GroundMotion(acc=acc, dt=dt, source=f"maRTHS benchmark {BENCHMARK_RECORDS[name]} record", units="m/s2",
+                        header={"record": name, "origin": "FermandoisLab/maRTHS-bmk-RoDeAC"})
+
+
+def scale_by(gm: GroundMotion, factor: float) -> GroundMotion:
+    """The record times ``factor`` (the benchmark's ``EQ_intensity``);
+    ``header["scale_factor"]`` holds it."""
+    if not factor > 0:
+        raise ValueError(f"scale factor {factor!r} must be positive")
+    return replace(gm, acc=gm.acc * factor, header={**gm.header, "scale_factor": float(factor)})
+
+
 def scale_to_pga(gm: GroundMotion, pga_g: float) -> GroundMotion:
     """The record scaled so that max |acc| = ``pga_g`` g.
 
