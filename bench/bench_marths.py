@@ -9,9 +9,10 @@ The loop is ``engine.marths.trial.simulate`` (not realtime, not a run): a
 record at 0.4 of its amplitude with 10 s of rest after it, the 29-DOF
 numerical substructure -> targets -> strokes -> the compensator of both
 actuators -> the 2 x 2 plant -> measured strokes -> (X, theta) -> the
-physical frame's restoring force back.  Records: El Centro (I-ELC180.AT2)
-and Kobe 1995 Nishi-Akashi (NIS000.AT2) from ../shared/data/ground-motions;
-Morgan Hill is not on this machine (docs/marths.md says what to supply).
+physical frame's restoring force back.  Records: the benchmark's own El
+Centro, Kobe and Morgan Hill, embedded (``excitation.record``: el-centro,
+kobe, morgan-hill; each up to its last sample, its free decay included),
+or PEER .AT2 files given by path (10 s of rest added after them).
 Compensators (``trial.COMPENSATORS``): ``none``; ``eadc``, the paper's,
 decentralised (one EKF (tau_i, k_i) and one eq. (19) per actuator);
 ``coupled``, one EKF of the lags and the 2 x 2 gain matrix, K_hat^-1 then
@@ -50,8 +51,7 @@ sys.path.insert(0, str(ROOT))
 from engine.marths import alpha as alpha_choice
 from engine.marths import criteria, plant, rls_fir, trial
 
-GROUND_MOTIONS = ROOT.parent / "shared" / "data" / "ground-motions"
-RECORDS = [GROUND_MOTIONS / "I-ELC180.AT2", GROUND_MOTIONS / "NIS000.AT2"]
+RECORDS = ["el-centro", "kobe", "morgan-hill"]
 COMPENSATORS = trial.COMPENSATORS
 ROWS = [("J1", 2, "ms"), ("J2", 2, "%"), ("J3", 2, "%"), ("J4", 2, "ms"), ("J5", 2, "%"), ("J6", 2, "%"),
         ("J7", 2, "%"), ("J8", 4, "%"), ("J9", 2, "%"), ("J10", 4, "%"), ("sync", 1, "sa"),
@@ -180,13 +180,21 @@ def choose_alphas(records: list[Path]) -> dict:
     return out
 
 
+class _record(str):
+    """A record: an embedded one's name or a file's path; ``name`` to print."""
+
+    @property
+    def name(self) -> str:
+        return Path(self).name
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=10, help="uncertain plant draws 1..seeds (default 10)")
     ap.add_argument("--quick", action="store_true", help="2 draws instead of --seeds")
     ap.add_argument("--seconds", type=float, default=0.0, help="only the record's first seconds (0: all)")
-    ap.add_argument("--records", type=Path, nargs="+", default=RECORDS,
-                    help="PEER .AT2 records (default: El Centro and Kobe Nishi-Akashi)")
+    ap.add_argument("--records", type=_record, nargs="+", default=[_record(r) for r in RECORDS],
+                    help="the benchmark's records by name (default: el-centro kobe morgan-hill) or PEER .AT2 paths")
     ap.add_argument("--alpha", nargs="+", default=[str(a) for a in trial.ALPHA], metavar="A",
                     help="eq. (19)'s alpha of actuator 1 and 2 in both EADCs (default: the paper's 10 10), "
                          "or 'auto': each EADC's own, chosen on the calibration trials")

@@ -50,3 +50,15 @@ def test_what_a_record_preset_cannot_take_is_refused_by_name(sets, says):
     with pytest.raises((ConfigError, ValueError)) as exc:
         build_config("marths-elcentro", {}, sets)
     assert says in str(exc.value), str(exc.value)
+
+
+def test_the_bench_trial_and_the_preset_take_the_same_ground_motion():
+    """bench/bench_marths.py's trials (``trial.ground_motion`` by name) and the
+    preset's run step through the same samples, up to the record's tend."""
+    from engine.marths import trial
+
+    cfg = build_config("marths-elcentro")
+    xg = trial.ground_motion("el-centro", dt=cfg.dt)
+    run = make_excitation(cfg.excitation, cfg.dt, cfg.n_steps + 1).xg_dd
+    assert len(xg) == cfg.n_steps
+    assert np.allclose(xg, run[:cfg.n_steps], rtol=1e-12, atol=1e-15)

@@ -230,12 +230,18 @@ def el_centro(path, dt: float = plant.DT, scale: float = 0.4, tail: float = 10.0
     return ground_motion(path, dt, scale, tail)
 
 
-def ground_motion(path, dt: float = plant.DT, scale: float = 0.4, tail: float = 10.0) -> np.ndarray:
-    """A PEER .AT2 record (``engine.signals.records.read_at2``: El Centro
-    I-ELC180, Kobe NIS000) at ``scale`` of its amplitude, on the grid dt, with
-    ``tail`` s of rest after it (the benchmark adds about 10 s for the free decay)."""
-    from ..signals.records import read_at2, resample
+def ground_motion(path, dt: float = plant.DT, scale: float = 0.4, tail: float | None = None) -> np.ndarray:
+    """A record at ``scale`` of its amplitude, on the grid dt, with ``tail`` s
+    of rest after it: one of the benchmark's own, embedded, by name
+    (``engine.signals.records.BENCHMARK_RECORDS``: el-centro, kobe,
+    morgan-hill; they end in their free decay: tail 0 by default, the
+    benchmark's ``tend``), or a PEER .AT2 file (``read_at2``: El Centro
+    I-ELC180, Kobe NIS000; 10 s of rest by default, about the benchmark's)."""
+    from ..signals.records import BENCHMARK_RECORDS, benchmark_record, read_at2, resample
 
-    gm = read_at2(path)
-    n = round((gm.npts * gm.dt + tail) / dt)
+    embedded = str(path) in BENCHMARK_RECORDS
+    gm = benchmark_record(str(path)) if embedded else read_at2(path)
+    tail = (0.0 if embedded else 10.0) if tail is None else tail
+    # the benchmark's tend is the last sample's time: n steps reach it
+    n = round(((gm.npts - 1) * gm.dt if embedded else gm.npts * gm.dt) / dt + tail / dt)
     return scale * resample(gm, dt, n)
