@@ -621,8 +621,9 @@ class MarthsRig(RigConfig):
     """The multi-axial benchmark's rig (engine.marths, docs/marths.md): two
     actuators through a coupler on a one-storey frame, the 2 x 2 control
     plant with its noise, 18-bit quantisation and the 3.8 V command limit;
-    the frame's restoring force fed back.  Fast mode only; the safety limits
-    apply to each actuator."""
+    the frame's restoring force fed back; or, with ``host``, a controller
+    of both actuators over the network.  The safety limits apply to each
+    actuator."""
 
     ACTUATORS: ClassVar[int] = 2
     NOISE_SEED: ClassVar[str] = "noise_seed"
@@ -639,6 +640,12 @@ class MarthsRig(RigConfig):
         default_factory=list, max_length=2,
         description="marths: actuator 1's and actuator 2's own settings (compensator.alpha), in that order; "
         "empty: both the run's")
+    host: str | None = Field(
+        None, max_length=253, description="marths: the controller of both actuators, over OpenFresco's generic "
+        "TCP protocol with vectors (eadc rig-emulator --marths, or a lab's); none: the plant simulated in process")
+    port: int = Field(8090, ge=1, le=65535, description="marths: the controller's port (with rig.host)")
+    connect_timeout: float = Field(5.0, gt=0, le=120.0, description="marths: connect timeout, s (with rig.host)")
+    step_timeout: float = Field(0.5, gt=0, le=60.0, description="marths: per-step reply timeout, s (with rig.host)")
 
     @model_validator(mode="after")
     def _both_or_none(self):
@@ -646,6 +653,12 @@ class MarthsRig(RigConfig):
             raise ConfigError(f"rig.actuators has {len(self.actuators)} entry: give one per actuator (2: "
                               "actuator 1's, then actuator 2's), or none", key="rig.actuators",
                               value=len(self.actuators))
+        simulated = sorted({"seed", "noise_seed", "clip"} & self.model_fields_set)
+        if self.host is not None and simulated:
+            raise ConfigError(f"rig.{simulated[0]} sets the plant simulated in process; with rig.host the "
+                              "controller's plant is its own (eadc rig-emulator --marths takes --marths-draw, "
+                              f"--noise-seed and --clip): remove rig.{simulated[0]} or rig.host",
+                              key=f"rig.{simulated[0]}", value=getattr(self, simulated[0]))
         return self
 
     def alphas(self, run: RunConfig) -> tuple[float, ...]:

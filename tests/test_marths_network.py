@@ -92,3 +92,51 @@ def test_the_emulators_maRTHS_options_refuse_what_does_not_apply(argv, says, cap
     # --max-sessions 0: an emulator that wrongly starts exits at once instead of serving on
     assert eadc(["rig-emulator", "--port", "0", "--max-sessions", "0", *argv]) == 2
     assert says in capsys.readouterr().err
+
+
+def test_a_run_drives_the_controller_of_both_actuators_over_the_network(tmp_path):
+    """``rig.host``: the run's two actuators are the emulator's maRTHS plant in
+    another process.  Draw 3 with noise seed 130 there and in process give
+    the same strokes, commands, forces and estimates, float for float; the
+    run is a real rig's (timing recorded, each step's round trip in rtt)
+    and ends the session when it ends."""
+    from engine.presets import build_config
+    from engine.recording import load
+    from engine.run import Run
+
+    local = Run(build_config("marths", {}, ["duration=1", "rig.seed=3", "rig.noise_seed=130"]),
+                out_dir=tmp_path / "local").execute()
+    with started({"marths": ["--marths", "--marths-draw", "3", "--noise-seed", "130"]}, tmp_path) as emulators:
+        e = emulators["marths"]
+        cfg = build_config("marths", {}, ["duration=1", "rig.host=127.0.0.1", f"rig.port={e.port}"])
+        remote = Run(cfg, out_dir=tmp_path / "remote").execute()
+        e.wait_for(r"session \d+ from .*: terminate")
+    assert local["state"] == remote["state"] == "completed", remote["reason"]
+    a, b = load(local["recording"]), load(remote["recording"])
+    for name in ("d", "r", "y", "tau_hat", "d_2", "r_2", "y_2", "tau_hat_2", "X", "theta"):
+        assert np.array_equal(a.signals[name], b.signals[name]), (name, np.abs(a.signals[name] - b.signals[name]).max())
+    # F: the controller's measured forces, the frame's restoring force shared by the coupler there
+    for name in ("F", "F_2"):
+        assert np.allclose(a.signals[name], b.signals[name], rtol=1e-9, atol=1e-9), name
+    assert np.abs(b.signals["F"]).max() > 1.0
+    assert b.info["rig"].startswith("the maRTHS benchmark's controller: OpenFresco generic TCP server at 127.0.0.1")
+    assert np.all(b.signals["rtt"] > 0) and b.timing and not a.timing   # a real rig's file has the timing channel
+    assert remote["metrics"]["J2_1"] == local["metrics"]["J2_1"]
+
+
+def test_a_lost_controller_ends_the_run_at_once_and_a_simulated_plant_setting_is_refused(tmp_path):
+    from engine.config import ConfigError
+    from engine.presets import build_config
+    from engine.run import Run
+
+    with started({"marths": ["--marths", "--max-sessions", "1"]}, tmp_path) as emulators:
+        port = emulators["marths"].port
+        cfg = build_config("marths", {}, ["duration=3", "rig.host=127.0.0.1", f"rig.port={port}",
+                                          "rig.step_timeout=0.3"])
+        run = Run(cfg, out_dir=tmp_path)
+        run.subscribe(lambda block: emulators["marths"].proc.kill() if block[-1, 0] > 0.5 else None)
+        status = run.execute()
+    assert status["state"] == "aborted", status
+    assert "127.0.0.1" in status["reason"] and 0.5 < status["steps"] * cfg.dt < 3.0
+    with pytest.raises(ConfigError, match="rig.seed sets the plant simulated in process"):
+        build_config("marths", {}, ["rig.host=127.0.0.1", "rig.seed=2"])

@@ -43,6 +43,7 @@ import numpy as np
 
 from .. import loop, safety
 from ..config import RunConfig
+from ..rigs import RigLinkError
 from ..telemetry import COL, N_FIELDS_WIDE
 from . import criteria, frame, geometry, plant, reference, trial
 from .substructure import Numerical
@@ -57,19 +58,41 @@ _T, _XG_DD, _GUARDS = COL["t"], COL["xg_dd"], COL["guards"]
 
 
 class MarthsRig:
-    """The benchmark's plant as a run's rig (``engine.rigs.make_rig``): two
-    strokes read, two commands written; simulated."""
+    """The benchmark's two actuators as a run's rig (``engine.rigs.make_rig``):
+    two strokes read, two commands written.  Simulated in process, or
+    (``rig.host``) a controller over OpenFresco's generic TCP protocol with
+    vectors (``remote.RemotePlant``), which connects here; its forces are
+    the measured ones (F, checked by the interlocks)."""
 
-    simulated = True
     actuators = ACTUATORS
 
     def __init__(self, cfg, dt: float):
-        self.plant = plant.build(cfg.seed, cfg.noise_seed, cfg.clip, dt)
-        self.description = (f"maRTHS benchmark plant ({plant.describe(cfg.seed, cfg.noise_seed, cfg.clip)}): "
-                            "2 actuators through a coupler on a one-storey frame")
+        self.simulated = cfg.host is None
+        if self.simulated:
+            self.plant = plant.build(cfg.seed, cfg.noise_seed, cfg.clip, dt)
+            self.description = (f"maRTHS benchmark plant ({plant.describe(cfg.seed, cfg.noise_seed, cfg.clip)}): "
+                                "2 actuators through a coupler on a one-storey frame")
+        else:
+            from .remote import RemotePlant
+
+            self.plant = RemotePlant.connect(cfg.host, cfg.port, connect_timeout=cfg.connect_timeout,
+                                             step_timeout=cfg.step_timeout)
+            self.description = f"the maRTHS benchmark's controller: {self.plant.description}"
+
+    @property
+    def initial_reading(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """A controller's strokes and forces before the first step (None in process)."""
+        return None if self.simulated else self.plant.rig.initial_reading
+
+    @property
+    def last_rtt(self) -> float | None:
+        """A controller's last round trip, s (None in process)."""
+        return None if self.simulated else self.plant.rig.last_rtt
 
     def close(self) -> None:
-        """Nothing to release."""
+        """End a controller's session (nothing to release in process)."""
+        if not self.simulated:
+            self.plant.close()
 
 
 class Structure:
@@ -92,6 +115,7 @@ class Benchmark:
         self.dt = dt
         self.xg = xg_dd               # n + 1 samples: the step toward t_k+1 takes xg_dd(t_k+1)
         self.plant = rig.plant
+        self.remote = not rig.simulated    # F: the controller's measured forces
         self.feedback = frame.Feedback(dt)
         self.num = structure.numerical
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
@@ -118,7 +142,10 @@ class Benchmark:
         fresh machine compiled, inside a step, seconds late.  ``lp`` is a
         throwaway loop of zero steps; the step runs on a copy of the parts."""
         ring = loop.new_ring(2, 1, width=N_FIELDS_WIDE)
-        copy = deepcopy(self)
+        # a controller is stood in for by the nominal plant: nothing reaches it
+        stand_in = {id(self.plant): plant.build(None, None)} if self.remote else {}
+        copy = deepcopy(self, stand_in)
+        copy.remote = False
         loop.begin_step(0, lp, ring)
         r, _ = copy.step(0, lp, ring.rows[0], ring)
         copy.wrote(0, r, False)
@@ -131,8 +158,11 @@ class Benchmark:
         """y_k, each actuator's force F_k, and the DOFs' restoring force f."""
         if k == 0:
             self.y = self.plant.measure()
+        # the substructure takes the frame's restoring force at its three
+        # interface DOFs from the measured strokes (the benchmark's feedback,
+        # physicalFrame_feedbackForce.m); a controller's F are its measured ones
         f, F = self.feedback(self.y)
-        return self.y, F, f
+        return self.y, (np.array(self.plant.forces) if self.remote else F), f
 
     def step(self, k: int, lp: loop.Loop, row: np.ndarray, ring: loop.Ring) -> tuple[np.ndarray, bool]:
         """Step k between read and write, interlocks included; returns
@@ -247,9 +277,11 @@ _ONE_ACTUATOR_METRICS = ("peak_base_acceleration", "peak_isolator_displacement")
 _DOF_CRITERIA = ("J5", "J6", "J7", "J9", "dof_delay")
 
 
-def steps(p, ring: loop.Ring) -> None:
+def steps(p, ring: loop.Ring) -> RigLinkError | None:
     """The run's loop: ``engine.run.steps.python_loop``'s skeleton around
-    the maRTHS step and the plant's write."""
+    the maRTHS step and the plant's write.  A controller that cannot be
+    reached any more ends the loop at once (END_NETWORK), returned as
+    python_loop returns it; that step is not published."""
     b, lp = p.marths, p.lp
     cap = ring.rows.shape[0]
     lp.state[loop.L_END] = loop.END_DONE
@@ -257,15 +289,20 @@ def steps(p, ring: loop.Ring) -> None:
     while True:
         code = loop.begin_step(k, lp, ring)
         if code == loop.BEGIN_END:
-            return
+            return None
         if code == loop.BEGIN_WAIT:
             time.sleep(0.0005)
             continue
         row = ring.rows[k % cap]
         t0 = time.perf_counter()
-        r, done = b.step(k, lp, row, ring)
-        b.wrote(k, r, lp.state[loop.L_SAFE] != 0)   # set once, by this step or before it
-        # rtt: the step's own time (read to write), as python_loop's for a rig without a link
-        if loop.end_step(k, lp, row, ring, time.perf_counter() - t0, math.nan, math.nan, done):
-            return
+        try:
+            r, done = b.step(k, lp, row, ring)
+            b.wrote(k, r, lp.state[loop.L_SAFE] != 0)   # set once, by this step or before it
+        except RigLinkError as exc:
+            loop._link_lost(k, lp)
+            return exc
+        # rtt: a controller's round trip; in process the step's own time (read to write)
+        rtt = p.rig.last_rtt if b.remote else time.perf_counter() - t0
+        if loop.end_step(k, lp, row, ring, rtt, math.nan, math.nan, done):
+            return None
         k += 1

@@ -98,7 +98,9 @@ def is_simulated(cfg: RigConfig | dict) -> bool:
     as the ``simulated`` attribute of the rig it builds, before any rig is
     built or connected (a plan, a server's permission check, a replay)."""
     kind = cfg.get("kind", "first-order") if isinstance(cfg, dict) else cfg.kind
-    return kind in KIND_CODES or kind in _PYTHON_SIMULATED
+    # a maRTHS rig with a host is a controller over the network
+    host = cfg.get("host") if isinstance(cfg, dict) else getattr(cfg, "host", None)
+    return kind in KIND_CODES or (kind in _PYTHON_SIMULATED and host is None)
 
 
 def make_rig(cfg: RigConfig, dt: float) -> Rig:

@@ -131,16 +131,27 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
     # n + 1 samples: the step toward t_k+1 takes the ground acceleration there
     exc = make_excitation(cfg.excitation, cfg.dt, n + 1, data_dirs)
     structure = marths_run.Structure(cfg.dt)
+    # last: a controller connects here, and is closed again if it may not start
     rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
-    # realtime: the compiled skeleton paces the Python step (one schedule for both actuators)
-    lp = loop.new_loop(cfg.dt, n, cfg.mode == "realtime", False, cfg.watchdog_consecutive, cfg.watchdog_window,
-                       cfg.max_overrun_fraction, safety_par)._replace(stop=stop)
+    try:
+        check_start(rig, safety_par)
+    except BaseException:
+        rig.close()
+        raise
+    # realtime: the compiled skeleton paces the Python step (one schedule for both actuators);
+    # a controller's safe state is paced in fast mode too, as a network rig's
+    lp = loop.new_loop(cfg.dt, n, cfg.mode == "realtime", not rig_simulated(rig), cfg.watchdog_consecutive,
+                       cfg.watchdog_window, cfg.max_overrun_fraction, safety_par)._replace(stop=stop)
+    try:
+        benchmark = marths_run.Benchmark(cfg, exc.xg_dd, rig, structure)
+    except BaseException:
+        rig.close()
+        raise
     empty = np.zeros(0)
     return Parts(
         excitation=exc, structure=structure, rig=rig, compiled=None, drive=loop.Drive(exc.xg_dd, empty),
         est=loop.Estimator(np.zeros(3), np.zeros((3, 3)), empty), ns=loop.Substructure(empty, empty),
-        comp=loop.Compensator(empty, empty), lp=lp, stability=None,
-        marths=marths_run.Benchmark(cfg, exc.xg_dd, rig, structure))
+        comp=loop.Compensator(empty, empty), lp=lp, stability=None, marths=benchmark)
 
 
 def check_start(rig, safety_par: np.ndarray) -> None:
@@ -151,11 +162,13 @@ def check_start(rig, safety_par: np.ndarray) -> None:
     initial = getattr(rig, "initial_reading", None)
     if initial is None:
         return
-    y0, F0 = initial
-    code, a, b = safety.check_reading(safety_par, y0, F0, 0.0)
-    if code != safety.TRIP_NONE:
-        text, _ = safety.describe_trip(code, a, b)
-        where = getattr(rig, "description", "the rig")
-        raise ValueError(f"refusing to start on {where}: {text} before the first step (the test starts "
-                         "from r = 0 m); bring the rig to its zero position, or check its offset and "
-                         "the rig.safety limits")
+    ys, Fs = (np.atleast_1d(np.asarray(v, dtype=float)) for v in initial)   # one value per actuator
+    for i, (y0, F0) in enumerate(zip(ys, Fs)):
+        code, a, b = safety.check_reading(safety_par, float(y0), float(F0), 0.0)
+        if code != safety.TRIP_NONE:
+            text, _ = safety.describe_trip(code, a, b)
+            where = getattr(rig, "description", "the rig")
+            which = f" (actuator {i + 1} of {len(ys)})" if len(ys) > 1 else ""
+            raise ValueError(f"refusing to start on {where}{which}: {text} before the first step (the test starts "
+                             "from r = 0 m); bring the rig to its zero position, or check its offset and "
+                             "the rig.safety limits")

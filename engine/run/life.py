@@ -374,7 +374,7 @@ class Run:
         loop.start_clock(p.lp, time.monotonic() + 0.001)
         if p.marths is not None:
             from ..marths.run import steps as marths_steps
-            marths_steps(p, ring)
+            self._link_error = marths_steps(p, ring)
         elif p.compiled is not None:
             loop.run_steps(0, p.drive, p.est, p.ns, p.comp, p.compiled, p.lp, ring)
             if p.lp.state[loop.L_END] == loop.END_NETWORK:
