@@ -610,11 +610,25 @@ class ActuatorCompensator(_Section):
                                 "compensator.alpha")
 
 
+class ActuatorSafety(_Section):
+    """One actuator's own interlock limits (rig.actuators[i].safety); a limit
+    left at none is rig.safety's.  The actuators share one safe state, so
+    its hold, ramp and rest position are rig.safety's, and its ramp keeps
+    to the lowest max_rate of them all."""
+
+    max_r: float | None = Field(None, gt=0, le=10.0, description="this actuator's limit on |r|, m")
+    max_y: float | None = Field(None, gt=0, le=10.0, description="this actuator's limit on |y|, m")
+    max_F: float | None = Field(None, gt=0, le=1e9, description="this actuator's limit on |F|, N (its load cell's)")
+    max_error: float | None = Field(None, gt=0, le=20.0, description="this actuator's limit on |r_{k-1} - y_k|, m")
+    max_rate: float | None = Field(None, gt=0, le=1e6, description="this actuator's limit on |dr/dt|, m/s")
+
+
 class ActuatorConfig(_Section):
     """One actuator of a rig with several (rig.actuators): its own settings;
     what it does not set is the run's."""
 
     compensator: ActuatorCompensator = Field(default_factory=ActuatorCompensator)
+    safety: ActuatorSafety = Field(default_factory=ActuatorSafety)
 
 
 class MarthsRig(RigConfig):
@@ -638,8 +652,8 @@ class MarthsRig(RigConfig):
                              "benchmark does not; it judges a trial that exceeds them not realizable)")
     actuators: list[ActuatorConfig] = Field(
         default_factory=list, max_length=2,
-        description="marths: actuator 1's and actuator 2's own settings (compensator.alpha), in that order; "
-        "empty: both the run's")
+        description="marths: actuator 1's and actuator 2's own settings (compensator.alpha, safety limits), in "
+        "that order; empty: both the run's")
     host: str | None = Field(
         None, max_length=253, description="marths: the controller of both actuators, over OpenFresco's generic "
         "TCP protocol with vectors (eadc rig-emulator --marths, or a lab's); none: the plant simulated in process")
@@ -660,6 +674,16 @@ class MarthsRig(RigConfig):
                               f"--noise-seed and --clip): remove rig.{simulated[0]} or rig.host",
                               key=f"rig.{simulated[0]}", value=getattr(self, simulated[0]))
         return self
+
+    def own_limits(self, i: int) -> dict[str, float]:
+        """Actuator i's own limits (rig.actuators[i].safety), those it sets."""
+        if not self.actuators:
+            return {}
+        return {k: v for k, v in self.actuators[i].safety.model_dump().items() if v is not None}
+
+    def actuator_rig(self, i: int) -> MarthsRig:
+        """This rig as actuator i's interlocks see it: rig.safety with its own limits."""
+        return self.model_copy(update={"safety": self.safety.model_copy(update=self.own_limits(i)), "actuators": []})
 
     def alphas(self, run: RunConfig) -> tuple[float, ...]:
         """Eq. (19)'s alpha of each actuator: its own, or compensator.alpha."""

@@ -59,12 +59,13 @@ SEVERITY = {"network": "alarm", "abort": "alarm", "stop": "info", "recorder": "a
             "acknowledge": "info"}
 
 
-def describe(code: int, a: float, b: float, holds: bool = True) -> dict:
+def describe(code: int, a: float, b: float, holds: bool = True, where: str = "rig.safety") -> dict:
     """kind, severity, message and values of a loop event (code with its two
     values); ``holds``: the estimator holds tau_hat and k_hat through a
-    saturation (``estimator.hold_on_saturation``), which its message says."""
+    saturation (``estimator.hold_on_saturation``), which its message says;
+    ``where``: the section of a trip's limit (``safety.describe_trip``)."""
     if code > loop.EV_TRIP:
-        message, values = safety.describe_trip(code - loop.EV_TRIP, a, b)
+        message, values = safety.describe_trip(code - loop.EV_TRIP, a, b, where)
         return {"kind": "interlock", "severity": "alarm", "message": message, "values": jsonable(values)}
     kind, severity, text, names = _TEXT.get(code, ("event", "warning", f"event code {code}", ("a", "b")))
     message = text.format(a=a, b=b, held=": the estimator holds tau_hat and k_hat" if holds else "",

@@ -67,13 +67,13 @@ N_TRIPS = 8
 # what each trip says, with the two values as {a} and {b}
 TRIP_TEXT = {
     TRIP_NONFINITE_READING: ("non-finite reading from the rig: y = {a:.6g} m, F = {b:.6g} N", ("y", "F")),
-    TRIP_Y: ("|y| = {abs_a:.6g} m exceeds rig.safety.max_y = {b:.6g} m", ("y", "max_y")),
-    TRIP_F: ("|F| = {abs_a:.6g} N exceeds rig.safety.max_F = {b:.6g} N", ("F", "max_F")),
-    TRIP_ERROR: ("tracking error |r - y| = {abs_a:.6g} m exceeds rig.safety.max_error = {b:.6g} m",
+    TRIP_Y: ("|y| = {abs_a:.6g} m exceeds {where}.max_y = {b:.6g} m", ("y", "max_y")),
+    TRIP_F: ("|F| = {abs_a:.6g} N exceeds {where}.max_F = {b:.6g} N", ("F", "max_F")),
+    TRIP_ERROR: ("tracking error |r - y| = {abs_a:.6g} m exceeds {where}.max_error = {b:.6g} m",
                  ("error", "max_error")),
     TRIP_NONFINITE_COMMAND: ("non-finite command r = {a:.6g} m (last command sent {b:.6g} m)", ("r", "r_prev")),
-    TRIP_R: ("|r| = {abs_a:.6g} m exceeds rig.safety.max_r = {b:.6g} m", ("r", "max_r")),
-    TRIP_RATE: ("command rate |dr/dt| = {abs_a:.6g} m/s exceeds rig.safety.max_rate = {b:.6g} m/s",
+    TRIP_R: ("|r| = {abs_a:.6g} m exceeds {where}.max_r = {b:.6g} m", ("r", "max_r")),
+    TRIP_RATE: ("command rate |dr/dt| = {abs_a:.6g} m/s exceeds {where}.max_rate = {b:.6g} m/s",
                 ("rate", "max_rate")),
 }
 
@@ -118,6 +118,10 @@ def make_par(cfg: RigConfig, dt: float) -> np.ndarray:
     par[MAX_F] = lim["max_F"]
     par[MAX_ERROR] = lim["max_error"]
     par[MAX_RATE] = math.inf if lim["max_rate"] is None else lim["max_rate"]
+    # several actuators share one safe state: its ramp keeps to the lowest of their rates
+    for a in getattr(cfg, "actuators", ()):
+        if a.safety.max_rate is not None:
+            par[MAX_RATE] = min(par[MAX_RATE], a.safety.max_rate)
     par[HOLD_STEPS] = max(1, round(lim["hold_time"] / dt))
     par[RAMP_STEPS] = max(1, round(lim["ramp_time"] / dt))
     par[REST] = lim["rest_position"]
@@ -125,10 +129,12 @@ def make_par(cfg: RigConfig, dt: float) -> np.ndarray:
     return par
 
 
-def describe_trip(code: int, a: float, b: float) -> tuple[str, dict]:
-    """A sentence for a trip and its values by name, for events and the run's reason."""
+def describe_trip(code: int, a: float, b: float, where: str = "rig.safety") -> tuple[str, dict]:
+    """A sentence for a trip and its values by name, for events and the run's
+    reason; ``where``: the section whose limit it was (an actuator's own:
+    ``rig.actuators[i].safety``)."""
     text, names = TRIP_TEXT.get(code, ("interlock trip code {a}", ("a", "b")))
-    return text.format(a=a, b=b, abs_a=abs(a)), {names[0]: a, names[1]: b}
+    return text.format(a=a, b=b, abs_a=abs(a), where=where), {names[0]: a, names[1]: b}
 
 
 @njit(cache=True, nogil=True)

@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from engine.campaign import parse_spec, run_campaign
+from engine import safety
 from engine.config import ConfigError
 from engine.marths import criteria, plant, trial
 from engine.metrics import METRIC_NAMES
@@ -168,6 +169,38 @@ def test_a_trip_of_one_actuator_brings_both_to_rest_on_one_schedule(tmp_path):
     assert rate.max() <= max_rate * (1 + 1e-9), rate.max()
     assert r.shape[1] - hold >= 4   # the rate limit set the ramp (ramp_time 0)
     assert np.all(np.isnan(s["d"][k0:])) and np.all(np.isnan(s["d_2"][k0:]))
+
+
+def test_an_actuator_trips_on_its_own_limit_and_says_so(tmp_path):
+    """rig.actuators[1].safety.max_y: actuator 2 alone is held to it; the
+    run's reason and the interlock's event name that key, not rig.safety's."""
+    cfg, run, status = _run(tmp_path, 'rig.actuators=[{}, {"safety": {"max_y": 2e-5}}]')
+    assert status["state"] == "aborted"
+    says = "exceeds rig.actuators[1].safety.max_y = 2e-05 m"
+    assert says in status["reason"], status["reason"]
+    trips = [e["message"] for e in status["events"] if e["kind"] == "interlock"]
+    assert says in trips[0] and trips[1].startswith("the interlock tripped on actuator 2 of 2"), trips
+    k0 = status["metrics"]["test_steps"]
+    s = load(status["recording"]).signals
+    assert abs(s["y_2"][k0]) > 2e-5 and np.all(np.abs(s["y_2"][:k0]) <= 2e-5)
+    # each actuator's interlocks: its own limits over rig.safety's, never the other's
+    par = [safety.make_par(cfg.rig.actuator_rig(i), cfg.dt) for i in range(2)]
+    assert par[0][safety.MAX_Y] == cfg.rig.stroke and par[1][safety.MAX_Y] == 2e-5
+
+
+def test_the_shared_safe_state_ramps_no_faster_than_the_lowest_own_rate(tmp_path):
+    """Actuator 1's own max_rate 0.2 m/s (rig.safety's is 10): a trip of
+    rig.safety.max_y ramps both to rest no faster than 0.2 m/s, over
+    several steps, where rig.safety's rate alone takes one step of 0.48 m/s."""
+    cfg, _, status = _run(tmp_path, "duration=4", 'rig.actuators=[{"safety": {"max_rate": 0.2}}, {}]',
+                          "rig.safety.max_y=0.0004", "rig.safety.hold_time=0.05", "rig.safety.ramp_time=0")
+    assert status["state"] == "aborted" and "exceeds rig.safety.max_y" in status["reason"], status["reason"]
+    s = load(status["recording"]).signals
+    k0 = status["metrics"]["test_steps"]
+    r = np.stack((s["r"], s["r_2"]))[:, k0:]
+    ramp = np.abs(np.diff(r[:, round(0.05 / cfg.dt):], axis=1)) / cfg.dt
+    assert ramp.max() <= 0.2 * (1 + 1e-9) and ramp.shape[1] >= 2, (ramp.max(), ramp.shape)
+    assert np.all(r[:, -1] == cfg.rig.safety.rest_position)
 
 
 def test_a_stop_request_takes_both_actuators_to_rest(tmp_path):

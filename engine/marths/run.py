@@ -55,6 +55,9 @@ _A1 = [COL[c] for c in ("d", "r", "y", "F", "tau_hat", "k_hat")]
 _A2 = [COL[c] for c in ("d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2")]
 _DOFS = [COL[c] for c in ("X_target", "theta_target", "X", "theta")]
 _T, _XG_DD, _GUARDS = COL["t"], COL["xg_dd"], COL["guards"]
+# the limit each trip code passed (an actuator's own, or rig.safety's)
+_TRIP_LIMIT = {safety.TRIP_Y: "max_y", safety.TRIP_F: "max_F", safety.TRIP_ERROR: "max_error",
+               safety.TRIP_R: "max_r", safety.TRIP_RATE: "max_rate"}
 
 
 class MarthsRig:
@@ -121,6 +124,10 @@ class Benchmark:
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
         self.controller = trial.make_controller(cfg.compensator.kind, dt, cfg.estimator, None, alpha)
         self.rest = cfg.rig.safety.rest_position
+        # each actuator's interlocks: rig.safety with its own limits (rig.actuators[i].safety)
+        self.limits = [safety.make_par(cfg.rig.actuator_rig(i), dt) for i in range(ACTUATORS)]
+        self.own = [set(cfg.rig.own_limits(i)) for i in range(ACTUATORS)]
+        self.trip_where = "rig.safety"   # the section of the limit a trip passed
         self.r_prev = np.zeros(ACTUATORS)
         self.hold = np.zeros(ACTUATORS)
         self.plan_k0 = -1.0
@@ -167,16 +174,16 @@ class Benchmark:
     def step(self, k: int, lp: loop.Loop, row: np.ndarray, ring: loop.Ring) -> tuple[np.ndarray, bool]:
         """Step k between read and write, interlocks included; returns
         (r_k, done): done once the safe state has brought both to rest."""
-        ls, sp = lp.state, lp.safety
+        ls, sp = lp.state, self.limits
         y, F, f = self.read(k)
         if ls[loop.L_SAFE] == 0:
-            tripped = self._check(k, [safety.check_reading(sp, y[i], F[i], self.r_prev[i])
+            tripped = self._check(k, [safety.check_reading(sp[i], y[i], F[i], self.r_prev[i])
                                       for i in range(ACTUATORS)], lp, ring)
             if not tripped:
                 target = self.num.step(self.xg[k + 1], f)
                 d_next = geometry.strokes(target)
                 r = self.controller.command(d_next, y)
-                tripped = self._check(k, [safety.check_command(sp, r[i], self.r_prev[i], self.dt)
+                tripped = self._check(k, [safety.check_command(sp[i], r[i], self.r_prev[i], self.dt)
                                           for i in range(ACTUATORS)], lp, ring)
                 if not tripped:
                     self._publish(k, row, y, F, r, self.xg[k])
@@ -201,6 +208,8 @@ class Benchmark:
         ``guarded_step`` records one; the tripped command is never sent."""
         for i, (code, a, b) in enumerate(results):
             if code != safety.TRIP_NONE:
+                if _TRIP_LIMIT.get(code) in self.own[i]:   # set before the event: the drain names it
+                    self.trip_where = f"rig.actuators[{i}].safety"
                 loop._event(ring, k, loop.EV_TRIP + code, a, b)
                 loop._event(ring, k, loop.EV_ACTUATOR, i + 1, ACTUATORS)
                 ls = lp.state

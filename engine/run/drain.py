@@ -117,6 +117,8 @@ class Drain:
         self._drained_events = 0
         # (kind, message, values) that other threads append (an operator's acknowledgement)
         self.operator = operator
+        # the section of a trip's limit: an actuator's own (engine.marths.run) or rig.safety
+        self.trip_where = lambda: "rig.safety"
 
     def step(self) -> None:
         """Move what the loop has written to the recording, the kept columns
@@ -171,7 +173,7 @@ class Drain:
         if kind is None:
             event = {"t": float(row[0]) * self.cfg.dt,
                      **loop_events.describe(int(row[1]), float(row[2]), float(row[3]),
-                                            self.cfg.estimator.hold_on_saturation)}
+                                            self.cfg.estimator.hold_on_saturation, self.trip_where())}
         else:
             # JSON has no NaN: a non-finite reading becomes None
             event = {"t": row, "kind": kind, "severity": severity or loop_events.SEVERITY.get(kind, "warning"),

@@ -284,9 +284,12 @@ class Run:
             capacity = self._ring_capacity or (
                 max(1 << 16, int(2 ** math.ceil(math.log2(max(1.0, 10.0 / cfg.dt))))) if realtime else 1 << 17)
             ring = loop.new_ring(capacity, width=N_FIELDS if parts.marths is None else N_FIELDS_WIDE)
-            return Drain(cfg, ring, recorder, Health(cfg, timed=not parts.simulated),
-                         StabilityGate(cfg, parts.stability, self._stop), parts.lp.state, self._listeners,
-                         self._operator_events)
+            drain = Drain(cfg, ring, recorder, Health(cfg, timed=not parts.simulated),
+                          StabilityGate(cfg, parts.stability, self._stop), parts.lp.state, self._listeners,
+                          self._operator_events)
+            if parts.marths is not None:   # an actuator may trip on its own limits
+                drain.trip_where = lambda: parts.marths.trip_where
+            return drain
         except BaseException as exc:
             recorder.abandon(f"{type(exc).__name__}: {exc}", {})
             raise
@@ -403,7 +406,8 @@ class Run:
             drain.add_event(n * cfg.dt, "recorder", "event table overflowed: later guard events were not kept",
                             {"events": int(drain.ring.ctrl[loop.RING_EVENTS])})
         cause = int(ls[loop.L_END_BEFORE]) if end == loop.END_NETWORK else end
-        why = outcome.end_reason(ls, cause, cfg, self._stop_reason, recorder.error, drain.gate.reason)
+        why = outcome.end_reason(ls, cause, cfg, self._stop_reason, recorder.error, drain.gate.reason,
+                                 drain.trip_where())
         state, reason = outcome.end_state(ls, why, n_test, worker_error, recorder.error, self._link_error)
         if state == "aborted" and end == loop.END_NETWORK:
             k = int(ls[loop.L_LINK_K])

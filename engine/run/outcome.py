@@ -60,7 +60,7 @@ def cause_of(ls, end: int) -> str | None:
 
 
 def end_reason(ls, end: int, cfg, stop_reason: str | None, write_error: OSError | None,
-               stability_reason: str | None) -> str | None:
+               stability_reason: str | None, trip_where: str = "rig.safety") -> str | None:
     """Why the safe state began (the reason of a stopped or aborted run):
     ``end`` the END_* code, ``ls`` the loop's state, and what the run was
     told from outside the loop (a stop's reason, the write error, the
@@ -70,7 +70,8 @@ def end_reason(ls, end: int, cfg, stop_reason: str | None, write_error: OSError 
     if end == loop.END_EMERGENCY:
         return stop_reason or "emergency stop"
     if end == loop.END_TRIP:
-        text, _ = safety.describe_trip(int(ls[loop.L_TRIP]), float(ls[loop.L_TRIP_A]), float(ls[loop.L_TRIP_B]))
+        text, _ = safety.describe_trip(int(ls[loop.L_TRIP]), float(ls[loop.L_TRIP_A]), float(ls[loop.L_TRIP_B]),
+                                       trip_where)
         saturations = [name for bit, name in _SATURATION_NAMES if int(ls[loop.L_GUARDS]) & bit]
         if saturations:
             # the rig could not follow the commanded motion: say so, it is the cause
