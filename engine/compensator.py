@@ -57,7 +57,7 @@ NONE, EADC, MODEL_BASED, POLYNOMIAL, ATS = 0, 1, 2, 3, 4
 KINDS = {"none": NONE, "eadc": EADC, "model-based": MODEL_BASED, "polynomial": POLYNOMIAL, "ats": ATS}
 # compensator kinds of several actuators, not kernels of this module: the
 # maRTHS run builds them (engine.marths.run, trial.make_controller)
-SEVERAL_ACTUATORS = ("coupled",)
+SEVERAL_ACTUATORS = ("coupled", "rls-fir")
 
 # par: kind, dt, alpha, tau_fixed, k_fixed, delay in steps, stroke, length
 # of the history in the state, the eadc's largest relative change of tau and

@@ -696,9 +696,9 @@ class MarthsRig(RigConfig):
             raise ConfigError("rig.kind = marths closes its loop through the benchmark's numerical substructure: "
                               "set substructure.kind = marths (or take the preset marths)",
                               key="substructure.kind", value=run.substructure.kind)
-        if run.compensator.kind not in ("none", "eadc", "coupled"):
+        if run.compensator.kind not in ("none", "eadc", "coupled", "rls-fir"):
             raise ConfigError(f"compensator.kind = {run.compensator.kind} drives one actuator; with rig.kind = "
-                              "marths choose none, eadc (one EKF and eq. (19) per actuator) or coupled",
+                              "marths choose none, eadc (one EKF and eq. (19) per actuator), coupled or rls-fir",
                               key="compensator.kind", value=run.compensator.kind)
         if self.max_velocity is not None:
             raise ConfigError("rig.max_velocity is not checked by a maRTHS run (its commands are judged in volts, "
@@ -775,7 +775,7 @@ class CompensatorConfig(_KindSection):
 
     SECTION: ClassVar[str] = "compensator"
     DEFAULT_KIND: ClassVar[str] = "eadc"
-    kind: Literal["eadc", "none", "model-based", "polynomial", "ats", "coupled"] = "eadc"
+    kind: Literal["eadc", "none", "model-based", "polynomial", "ats", "coupled", "rls-fir"] = "eadc"
 
 
 class EadcCompensator(CompensatorConfig):
@@ -890,8 +890,24 @@ class CoupledCompensator(CompensatorConfig):
                               value="coupled")
 
 
+class RlsFirCompensator(CompensatorConfig):
+    """RoDeAC's baseline for several actuators (rig.kind = marths): per
+    actuator a 4-tap FIR inverse adapted by recursive least squares
+    (lambda = 1) on the 20 Hz Butterworth-filtered stroke, started from the
+    offline calibration on the benchmark's records (engine.marths.rls_fir,
+    docs/marths.md)."""
+
+    kind: Literal["rls-fir"] = "rls-fir"
+
+    def check_run(self, run: RunConfig) -> None:
+        if run.rig.ACTUATORS < 2:
+            raise ConfigError("compensator.kind = rls-fir is the maRTHS benchmark's baseline of several actuators: "
+                              "it needs rig.kind = marths; for one actuator choose eadc", key="compensator.kind",
+                              value="rls-fir")
+
+
 Compensator = _kinds(CompensatorConfig, EadcCompensator, NoCompensator, ModelBasedCompensator,
-                     PolynomialCompensator, AtsCompensator, CoupledCompensator)
+                     PolynomialCompensator, AtsCompensator, CoupledCompensator, RlsFirCompensator)
 
 # the sections with kinds, by their key in the run config
 KIND_SECTIONS: dict[str, type[_KindSection]] = {

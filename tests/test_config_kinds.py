@@ -98,7 +98,7 @@ def test_a_kind_that_is_none_of_the_sections_is_refused_with_the_choices():
     with pytest.raises(ConfigError) as err:
         build_config("sim3", sets=["compensator.kind=lead"])
     assert err.value.key == "compensator.kind" and err.value.value == "lead"
-    assert "allowed: 'eadc', 'none', 'model-based', 'polynomial', 'ats' or 'coupled'" in err.value.errors[0]["message"]
+    assert "allowed: 'eadc', 'none', 'model-based', 'polynomial', 'ats', 'coupled' or 'rls-fir'" in err.value.errors[0]["message"]
 
 
 def test_a_section_without_kind_is_its_default_kind():

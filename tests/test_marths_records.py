@@ -62,3 +62,34 @@ def test_the_bench_trial_and_the_preset_take_the_same_ground_motion():
     run = make_excitation(cfg.excitation, cfg.dt, cfg.n_steps + 1).xg_dd
     assert len(xg) == cfg.n_steps
     assert np.allclose(xg, run[:cfg.n_steps], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_the_stored_rls_fir_calibration_is_the_offline_calibration_on_the_benchmarks_records():
+    """engine/data/marths_rls_fir.npz is what RoDeAC's offline calibration
+    gives on the three records (6 trials without compensation)."""
+    from engine.marths import rls_fir, trial
+
+    stored, again = rls_fir.stored_calibration(), trial.benchmark_calibration()
+    assert np.allclose(stored.theta0, again.theta0, rtol=1e-12, atol=0) and stored.theta0.shape == (2, 4)
+    assert np.allclose(stored.P0, again.P0, rtol=1e-9, atol=0)
+
+
+def test_a_run_with_the_rls_fir_is_the_trial_with_the_stored_calibration(tmp_path):
+    from engine.marths import plant, rls_fir, trial
+    from engine.recording import load
+
+    cfg = build_config("marths-elcentro", {}, ["duration=2", "compensator.kind=rls-fir"])
+    status = Run(cfg, out_dir=tmp_path).execute()
+    assert status["state"] == "completed", status["reason"]
+    xg = make_excitation(cfg.excitation, cfg.dt, cfg.n_steps + 1).xg_dd
+    ref = trial.simulate(xg, "rls-fir", calibration=rls_fir.stored_calibration(), dt=cfg.dt, with_reference=False)
+    s = load(status["recording"]).signals
+    r = np.stack((s["r"], s["r_2"]))
+    assert np.array_equal(plant.volts(r.T).T, ref.trial.volts[:, :cfg.n_steps])
+    assert np.all(np.isnan(s["tau_hat"])) and status["metrics"]["realizable"] == 1.0   # no EKF: no estimates
+
+
+def test_the_rls_fir_is_refused_on_one_actuator():
+    with pytest.raises((ConfigError, ValueError), match="compensator.kind = rls-fir is the maRTHS benchmark's baseline"):
+        build_config("sim3", {}, ["compensator.kind=rls-fir"])

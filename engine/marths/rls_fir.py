@@ -53,6 +53,16 @@ class Calibration:
     P0: np.ndarray
 
 
+def stored_calibration() -> Calibration:
+    """The offline calibration on the benchmark's records
+    (``trial.benchmark_calibration``), as engine/data/marths_rls_fir.npz
+    stores it: what a run's ``compensator.kind = rls-fir`` starts from."""
+    from importlib import resources
+
+    with resources.files("engine").joinpath("data/marths_rls_fir.npz").open("rb") as f, np.load(f) as z:
+        return Calibration(theta0=np.array(z["theta0"]), P0=np.array(z["P0"]))
+
+
 def regressors(y: np.ndarray, taps: int = TAPS) -> np.ndarray:
     """Rows [y_j, y_{j-1}, ..., y_{j-taps+1}] for j = taps-1 .. n-1 (Offline_calibration.m's phi)."""
     return np.column_stack([y[taps - 1 - i:y.size - i] for i in range(taps)])

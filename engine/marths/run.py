@@ -45,7 +45,7 @@ from .. import loop, safety
 from ..config import RunConfig
 from ..rigs import RigLinkError
 from ..telemetry import COL, N_FIELDS_WIDE
-from . import criteria, frame, geometry, plant, reference, trial
+from . import criteria, frame, geometry, plant, reference, rls_fir, trial
 from .substructure import Numerical
 
 ACTUATORS = 2
@@ -122,7 +122,9 @@ class Benchmark:
         self.feedback = frame.Feedback(dt)
         self.num = structure.numerical
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
-        self.controller = trial.make_controller(cfg.compensator.kind, dt, cfg.estimator, None, alpha)
+        kind = cfg.compensator.kind
+        calibration = rls_fir.stored_calibration() if kind == "rls-fir" else None
+        self.controller = trial.make_controller(kind, dt, cfg.estimator, calibration, alpha)
         self.rest = cfg.rig.safety.rest_position
         # each actuator's interlocks: rig.safety with its own limits (rig.actuators[i].safety)
         self.limits = [safety.make_par(cfg.rig.actuator_rig(i), dt) for i in range(ACTUATORS)]

@@ -40,7 +40,7 @@ from ..compensator import compensate
 from ..compensator import make as make_compensator
 from ..config import EadcCompensator, EstimatorConfig, NoCompensator
 from ..estimator import ekf_step, initial_state, make_par
-from . import criteria, frame, geometry, plant, reference
+from . import criteria, frame, geometry, plant, reference, rls_fir
 from .coupled import CoupledEADC
 from .rls_fir import Calibration, RlsFir
 from .substructure import Numerical
@@ -209,6 +209,19 @@ def calibration_trials(records, scales=(0.2, 0.6), seconds: float = 20.0, seeds=
     ``seeds`` (None: nominal); returns their signals."""
     return [simulate(xg, "none", seed=seed, dt=dt, with_reference=False).trial
             for xg in calibration_records(records, scales, seconds, dt) for seed in seeds]
+
+
+def benchmark_calibration(dt: float = plant.DT) -> Calibration:
+    """RoDeAC's offline calibration (Offline_calibration.m) on the
+    benchmark's three records (``signals.records.BENCHMARK_RECORDS``): each
+    at 0.2 and 0.6 of its amplitude, its first 20 s, without compensation,
+    nominal plant, noise seed 123.  engine/data/marths_rls_fir.npz holds its
+    result (``rls_fir.stored_calibration``); tests/test_marths_records.py
+    recomputes it."""
+    from ..signals.records import BENCHMARK_RECORDS
+
+    records = [ground_motion(name, dt, scale=1.0) for name in BENCHMARK_RECORDS]
+    return rls_fir.calibrate(calibration_trials(records, dt=dt))
 
 
 def reference_response(xg_dd: np.ndarray, dt: float = plant.DT) -> tuple[np.ndarray, np.ndarray]:
