@@ -623,12 +623,24 @@ class ActuatorSafety(_Section):
     max_rate: float | None = Field(None, gt=0, le=1e6, description="this actuator's limit on |dr/dt|, m/s")
 
 
+class ActuatorEstimator(_Section):
+    """One actuator's own EKF settings (rig.actuators[i].estimator, eadc:
+    one EKF per actuator); what it leaves at none is the run's estimator."""
+
+    tau0: float | None = Field(None, gt=0, le=10.0, description="this actuator's initial tau estimate, s")
+    k0: float | None = Field(None, gt=0, le=10.0, description="this actuator's initial k estimate")
+    P0: tuple[float, float, float] | None = Field(None, description="this actuator's initial covariance diagonal")
+    Q: tuple[float, float, float] | None = Field(None, description="this actuator's process noise diagonal")
+    R: float | None = Field(None, gt=0, le=1.0, description="this actuator's measurement noise variance, m^2")
+
+
 class ActuatorConfig(_Section):
     """One actuator of a rig with several (rig.actuators): its own settings;
     what it does not set is the run's."""
 
     compensator: ActuatorCompensator = Field(default_factory=ActuatorCompensator)
     safety: ActuatorSafety = Field(default_factory=ActuatorSafety)
+    estimator: ActuatorEstimator = Field(default_factory=ActuatorEstimator)
 
 
 class MarthsRig(RigConfig):
@@ -685,6 +697,17 @@ class MarthsRig(RigConfig):
         """This rig as actuator i's interlocks see it: rig.safety with its own limits."""
         return self.model_copy(update={"safety": self.safety.model_copy(update=self.own_limits(i)), "actuators": []})
 
+    def estimators(self, run: RunConfig) -> tuple[EstimatorConfig, ...]:
+        """Each actuator's EKF settings: run.estimator with its own
+        (rig.actuators[i].estimator), validated as a whole."""
+        if not self.actuators:
+            return (run.estimator,) * self.ACTUATORS
+        out = []
+        for a in self.actuators:
+            own = {k: v for k, v in a.estimator.model_dump().items() if v is not None}
+            out.append(EstimatorConfig.model_validate({**run.estimator.model_dump(), **own}) if own else run.estimator)
+        return tuple(out)
+
     def alphas(self, run: RunConfig) -> tuple[float, ...]:
         """Eq. (19)'s alpha of each actuator: its own, or compensator.alpha."""
         shared = getattr(run.compensator, "alpha", None)
@@ -704,6 +727,13 @@ class MarthsRig(RigConfig):
             raise ConfigError("rig.max_velocity is not checked by a maRTHS run (its commands are judged in volts, "
                               "the realizable metric); remove it", key="rig.max_velocity", value=self.max_velocity)
         c = run.compensator
+        ekf = [i for i, a in enumerate(self.actuators) if a.estimator.model_dump(exclude_none=True)]
+        if ekf and c.kind != "eadc":
+            why = ("the coupled EKF is one for both actuators: set estimator" if c.kind == "coupled"
+                   else f"compensator.kind = {c.kind} has no EKF")
+            raise ConfigError(f"rig.actuators[{ekf[0]}].estimator: {why}; an actuator's own EKF settings are "
+                              "for compensator.kind = eadc (one EKF per actuator)",
+                              key=f"rig.actuators.{ekf[0]}.estimator")
         own = [i + 1 for i, a in enumerate(self.actuators) if a.compensator.alpha is not None]
         if own and not hasattr(c, "alpha"):
             raise ConfigError(f"rig.actuators[{own[0] - 1}].compensator.alpha: compensator.kind = {c.kind} has no "

@@ -171,6 +171,27 @@ def test_a_trip_of_one_actuator_brings_both_to_rest_on_one_schedule(tmp_path):
     assert np.all(np.isnan(s["d"][k0:])) and np.all(np.isnan(s["d_2"][k0:]))
 
 
+def test_each_actuator_may_have_its_own_ekf_settings(tmp_path):
+    """rig.actuators[1].estimator (eadc: one EKF per actuator): actuator 2's
+    EKF starts from its own tau0 and weighs its own R, actuator 1's is the
+    run's; the run is the trial with those two EKFs, to the bit."""
+    cfg, _, status = _run(tmp_path, "compensator.kind=eadc",
+                          'rig.actuators=[{}, {"estimator": {"tau0": 0.03, "R": 1e-8}}]')
+    assert status["state"] == "completed", status["reason"]
+    ests = cfg.rig.estimators(cfg)
+    assert (ests[0].tau0, ests[1].tau0, ests[1].R, ests[1].k0) == (0.01, 0.03, 1e-8, cfg.estimator.k0)
+    xg = make_excitation(cfg.excitation, cfg.dt, cfg.n_steps + 1).xg_dd
+    own = trial.simulate(xg, "eadc", dt=cfg.dt, with_reference=False, est=ests)
+    shared = trial.simulate(xg, "eadc", dt=cfg.dt, with_reference=False)   # both at the run's settings
+    s = load(status["recording"]).signals
+    tau = np.stack((s["tau_hat"], s["tau_hat_2"]))
+    assert np.array_equal(tau, own.tau_hat[:, :cfg.n_steps])
+    assert not np.array_equal(tau[1], shared.tau_hat[1, :cfg.n_steps])
+    assert abs(s["tau_hat_2"][0] - 0.03) < 0.005 and abs(s["tau_hat"][0] - 0.01) < 0.005
+    with pytest.raises(ConfigError, match=r"rig.actuators\[1\].estimator: the coupled EKF is one for both"):
+        build_config("marths", {}, ['rig.actuators=[{}, {"estimator": {"R": 1e-8}}]'])
+
+
 def test_an_actuator_trips_on_its_own_limit_and_says_so(tmp_path):
     """rig.actuators[1].safety.max_y: actuator 2 alone is held to it; the
     run's reason and the interlock's event name that key, not rig.safety's."""

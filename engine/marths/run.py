@@ -124,7 +124,8 @@ class Benchmark:
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
         kind = cfg.compensator.kind
         calibration = rls_fir.stored_calibration() if kind == "rls-fir" else None
-        self.controller = trial.make_controller(kind, dt, cfg.estimator, calibration, alpha)
+        est = cfg.rig.estimators(cfg) if kind == "eadc" else cfg.estimator   # eadc: each actuator's own EKF
+        self.controller = trial.make_controller(kind, dt, est, calibration, alpha)
         self.rest = cfg.rig.safety.rest_position
         # each actuator's interlocks: rig.safety with its own limits (rig.actuators[i].safety)
         self.limits = [safety.make_par(cfg.rig.actuator_rig(i), dt) for i in range(ACTUATORS)]

@@ -80,10 +80,12 @@ class Actuator:
 
 
 class Decentralised:
-    """``none`` or ``eadc``: one ``Actuator`` per actuator, each blind to the other."""
+    """``none`` or ``eadc``: one ``Actuator`` per actuator, each blind to the
+    other; ``est`` one EKF setting for both, or one per actuator."""
 
-    def __init__(self, kind: str, dt: float, est: EstimatorConfig, alpha=ALPHA):
-        self.acts = [Actuator(kind, dt, est, a) for a in alpha]
+    def __init__(self, kind: str, dt: float, est: EstimatorConfig | tuple, alpha=ALPHA):
+        ests = est if isinstance(est, tuple) else (est,) * len(alpha)
+        self.acts = [Actuator(kind, dt, e, a) for e, a in zip(ests, alpha)]
 
     def command(self, d_next: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.array([a.command(d_next[i], y[i]) for i, a in enumerate(self.acts)])
@@ -141,7 +143,8 @@ class Result:
 
 def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = None,
              dt: float = plant.DT, noise_seed: int = 123, with_reference=True,
-             ideal: bool = False, calibration: Calibration | None = None, alpha=ALPHA, rig=None) -> Result:
+             ideal: bool = False, calibration: Calibration | None = None, alpha=ALPHA, rig=None,
+             est: EstimatorConfig | tuple | None = None) -> Result:
     """One trial on the ground acceleration ``xg_dd`` (m/s^2, sampled at dt):
     ``compensator`` one of ``COMPENSATORS`` (``rls-fir`` with its
     ``calibration``, ``rls_fir.calibrate``), the plant nominal (seed None) or
@@ -154,12 +157,14 @@ def simulate(xg_dd: np.ndarray, compensator: str = "eadc", seed: int | None = No
     ``alpha``: eq. (19)'s alpha of each actuator's lead (``eadc``, ``coupled``).
     ``rig``: a plant with ``plant.Plant``'s interface to use instead, at rest
     (``remote.RemotePlant``, the plant behind a controller over the network);
-    ``seed``, ``noise_seed`` and ``ideal`` are then the rig's own business."""
+    ``seed``, ``noise_seed`` and ``ideal`` are then the rig's own business.
+    ``est``: the EKF settings (``estimator_config`` by default; ``eadc``:
+    also one per actuator, a tuple)."""
     if rig is None:
         rig = plant.Ideal() if ideal else plant.build(seed, noise_seed, dt=dt)
     feedback = frame.Feedback(dt)
     num = Numerical(dt)
-    est = estimator_config(dt)
+    est = estimator_config(dt) if est is None else est
     controller = make_controller(compensator, dt, est, calibration, alpha)
     n = xg_dd.size
     xa_t = np.zeros((2, n))
