@@ -65,3 +65,18 @@ def test_a_run_of_another_kind_sends_only_that_kinds_fields(page: Page, server: 
     config = server.http.get(f"/api/runs/{answer.value.json()['id']}").json()["config"]
     assert config["rig"]["kind"] == "servo-hydraulic" and config["rig"]["kp"] == 400 and "tau" not in config["rig"]
     assert config["compensator"] == {"kind": "none"}
+
+
+def test_a_field_two_kinds_share_is_checked_by_the_chosen_kinds_schema(page: Page, server: Server):
+    """rig.host: openfresco-tcp's is required, marths' may be empty (the plant
+    simulated in process): the empty field stops Start for the first only."""
+    open_dashboard(page, server, "marths")
+    expect(field(page, "rig.host")).to_be_visible()
+    expect(field(page, "rig.host")).to_have_value("")
+    expect(page.get_by_test_id("start")).to_be_enabled()
+    field(page, "rig.kind").select_option("openfresco-tcp")
+    field(page, "rig.host").fill("x")
+    field(page, "rig.host").fill("")
+    expect(page.get_by_test_id("error-rig.host")).to_have_text("required")
+    expect(page.get_by_test_id("start")).to_be_disabled()
+    expect(page.get_by_test_id("start")).to_have_attribute("title", "fix the marked field first: rig.host")

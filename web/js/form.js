@@ -113,14 +113,31 @@ export function kindRule(key) {
   return rule;
 }
 
+/* Each kind's own schema of a field that several kinds of its section have
+ * ({kind: schema}), or null: a field two kinds share may differ between
+ * them (rig.host: required for openfresco-tcp, none for marths). */
+export function kindSchemas(key) {
+  let node = app.schema;
+  const parts = key.split(".");
+  for (let i = 0; i < parts.length - 1; i++) {
+    node = resolve(node);
+    if (!node || !node.properties || !node.properties[parts[i]]) return null;
+    node = node.properties[parts[i]];
+  }
+  node = resolve(node);
+  const own = node && node.schemasOf && node.schemasOf[parts[parts.length - 1]];
+  return own ? Object.fromEntries(Object.entries(own).map(([kind, s]) => [kind, resolve(s)])) : null;
+}
+
 /* A tagged union (oneOf + discriminator) as one section node: every kind's
- * properties, ``kindsOf`` (property -> the kinds that have it), the kind
- * as a choice of the kinds in the schema's order. */
+ * properties (the first kind's schema of each), ``kindsOf`` (property ->
+ * the kinds that have it), ``schemasOf`` (property -> each kind's schema),
+ * the kind as a choice of the kinds in the schema's order. */
 function resolveUnion(node) {
   const kindKey = node.discriminator.propertyName;
   const byRef = Object.fromEntries(Object.entries(node.discriminator.mapping).map(([k, ref]) => [ref, k]));
   const allKinds = node.oneOf.map(s => byRef[s.$ref]).filter(Boolean);
-  const properties = {}, kindsOf = {};
+  const properties = {}, kindsOf = {}, schemasOf = {};
   let kindSchema = null;
   for (const kind of allKinds) {
     const branch = resolve({$ref: node.discriminator.mapping[kind]});
@@ -128,10 +145,12 @@ function resolveUnion(node) {
       if (name === kindKey) { kindSchema = kindSchema || s; continue; }
       if (!(name in properties)) properties[name] = s;
       (kindsOf[name] = kindsOf[name] || []).push(kind);
+      (schemasOf[name] = schemasOf[name] || {})[kind] = s;
     }
   }
   properties[kindKey] = {...(kindSchema || {}), const: undefined, enum: allKinds, default: allKinds[0]};
-  return {...node, oneOf: undefined, discriminator: undefined, type: "object", properties, kindsOf, allKinds, kindKey};
+  return {...node, oneOf: undefined, discriminator: undefined, type: "object", properties, kindsOf, schemasOf,
+          allKinds, kindKey};
 }
 
 function resolve(node) {
@@ -251,7 +270,8 @@ function buildField(def, s) {
   } else {
     row.append(label, input, hint, error);
   }
-  fields[def.key] = {def, schema: s, input, row, error, hint, kinds: def.scaleOf ? null : kindRule(def.key)};
+  const kinds = def.scaleOf ? null : kindRule(def.key);
+  fields[def.key] = {def, schema: s, input, row, error, hint, kinds, byKind: kinds ? kindSchemas(def.key) : null};
 
   input.addEventListener("input", () => onFieldChange(def.key));
   input.addEventListener("change", () => onFieldChange(def.key));
@@ -304,13 +324,20 @@ export function invalidFields() {
     && checkField(key, fieldValue(key)) !== null).map(([key]) => key);
 }
 
+/* A field's schema for its section's kind in the form now. */
+function schemaNow(f) {
+  const kind = f.byKind && fields[f.kinds.kindKey] ? fields[f.kinds.kindKey].input.value : null;
+  return (kind && f.byKind[kind]) || f.schema;
+}
+
 /* The value of one field, as the config wants it (or undefined: invalid). */
 function fieldValue(key) {
   const f = fields[key];
+  const schema = schemaNow(f);
   const raw = f.input.value.trim();
-  if (f.schema && f.schema.enum) return raw;
-  const numeric = f.def.scaleOf || f.schema.type === "number" || f.schema.type === "integer";
-  if (raw === "") return (f.schema && f.schema.nullable) ? null : undefined;
+  if (schema && schema.enum) return raw;
+  const numeric = f.def.scaleOf || schema.type === "number" || schema.type === "integer";
+  if (raw === "") return (schema && schema.nullable) ? null : undefined;
   if (!numeric) return raw;
   const n = Number(raw);
   return Number.isFinite(n) ? n : undefined;
@@ -339,7 +366,7 @@ function checkField(key, value) {
     if (Array.isArray(base)) return value >= 0 ? null : "must be ≥ 0 (a multiplier of the preset's value)";
     return value > 0 ? null : "must be > 0 (a multiplier of the preset's value)";
   }
-  const s = f.schema;
+  const s = schemaNow(f);
   const raw = f.input.value.trim();
   if (value === undefined) return raw === "" ? "required" : `"${raw}" is not a number`;
   if (value === null || typeof value !== "number") return null;
