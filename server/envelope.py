@@ -21,6 +21,13 @@ from .tap import json_list
 
 # served signals: telemetry columns, and y - d (the tracking error)
 SIGNALS = ("tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F")
+# a recording of two actuators (rig.kind = marths) also has actuator 2's, and the DOFs'
+# with their synchronisation errors imposed minus asked (as the live tap's SYNC)
+SIGNALS_2 = ("tau_hat_2", "k_hat_2", "d_2", "r_2", "y_2", "error_2", "F_2",
+             "X_target", "theta_target", "X", "theta", "X_error", "theta_error")
+# derived signals: name -> (minuend, subtrahend), each a column of the file
+_DIFFERENCES = {"error": ("y", "d"), "error_2": ("y_2", "d_2"),
+                "X_error": ("X", "X_target"), "theta_error": ("theta", "theta_target")}
 
 
 def envelope(path, points: int) -> dict:
@@ -34,15 +41,16 @@ def envelope(path, points: int) -> dict:
     run's ``metrics`` and a ``warning`` (None for an intact file; for a cut
     or damaged one what was read and what is lost).  A signal with no finite
     value at all (the true values on a real rig) and F on a rig that
-    reports no force are left out."""
+    reports no force are left out; ``SIGNALS_2`` are only in a recording of
+    two actuators."""
     if points < 2:
         raise ValueError(f"points = {points}: at least 2 (a minimum and a maximum)")
     # the bucket width needs the length first: the summary has it without decoding
     n = summary(path, verify=False)["n_steps"]   # the load below finds any damage
     every = max(1, math.ceil(n / (points // 2)))
     buckets = math.ceil(n / every)
-    lo = {name: np.full(buckets, np.nan) for name in SIGNALS}
-    hi = {name: np.full(buckets, np.nan) for name in SIGNALS}
+    lo = {name: np.full(buckets, np.nan) for name in SIGNALS + SIGNALS_2}
+    hi = {name: np.full(buckets, np.nan) for name in SIGNALS + SIGNALS_2}
     t = np.full(buckets, np.nan)
     seen: set[str] = set()
     end = 0      # one past the last step read
@@ -58,9 +66,10 @@ def envelope(path, points: int) -> dict:
         starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
         ub = b[starts]
         cols = {name: x[:m] for name, x in columns.items()}
-        if "y" in cols and "d" in cols:
-            cols["error"] = cols["y"] - cols["d"]
-        for name in SIGNALS:
+        for name, (a, b) in _DIFFERENCES.items():
+            if a in cols and b in cols:
+                cols[name] = cols[a] - cols[b]
+        for name in SIGNALS + SIGNALS_2:
             x = cols.get(name)
             if x is None:
                 continue
@@ -81,9 +90,9 @@ def envelope(path, points: int) -> dict:
         t0 = t[known[0]] - known[0] * every * (dt or 0.0) if len(known) else 0.0
         t[lost] = t0 + lost * every * (dt or 0.0)
     if not reports_force(rec.config.get("rig") or {}):
-        seen.discard("F")
+        seen.difference_update(("F", "F_2"))
     out = {}
-    for name in SIGNALS:
+    for name in SIGNALS + SIGNALS_2:
         if name in seen and np.isfinite(hi[name][:used]).any():
             out[name] = {"min": json_list(lo[name][:used]), "max": json_list(hi[name][:used])}
     return {"points": points, "every": every, "n_steps": n_read, "dt": dt,

@@ -146,7 +146,11 @@ class StopPlan(BaseModel):
 
 class RunStatus(BaseModel):
     """A run as ``engine.run.Run.status()`` reports it, plus where to find its
-    recording in this API.  Fields the engine adds later pass through."""
+    recording in this API.  Fields the engine adds later pass through, as
+    do ``actuators`` (2) and ``actuator_safety`` (each actuator's limits,
+    as ``safety``: rig.safety with its own rig.actuators[i].safety), which
+    only a run with two actuators has (declared fields would add nulls to
+    every other run's answer)."""
 
     model_config = ConfigDict(extra="allow")
 
@@ -415,7 +419,9 @@ class RecordingSignals(BaseModel):
     t: list[float] = Field(description="first time of each bucket, s")
     signals: dict[str, SignalEnvelope] = Field(
         description="tau_hat (s), k_hat, tau_true, k_true (simulated rigs), d, r, y, error = y - d (m), F (N, "
-        "where the rig reports one)")
+        "where the rig reports one); a recording of two actuators also actuator 2's tau_hat_2, k_hat_2, d_2, "
+        "r_2, y_2, error_2 = y_2 - d_2, F_2, and the DOFs' X_target, X, X_error = X - X_target (m), "
+        "theta_target, theta, theta_error = theta - theta_target (rad)")
     metrics: dict[str, Any] = Field(description="the run's metrics: delay_ms (J1), nrms_pct (J2), peak_pct (J3)...")
     warning: str | None = Field(None, description="a cut or damaged file: the buckets hold its readable steps "
                                 "(those of lost steps are null); this says which are lost")

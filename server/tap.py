@@ -21,6 +21,15 @@ error |r_{k-1} - y_k| and the command rate |r_k - r_{k-1}| / dt, with r_{-1}
 margin bars show, so a limit approached between two samples is never
 hidden by the decimation.
 
+A tap of a run with two actuators (``actuators=2``: rig.kind = marths)
+keeps ``WIDE`` after ``SIGNALS``: actuator 2's columns and the DOFs'
+(``engine.telemetry.ACTUATOR_2_FIELDS``, ``DOF_FIELDS``), the DOFs'
+synchronisation errors imposed minus asked (``SYNC``: X - X_target, theta -
+theta_target; their window min and max bound the error's peak), and
+actuator 2's interlock quantities derived from its own columns as actuator
+1's (``DERIVED_2``: abs_r_2 ... rate_2, with its own r_{-1} = 0), as
+its own interlocks see them (rig.safety with rig.actuators[1].safety).
+
 Memory is fixed: at most ``capacity`` windows, allocated at the start.  The
 tap keeps the whole run: when a long run would need more windows, pairs of
 neighbouring windows merge (``every`` doubles), so the run stays whole at a
@@ -40,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.telemetry import COL
+from engine.telemetry import ACTUATOR_2_FIELDS, COL, DOF_FIELDS
 
 
 def json_list(values: np.ndarray) -> list:
@@ -58,11 +67,17 @@ SIGNALS = COLUMNS + DERIVED
 INDEX = {name: i for i, name in enumerate(SIGNALS)}
 _COLS = np.array([COL[name] for name in COLUMNS])
 # a tap of a run with two actuators (rig.kind = marths) also keeps these, after SIGNALS
-# (engine.telemetry's ACTUATOR_2_FIELDS and DOF_FIELDS, for the live Rerun view)
-WIDE = ("d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2", "X_target", "theta_target", "X", "theta")
+# (the module docstring): its telemetry columns as they are, then what is derived from them
+WIDE_COLUMNS = ACTUATOR_2_FIELDS + DOF_FIELDS
+SYNC = ("X_error", "theta_error")      # the DOFs imposed minus asked: X - X_target (m), theta - theta_target (rad)
+DERIVED_2 = tuple(f"{name}_2" for name in DERIVED)    # actuator 2's DERIVED, from r_2, y_2, F_2
+WIDE = WIDE_COLUMNS + SYNC + DERIVED_2
 WIDE_INDEX = {name: len(SIGNALS) + i for i, name in enumerate(WIDE)}
-_WIDE_COLS = np.array([COL[name] for name in WIDE])
+ANY_INDEX = {**INDEX, **WIDE_INDEX}   # a column of either, by name
+_WIDE_COLS = np.array([COL[name] for name in WIDE_COLUMNS])
 _R, _Y, _F, _T_WALL = COL["r"], COL["y"], COL["F"], COL["t_wall"]
+_R_2, _Y_2, _F_2 = COL["r_2"], COL["y_2"], COL["F_2"]
+_X, _X_TARGET, _THETA, _THETA_TARGET = COL["X"], COL["X_target"], COL["theta"], COL["theta_target"]
 
 
 @dataclass(frozen=True)
@@ -72,8 +87,9 @@ class Windows:
     ``k``: first step of each window; ``wall``: wall clock (s since the
     epoch) at which the loop ran that step; ``value``, ``lo``, ``hi``: the
     first row, the minimum and the maximum of each signal over the window
-    (``(n, len(SIGNALS))``, NaN where a signal has no value); ``every``: the
-    window length in steps at the time of reading."""
+    (``(n, len(SIGNALS))``, and ``WIDE`` after them where ``wide``; NaN
+    where a signal has no value); ``every``: the window length in steps at
+    the time of reading."""
 
     k: np.ndarray
     wall: np.ndarray
@@ -81,6 +97,7 @@ class Windows:
     lo: np.ndarray
     hi: np.ndarray
     every: int
+    wide: bool = False    # the columns go on with WIDE (a tap of two actuators)
 
     def __len__(self) -> int:
         return len(self.k)
@@ -88,7 +105,7 @@ class Windows:
     def column(self, name: str) -> np.ndarray:
         """A signal's first value of each window (``SIGNALS``; ``WIDE`` in a
         tap of two actuators)."""
-        return self.value[:, INDEX[name] if name in INDEX else WIDE_INDEX[name]]
+        return self.value[:, ANY_INDEX[name]]
 
 
 class LiveTap:
@@ -102,7 +119,8 @@ class LiveTap:
         Display resolution: windows per simulated second at the start.
     capacity : int
         Windows kept at most (an even number): the tap's memory is fixed at
-        about ``capacity * (3 * len(SIGNALS) + 2) * 8`` bytes.
+        about ``capacity * (3 * len(SIGNALS) + 2) * 8`` bytes (with two
+        actuators, ``len(SIGNALS) + len(WIDE)``).
     actuators : int
         The run's (``rig.ACTUATORS``): with two, the tap keeps ``WIDE`` too.
     """
@@ -126,6 +144,7 @@ class LiveTap:
         self._seen = 0                   # steps received
         self._origin = math.inf          # epoch time of t_wall = 0, estimated
         self._r_prev = 0.0               # r_{k-1} of the next block's first row
+        self._r_2_prev = 0.0             # ... actuator 2's
         self._lock = threading.Lock()
         self.finished = False
 
@@ -140,7 +159,7 @@ class LiveTap:
         first = self._seen
         self._seen += n
         vals = np.concatenate((rows[:, _COLS], self._derived(rows))
-                              + ((rows[:, _WIDE_COLS],) if self.wide else ()), axis=1)
+                              + (self._wide(rows) if self.wide else ()), axis=1)
         # t_wall is on the monotonic clock of the run: the last row was
         # written just before the drain read it, so now - its t_wall bounds
         # the epoch of t_wall = 0 from above, and the minimum over blocks
@@ -155,11 +174,18 @@ class LiveTap:
 
     def _derived(self, rows: np.ndarray) -> np.ndarray:
         """``DERIVED`` of each row: what check_reading and check_command see."""
-        r, y = rows[:, _R], rows[:, _Y]
-        r_prev = np.concatenate(([self._r_prev], r[:-1]))
+        r = rows[:, _R]
+        out = interlock_quantities(r, rows[:, _Y], rows[:, _F], self._r_prev, self.dt)
         self._r_prev = float(r[-1])
-        return np.column_stack((np.abs(r), np.abs(y), np.abs(rows[:, _F]), np.abs(r_prev - y),
-                                np.abs(r - r_prev) / self.dt))
+        return out
+
+    def _wide(self, rows: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``WIDE`` of each row, in three blocks: the columns, ``SYNC``, ``DERIVED_2``."""
+        r_2 = rows[:, _R_2]
+        derived_2 = interlock_quantities(r_2, rows[:, _Y_2], rows[:, _F_2], self._r_2_prev, self.dt)
+        self._r_2_prev = float(r_2[-1])
+        sync = np.column_stack((rows[:, _X] - rows[:, _X_TARGET], rows[:, _THETA] - rows[:, _THETA_TARGET]))
+        return rows[:, _WIDE_COLS], sync, derived_2
 
     def finish(self) -> None:
         """The run has ended: its last, partial window becomes complete."""
@@ -233,7 +259,7 @@ class LiveTap:
             start = int(np.searchsorted(self._k[:n], k, side="right"))
             i = slice(start, min(n, start + limit))
             return Windows(self._k[i].copy(), self._wall[i].copy(), self._value[i].copy(),
-                           self._lo[i].copy(), self._hi[i].copy(), self.every)
+                           self._lo[i].copy(), self._hi[i].copy(), self.every, self.wide)
 
     def release(self) -> None:
         """Give the windows' memory back: the run is over and no longer the
@@ -253,6 +279,15 @@ class LiveTap:
     def nbytes(self) -> int:
         """Memory the tap holds (fixed at its creation)."""
         return sum(a.nbytes for a in (self._k, self._wall, self._value, self._lo, self._hi))
+
+
+def interlock_quantities(r: np.ndarray, y: np.ndarray, F: np.ndarray, r_prev: float, dt: float) -> np.ndarray:
+    """One actuator's ``DERIVED`` over consecutive steps, as columns: |r_k|,
+    |y_k|, |F_k|, |r_{k-1} - y_k| and |r_k - r_{k-1}| / dt
+    (engine.safety.check_reading, check_command); ``r_prev``: the command
+    before the first of these steps (0 before the run's first)."""
+    before = np.concatenate(([r_prev], r[:-1]))
+    return np.column_stack((np.abs(r), np.abs(y), np.abs(F), np.abs(before - y), np.abs(r - before) / dt))
 
 
 def _nanmin(a: np.ndarray, axis: int) -> np.ndarray:

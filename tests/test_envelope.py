@@ -16,6 +16,12 @@ from engine.run import Run
 from server.envelope import envelope
 from support.envelope import assert_envelope
 
+ONE_ACTUATOR = {"tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F"}
+# a recording of two actuators adds actuator 2's and the DOFs' (no true values: its plant has none)
+TWO_ACTUATORS = {"tau_hat", "k_hat", "d", "r", "y", "error", "F",
+                 "tau_hat_2", "k_hat_2", "d_2", "r_2", "y_2", "error_2", "F_2",
+                 "X_target", "theta_target", "X", "theta", "X_error", "theta_error"}
+
 
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
@@ -32,7 +38,7 @@ def case1(tmp_path_factory):
 def _assert_envelope_of(path, rec, points):
     body = envelope(path, points)
     assert body["metrics"] == rec.metrics
-    assert_envelope(body, rec, points, {"tau_hat", "k_hat", "tau_true", "k_true", "d", "r", "y", "error", "F"})
+    assert_envelope(body, rec, points, ONE_ACTUATOR)     # a one-actuator recording: nothing of actuator 2
 
 
 @pytest.mark.parametrize("points", [2, 202, 2000, 20000])
@@ -60,3 +66,17 @@ def test_load_hands_every_step_to_the_callback_once_and_keeps_none(case1):
     assert all(a + len(y) == b for (a, y), b in zip(seen, firsts[1:]))            # consecutive, no gap
     np.testing.assert_array_equal(np.concatenate([y for _, y in seen]), whole.signals["y"])
     assert rec.n_steps == whole.n_steps and len(rec.signals["y"]) == 0 and rec.events == whole.events
+
+
+def test_the_envelope_of_two_actuators_has_actuator_2_and_the_dofs_of_every_step(tmp_path):
+    """The compare view's body of a maRTHS recording: actuator 2's and the
+    DOFs' buckets (their synchronisation errors X - X_target, theta -
+    theta_target among them) are those of every recorded step."""
+    Run(build_config("marths", sets=["duration=1.5"]), out_dir=tmp_path, run_id="marths").execute()
+    path = tmp_path / "marths.mcap"
+    rec = load(path)
+    assert rec.actuators == 2
+    for points in (2, 300, 20000):
+        assert_envelope(envelope(path, points), rec, points, TWO_ACTUATORS)
+    x_error = rec.signals["X"] - rec.signals["X_target"]
+    assert np.abs(x_error).max() > 0          # a lag to show: the check above compares real numbers

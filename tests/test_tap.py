@@ -13,8 +13,8 @@ from hypothesis import given, settings, strategies as st
 
 from engine.presets import build_config
 from engine.run import Run
-from engine.telemetry import COL, N_FIELDS
-from server.tap import COLUMNS, INDEX, SIGNALS, LiveTap
+from engine.telemetry import COL, N_FIELDS, N_FIELDS_WIDE
+from server.tap import COLUMNS, INDEX, SIGNALS, WIDE, WIDE_INDEX, LiveTap
 
 DT = 1e-3
 
@@ -162,6 +162,50 @@ def test_a_released_tap_gives_its_memory_back_and_reads_empty():
     assert tap.nbytes == 0 and len(tap.since(-1)) == 0
 
 
+def wide_signals(data: np.ndarray) -> np.ndarray:
+    """Every row's WIDE, by their definition: actuator 2's and the DOFs'
+    columns, X - X_target and theta - theta_target, then actuator 2's |r_2|,
+    |y_2|, |F_2|, |r_2[k-1] - y_2[k]|, |r_2[k] - r_2[k-1]| / dt (r_2[-1] = 0)."""
+    r, y, F = data[:, COL["r_2"]], data[:, COL["y_2"]], data[:, COL["F_2"]]
+    r_prev = np.r_[0.0, r[:-1]]
+    derived = {"X_error": data[:, COL["X"]] - data[:, COL["X_target"]],
+               "theta_error": data[:, COL["theta"]] - data[:, COL["theta_target"]],
+               "abs_r_2": np.abs(r), "abs_y_2": np.abs(y), "abs_F_2": np.abs(F), "abs_error_2": np.abs(r_prev - y),
+               "rate_2": np.abs(r - r_prev) / DT}
+    return np.column_stack([derived[name] if name in derived else data[:, COL[name]] for name in WIDE])
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 2000), every=st.integers(1, 7), capacity=st.sampled_from([2, 8, 64]),
+       cuts=st.lists(st.integers(0, 2000), max_size=12), seed=st.integers(0, 2**16))
+def test_a_tap_of_two_actuators_keeps_actuator_2_and_the_dofs_as_their_definition(n, every, capacity, cuts, seed):
+    """Each window of a two-actuator tap holds actuator 1's SIGNALS as a
+    one-actuator tap would, and after them WIDE: its first row, min and max
+    of the reference, whatever the blocks (actuator 2's r_{k-1} carried
+    across them) and the coarsening."""
+    rng = np.random.default_rng(seed)
+    data = rng.normal(size=(n, N_FIELDS_WIDE))
+    tap = LiveTap(dt=DT, points_per_s=1000 / every, capacity=capacity, actuators=2)
+    feed(tap, data, [c for c in cuts if c < n])
+    tap.finish()
+    got = tap.since(-1, limit=10**9)
+    assert got.wide and got.value.shape[1] == len(SIGNALS) + len(WIDE)
+    e = got.every
+    both = np.column_stack((signals(data), wide_signals(data)))
+    for j, k in enumerate(got.k):
+        window = both[k:k + e]
+        np.testing.assert_array_equal(got.value[j], window[0])
+        np.testing.assert_array_equal(got.lo[j], window.min(axis=0))
+        np.testing.assert_array_equal(got.hi[j], window.max(axis=0))
+    assert got.column("rate_2")[0] == abs(data[0, COL["r_2"]]) / DT      # r_2[-1] = 0, not actuator 1's r
+    assert WIDE_INDEX["X"] == len(SIGNALS) + WIDE.index("X")
+
+
+def test_a_tap_of_one_actuator_keeps_its_width():
+    tap = LiveTap(dt=DT, points_per_s=100)
+    tap.listener(rows(100))
+    got = tap.since(-1)
+    assert not got.wide and got.value.shape[1] == len(SIGNALS)
 
 
 def run_peaks(sets: list[str]) -> tuple[dict, LiveTap]:

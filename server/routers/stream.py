@@ -12,9 +12,12 @@ Messages, JSON, on ``/api/runs/{id}/stream?rate=20[&peaks=true]``::
 
     {"type": "samples", "t": [...], "d": [...], "r": [...], "y": [...], "F": [...],
      "xg_dd": [...], "tau_hat": [...], "k_hat": [...], "tau_true": [...], "k_true": [...],
-     "lateness": [...], "rtt": [...], "every": m, "dt": dt,
+     "lateness": [...], "rtt": [...], "stability_margin": [...], "target": [...], "every": m, "dt": dt,
      "last_step": k, "last_t": t_k, "step_wall": s, "wall": s, "lost": n,
      "min": {...}, "max": {...}, "peak": {...}}        (min, max, peak: with peaks=true)
+    a run with two actuators adds, after "target": "d_2", "r_2", "y_2", "F_2", "tau_hat_2",
+     "k_hat_2", "X_target", "theta_target", "X", "theta", "X_error", "theta_error" (also in
+     min and max), and to peak "abs_r_2", "abs_y_2", "abs_F_2", "abs_error_2", "rate_2"
     {"type": "status", ...GET /api/runs/{id} without "events" and "config"...,
      "n_events": n, "new_events": [events since this client's previous status]}
 
@@ -22,7 +25,11 @@ Each sample is the first step of a window of ``every`` steps; ``min`` and
 ``max`` hold each signal's extremes over the window, so no peak is lost
 between samples; ``peak`` the window's maxima of what the interlocks check
 (``server.tap.DERIVED``: abs_r, abs_y, abs_F, abs_error = |r_{k-1} - y_k|,
-rate = |r_k - r_{k-1}| / dt), which the dashboard's margin bars show.  ``step_wall`` is the wall clock (s since the epoch) at
+rate = |r_k - r_{k-1}| / dt), which the dashboard's margin bars show; with
+two actuators actuator 2's the same from its own columns, and the DOFs'
+imposed-minus-asked errors ``X_error`` = X - X_target, ``theta_error`` =
+theta - theta_target, whose window min and max bound the error's peak
+(``server.tap``, ``WIDE``).  ``step_wall`` is the wall clock (s since the epoch) at
 which the loop ran step ``last_step`` (realtime runs: the paced release
 time plus the step's lateness; fast runs: when the step's block left the
 loop's ring), ``wall`` when the message was made: ``receive time -
@@ -50,7 +57,7 @@ from ..deps import get_runs
 from ..errors import NotFound
 from ..services import RunService
 from ..services.runs import TooManyClients
-from ..tap import COLUMNS, DERIVED, INDEX, Windows, json_list
+from ..tap import ANY_INDEX, COLUMNS, DERIVED, DERIVED_2, SYNC, WIDE_COLUMNS, Windows, json_list
 
 _MAX_PER_MESSAGE = 2000
 _VERDICT_POLL_S = 0.01   # how often a waiting stream looks for a new verdict
@@ -62,13 +69,17 @@ router = APIRouter(tags=["runs"])
 def samples_message(w: Windows, expected_k: int, dt: float, peaks: bool) -> dict:
     """The ``samples`` message for windows ``w``; ``expected_k``: the step
     this client's next window would start at (-1 before the first)."""
+    # a run with two actuators: actuator 2's and the DOFs' after actuator 1's (a
+    # one-actuator run's message keeps exactly its keys)
+    columns = COLUMNS + (WIDE_COLUMNS + SYNC if w.wide else ())
+    derived = DERIVED + (DERIVED_2 if w.wide else ())
     msg: dict = {"type": "samples"}
-    for name in COLUMNS:
-        msg[name] = json_list(w.value[:, INDEX[name]])
+    for name in columns:
+        msg[name] = json_list(w.value[:, ANY_INDEX[name]])
     if peaks:
-        msg["min"] = {name: json_list(w.lo[:, INDEX[name]]) for name in COLUMNS}
-        msg["max"] = {name: json_list(w.hi[:, INDEX[name]]) for name in COLUMNS}
-        msg["peak"] = {name: json_list(w.hi[:, INDEX[name]]) for name in DERIVED}
+        msg["min"] = {name: json_list(w.lo[:, ANY_INDEX[name]]) for name in columns}
+        msg["max"] = {name: json_list(w.hi[:, ANY_INDEX[name]]) for name in columns}
+        msg["peak"] = {name: json_list(w.hi[:, ANY_INDEX[name]]) for name in derived}
     msg["every"] = w.every
     msg["dt"] = dt
     msg["last_step"] = int(w.k[-1])

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
+from engine import safety
 from engine.config import ConfigError, OpenSeesSubstructure, RunConfig
 from engine.jsonable import jsonable
 from engine.presets import DESCRIPTIONS, PRESETS, build_config
@@ -311,6 +312,13 @@ class RunService:
         s["safety"] = run.limits
         s["stop_plan"] = run.stop_plan(s["latest"].get("r"))
         s["has_force"] = reports_force(cfg.rig.model_dump(mode="json"))
+        if cfg.rig.ACTUATORS > 1:
+            # the dashboard lays out each actuator from it; a one-actuator run's status
+            # keeps its keys, as its recording's metadata does
+            s["actuators"] = cfg.rig.ACTUATORS
+            # each actuator's limits as its interlocks hold to them: rig.safety with its own
+            # (rig.actuators[i].safety), from the rig the run's step builds them from
+            s["actuator_safety"] = [safety.limits(cfg.rig.actuator_rig(i), cfg.dt) for i in range(cfg.rig.ACTUATORS)]
         if config:
             s["config"] = cfg.model_dump(mode="json")
         return jsonable(s)

@@ -2,7 +2,13 @@
  * error y - d) with their J1-J3 side by side.  Each recording comes from
  * GET /api/recordings/{id}/signals?points=N: per bucket the minimum and
  * maximum of each signal, drawn as a line through both (an envelope that
- * keeps every peak), at most N values a signal whatever the run's length. */
+ * keeps every peak), at most N values a signal whatever the run's length.
+ *
+ * When a recording of two actuators is among them (its body has tau_hat_2),
+ * actuator 2's tau_hat and y - d are overlaid too, and the DOFs'
+ * synchronisation errors X - X_target and theta - theta_target; a
+ * one-actuator recording has no line there.  Those plots exist only then
+ * (data-actuators2): comparing one-actuator recordings is as it was. */
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 import {api, reportError} from "./api.js";
 import {$, compensatorLabel, el, fmtFixed, fmtTime} from "./format.js";
@@ -60,10 +66,24 @@ export async function openCompare(recs) {
     $(id).dataset.points = String(Math.max(...bodies.map(b => b.signals[name] ? 2 * b.t.length : 0)));
     return plot;
   };
+  for (const node of [...document.querySelectorAll("#compare [data-actuators2]")]) node.remove();
   $("compare-tau").replaceChildren();
   $("compare-error").replaceChildren();
-  plots = [make("compare-tau", "τ̂ (ms)", "ms", "tau_hat", 1e3),
-           make("compare-error", "tracking error y − d (mm)", "mm", "error", 1e3)];
+  const two = bodies.some(b => b.signals.tau_hat_2);
+  const which = two ? " · actuator 1" : "";
+  plots = [make("compare-tau", `τ̂ (ms)${which}`, "ms", "tau_hat", 1e3),
+           make("compare-error", `tracking error y − d (mm)${which}`, "mm", "error", 1e3)];
+  if (two) {
+    const box = id => {
+      const node = el("div", {cls: "plot", id, testid: id, "data-actuators2": ""});
+      $("compare-error").parentElement.append(node);
+      return id;
+    };
+    plots.push(make(box("compare-tau-2"), "τ̂ (ms) · actuator 2", "ms", "tau_hat_2", 1e3),
+               make(box("compare-error-2"), "tracking error y − d (mm) · actuator 2", "mm", "error_2", 1e3),
+               make(box("compare-X"), "X imposed − asked (mm)", "mm", "X_error", 1e3),
+               make(box("compare-theta"), "θ imposed − asked (mrad)", "mrad", "theta_error", 1e3));
+  }
   fitWidth(plots);
   $("compare-body").replaceChildren(...recs.map((r, i) => {
     const m = bodies[i].metrics || {};

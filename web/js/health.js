@@ -18,13 +18,21 @@ const MARGINS = [
    lower: true},
 ];
 
+// a run with two actuators: actuator 2's bars (actuators.js adds their rows, renderMargins fills them);
+// the stability margin is the run's, one bar
+export const MARGINS_2 = MARGINS.filter(m => !m.lower).map(m => ({...m, key: `${m.key}_2`, actuator: 2}));
+
 /* --- margin bars ---------------------------------------------------------- */
-export function buildMargins() {
-  $("margins").replaceChildren(...MARGINS.map(m => el("div", {cls: "margin", testid: `margin-${m.key}`},
+export function marginRow(m) {
+  return el("div", {cls: "margin", testid: `margin-${m.key}`},
     el("span", {cls: "margin-label", text: m.label}),
     el("div", {cls: "margin-bar"}, el("div", {cls: "margin-fill"}), el("div", {cls: "margin-peak"}),
        el("div", {cls: "margin-warn"})),
-    el("span", {cls: "margin-text", text: "–"}))));
+    el("span", {cls: "margin-text", text: "–"}));
+}
+
+export function buildMargins() {
+  $("margins").replaceChildren(...MARGINS.map(marginRow));
 }
 
 /* ``status``: the run's (its ``safety`` limits, ``has_force``); ``samples``:
@@ -32,9 +40,13 @@ export function buildMargins() {
 export function renderMargins(status, samples, active, plan = null) {
   if (!status && plan) status = {safety: plan.safety, has_force: plan.has_force};   // before any run: the form's
   const limits = (status && status.safety) || {};
-  for (const m of MARGINS) {
+  // a run with two actuators: each actuator's bars against its own limits (rig.safety with its
+  // rig.actuators[i].safety, as the engine holds each to); the stability margin against the run's
+  const own = status && status.actuator_safety;
+  for (const m of [...MARGINS, ...MARGINS_2]) {
     const row = $("margins").querySelector(`[data-testid="margin-${m.key}"]`);
-    const limit = limits[m.limit];
+    if (!row) continue;          // actuator 2's, on a page laid out for one actuator
+    const limit = (own && !m.lower ? own[(m.actuator || 1) - 1] : limits)[m.limit];
     const now = samples ? samples.recent(m.key, RECENT_S) : null;
     const peak = samples ? (m.lower ? samples.runMinMargin : samples.runPeak[m.key]) : null;
     const shown = active ? now : peak;

@@ -7,6 +7,7 @@
  *   stream.js      the live WebSocket stream and the run's samples
  *   plots.js       uPlot time plots: live history, pause, zoom, cursor, window
  *   health.js      real-time health, interlock margins, alarm log, stop plan
+ *   actuators.js   a run with two actuators: actuator 2's plots and margin bars, the DOFs, their sync
  *   recordings.js  the recordings table: filters, notes, actions
  *   compare.js     recordings overlaid, with J1-J3 side by side
  *   report.js      the engine's report figures

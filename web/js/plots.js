@@ -1,6 +1,8 @@
 /* Time plots with the vendored uPlot (web/vendor/uplot, MIT): the live
  * history of a run (tau_hat, k_hat, y - d, d / r / y / F) with pause, zoom,
  * a cursor readout and a time window, and the overlays of the compare view.
+ * A run with two actuators adds its extra plots (actuators.js), which
+ * follow the same zoom, cursor and window.
  *
  * Zoom: drag across a plot (its x range goes to every live plot, and the
  * view stops following the run); double-click or "Live" returns to it.
@@ -84,13 +86,15 @@ export class LivePlots {
         {label: "y measured", stroke: COLORS.y, ...ms}, {label: "F", stroke: COLORS.F, scale: "F", ...ms},
         // an OpenSees run: the target each analysis step heads for (shown once there is one)
         {label: "target (OpenSees)", stroke: COLORS.target, dash: [4, 3], ...ms}]});
-    this.all = [this.tau, this.k, this.err, this.dry];
+    this.own = [this.tau, this.k, this.err, this.dry];
+    this.all = this.own;
+    this.extra = null;         // a run with two actuators: actuators.actuatorPlots
     this.paused = false;
     this.range = null;         // [t0, t1] while zoomed
     this.windowS = Infinity;
     this.samples = null;
     this.pending = false;
-    for (const p of this.all) p.over.addEventListener("dblclick", () => this.live());
+    for (const p of this.own) p.over.addEventListener("dblclick", () => this.live());
     $("plot-pause").addEventListener("click", () => this.setPaused(!this.paused));
     $("plot-live").addEventListener("click", () => this.live());
     $("plot-window").addEventListener("change", ev => {
@@ -103,8 +107,13 @@ export class LivePlots {
   }
 
   /* A new run: its samples (``stream.Samples``), whether its rig has true
-   * values and a force. */
-  follow(samples, {simulated, force}) {
+   * values and a force; ``extra``: a run with two actuators' plots
+   * (``actuators.actuatorPlots``), or null: none, as before. */
+  follow(samples, {simulated, force, extra = null}) {
+    if (this.extra) this.extra.remove();
+    this.extra = extra ? extra({first: {tau: this.tau, k: this.k, err: this.err, dry: this.dry},
+                                onZoom: (a, b) => this.zoom(a, b), onLive: () => this.live(), force}) : null;
+    this.all = this.extra ? [...this.own, ...this.extra.plots] : this.own;
     this.samples = samples;
     this.range = null;
     this.setPaused(false);
@@ -161,6 +170,7 @@ export class LivePlots {
     this.k.setData([c.t, c.k_hat, c.k_true], false);
     this.err.setData([c.t, c.error_mm], false);
     this.dry.setData([c.t, c.d_mm, c.r_mm, c.y_mm, c.F_kN, c.target_mm], false);
+    if (this.extra) this.extra.draw(c);
     const target = c.target_mm.some(v => v != null);
     if (target !== this.target) {
       this.target = target;

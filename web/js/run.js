@@ -1,6 +1,7 @@
 /* The run on the rig: Start, Stop and Emergency stop, following a run
  * (whoever started it) through its stream, and showing its state,
  * progress, estimates, health, margins, alarms and events. */
+import {actuatorPlots, renderActuators, showActuators} from "./actuators.js";
 import {api, ApiError, hideBanner, reportError, showBanner} from "./api.js";
 import {$, el, fmtFixed, fmtInt, fmtSigned} from "./format.js";
 import {clearFieldErrors, clearFormError, currentPreset, invalidFields, runRequest, setLocked, showFieldErrors,
@@ -100,8 +101,13 @@ export function attach(status, mine) {
   app.runConfig = status.config || null;
   app.freshRecording = status.recording_id || null;
   app.mine = mine;
-  samples = new Samples();
-  plots.follow(samples, {simulated: status.rig !== "openfresco-tcp", force: Boolean(status.has_force)});
+  // a run with two actuators says so (status.actuators); a one-actuator run's page is as it was
+  const actuators = status.actuators || 1;
+  samples = new Samples(actuators);
+  showActuators(actuators);
+  // true tau and k: a simulated first-order plant's; two actuators' plant has none (as in Rerun)
+  plots.follow(samples, {simulated: status.rig !== "openfresco-tcp" && actuators === 1,
+                         force: Boolean(status.has_force), extra: actuators > 1 ? actuatorPlots : null});
   if (status.config) showRunConfig(status.preset, status.config);
   updateRun(status, true);
   if (isActive()) stream(status.id);
@@ -248,6 +254,7 @@ function renderLive() {
   if (m.delay_ms != null) parts.push(`delay ${fmtFixed(m.delay_ms, 1)} ms`);
   $("nrms").textContent = parts.join(" · ");
   renderMargins(r, samples, isActive());
+  renderActuators(samples);
 }
 
 export function updateButtons() {

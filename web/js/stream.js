@@ -7,7 +7,13 @@
  * and the maxima of what the interlocks check (|r|, |y|, |F|, the rig's
  * tracking error |r_{k-1} - y_k| and the command rate).  ``Samples`` keeps
  * every window in plot-ready columns (ms, mm, kN), halving itself past
- * ``MAX_POINTS`` so a long run stays light. */
+ * ``MAX_POINTS`` so a long run stays light.
+ *
+ * A run with two actuators (status.actuators = 2) streams actuator 2's
+ * columns and peaks too (``_2``), and the DOFs X and theta asked and
+ * imposed with their errors imposed minus asked (X_error, theta_error):
+ * ``new Samples(2)`` keeps those as well (mm, mrad), and per window the
+ * largest |error| of each DOF from its min and max. */
 
 export const STREAM_RATE = 20;     // messages per second
 const MAX_POINTS = 40000;
@@ -18,12 +24,28 @@ const PLOTTED = {
   target_mm: ["target", 1e3],   // an OpenSees run's target (null in any other)
 };
 export const PEAKS = ["abs_r", "abs_y", "abs_F", "abs_error", "rate"];
+// two actuators: actuator 2's and the DOFs' columns, and actuator 2's interlock peaks
+const PLOTTED_2 = {
+  tau_hat_2_ms: ["tau_hat_2", 1e3], k_hat_2: ["k_hat_2", 1], d_2_mm: ["d_2", 1e3], r_2_mm: ["r_2", 1e3],
+  y_2_mm: ["y_2", 1e3], F_2_kN: ["F_2", 1e-3],
+  X_target_mm: ["X_target", 1e3], X_mm: ["X", 1e3], X_error_mm: ["X_error", 1e3],
+  theta_target_mrad: ["theta_target", 1e3], theta_mrad: ["theta", 1e3], theta_error_mrad: ["theta_error", 1e3],
+};
+export const PEAKS_2 = PEAKS.map(name => `${name}_2`);
+// the DOFs' synchronisation: a window's largest |imposed - asked|, the larger of |min| and |max|
+export const SYNC_PEAKS = {abs_X_error: "X_error", abs_theta_error: "theta_error"};
 
 export class Samples {
-  constructor() {
-    this.columns = Object.fromEntries([...Object.keys(PLOTTED), "error_mm"].map(k => [k, []]));
-    this.peaks = Object.fromEntries([...PEAKS, "stability_margin"].map(k => [k, []]));
-    this.runPeak = Object.fromEntries(PEAKS.map(k => [k, 0]));
+  /* ``actuators``: the run's (status.actuators, 1 where absent). */
+  constructor(actuators = 1) {
+    this.actuators = actuators;
+    const two = actuators > 1;
+    this.plotted = two ? {...PLOTTED, ...PLOTTED_2} : PLOTTED;
+    this.peakNames = two ? [...PEAKS, ...PEAKS_2, ...Object.keys(SYNC_PEAKS)] : PEAKS;
+    this.columns = Object.fromEntries([...Object.keys(this.plotted), "error_mm", ...(two ? ["error_2_mm"] : [])]
+      .map(k => [k, []]));
+    this.peaks = Object.fromEntries([...this.peakNames, "stability_margin"].map(k => [k, []]));
+    this.runPeak = Object.fromEntries(this.peakNames.map(k => [k, 0]));
     this.runMinMargin = Infinity;
     this.every = 1;
     this.dt = null;
@@ -36,16 +58,26 @@ export class Samples {
   push(msg) {
     const n = Array.isArray(msg.t) ? msg.t.length : 0;
     const c = this.columns;
-    for (const [key, [name, scale]] of Object.entries(PLOTTED)) {
+    for (const [key, [name, scale]] of Object.entries(this.plotted)) {
       const src = msg[name];
       for (let i = 0; i < n; i++) c[key].push(src && src[i] != null ? src[i] * scale : null);
     }
-    for (let i = 0; i < n; i++) {
-      const y = msg.y && msg.y[i], d = msg.d && msg.d[i];
-      c.error_mm.push(y != null && d != null ? (y - d) * 1e3 : null);
+    const error = (key, yName, dName) => {
+      for (let i = 0; i < n; i++) {
+        const y = msg[yName] && msg[yName][i], d = msg[dName] && msg[dName][i];
+        c[key].push(y != null && d != null ? (y - d) * 1e3 : null);
+      }
+    };
+    error("error_mm", "y", "d");
+    if (this.actuators > 1) error("error_2_mm", "y_2", "d_2");
+    const peak = {...(msg.peak || {})};
+    for (const [name, signal] of Object.entries(SYNC_PEAKS)) {
+      if (!(name in this.runPeak)) continue;   // a one-actuator run: none
+      const lo = (msg.min || {})[signal] || [], hi = (msg.max || {})[signal] || [];
+      peak[name] = Array.from({length: n}, (_, i) => lo[i] == null || hi[i] == null ? null
+        : Math.max(Math.abs(lo[i]), Math.abs(hi[i])));
     }
-    const peak = msg.peak || {};
-    for (const name of PEAKS) {
+    for (const name of this.peakNames) {
       const src = peak[name] || [];
       for (let i = 0; i < n; i++) {
         const v = src[i] == null ? null : src[i];
@@ -85,7 +117,7 @@ export class Samples {
    * over the last ``seconds`` of simulated time. */
   recent(name, seconds) {
     const t = this.columns.t, a = this.peaks[name];
-    if (!t.length) return null;
+    if (!t.length || !a) return null;
     const from = t[t.length - 1] - seconds;
     const margin = name === "stability_margin";
     let best = null;
@@ -94,6 +126,19 @@ export class Samples {
       if (v != null && (best === null || (margin ? v < best : v > best))) best = v;
     }
     return best;
+  }
+
+  /* The root mean square of a column's samples over the last ``seconds``
+   * of simulated time (of the samples: the windows' first rows). */
+  rms(key, seconds) {
+    const t = this.columns.t, a = this.columns[key];
+    if (!t.length || !a) return null;
+    const from = t[t.length - 1] - seconds;
+    let sum = 0, n = 0;
+    for (let i = t.length - 1; i >= 0 && t[i] >= from; i--) {
+      if (a[i] != null) { sum += a[i] * a[i]; n++; }
+    }
+    return n ? Math.sqrt(sum / n) : null;
   }
 
   lastFinite(key) {
