@@ -67,6 +67,7 @@ class Run:
         # the interlocks in force, once: the loop's par array and its limits in words
         self.safety_par = safety.make_par(config.rig, config.dt)
         self.limits = plan.safety_limits(config)
+        self.actuator_limits = plan.actuator_limits(config)   # several actuators: each one's
         self._rig = rig
         self._simulated = rig_simulated(rig) if rig is not None else is_simulated(config.rig)
         self._stop = loop.new_stop()

@@ -38,6 +38,15 @@ def safety_limits(cfg: RunConfig) -> dict:
     return out
 
 
+def actuator_limits(cfg: RunConfig) -> list[dict] | None:
+    """Each actuator's interlock limits as its checks hold to them
+    (rig.safety with its own rig.actuators[i].safety), for a rig with
+    several; None for one actuator."""
+    if cfg.rig.ACTUATORS < 2:
+        return None
+    return [safety.limits(cfg.rig.actuator_rig(i), cfg.dt) for i in range(cfg.rig.ACTUATORS)]
+
+
 def paced(mode: str, simulated: bool) -> bool:
     """Whether a run's safe state runs on the wall clock: in a realtime run,
     and on a rig that may be real in every mode (``engine.loop``'s

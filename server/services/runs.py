@@ -316,9 +316,8 @@ class RunService:
             # the dashboard lays out each actuator from it; a one-actuator run's status
             # keeps its keys, as its recording's metadata does
             s["actuators"] = cfg.rig.ACTUATORS
-            # each actuator's limits as its interlocks hold to them: rig.safety with its own
-            # (rig.actuators[i].safety), from the rig the run's step builds them from
-            s["actuator_safety"] = [safety.limits(cfg.rig.actuator_rig(i), cfg.dt) for i in range(cfg.rig.ACTUATORS)]
+            # each actuator's limits as its interlocks hold to them (the run's own answer)
+            s["actuator_safety"] = run.actuator_limits
         if config:
             s["config"] = cfg.model_dump(mode="json")
         return jsonable(s)
