@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from engine.marths import criteria
 from engine.recording import load
 from support.browser import ARTIFACTS, VIEWPORT, Page, Server, expect, field, open_dashboard
 
@@ -161,6 +162,13 @@ def test_two_actuators_show_each_actuator_the_dofs_and_their_margins(page: Page,
     assert float(page.get_by_test_id("sync-theta").get_attribute("data-peak")) == pytest.approx(theta_peak, rel=1e-12)
     expect(page.get_by_test_id("sync-X-more")).to_contain_text("RMS")
     expect(page.get_by_test_id("tau-hat-2")).not_to_have_text("–")
+    # the inter-actuator delay of the last whole second, as the criteria give it on the file
+    w = round(1 / dt)
+    rows = slice(3 * w - w + 1, 3 * w + 1)     # 4 s: the window that ends at 3 s is the last whole one
+    d1 = criteria.finddelay(s["d"][rows], s["y"][rows])
+    d2 = criteria.finddelay(s["d_2"][rows], s["y_2"][rows])
+    expect(page.get_by_test_id("sync-delay")).to_have_text(str(d2 - d1))
+    expect(page.get_by_test_id("sync-delays")).to_have_text(f"actuator 1 {d1}, actuator 2 {d2} samples (to 3 s)")
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "dashboard_marths.png"), full_page=True)
 

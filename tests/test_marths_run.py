@@ -318,3 +318,31 @@ duration = 1.5
     m = Run(build_config(None, json.loads(row["config"])), out_dir=None, record=False).execute()["metrics"]
     assert all(row[k] == m[k] for k in ("J1_1", "J2_1", "J2_2", "J7_X", "sync", "max_volts"))
     assert set(m) <= set(METRIC_NAMES), set(m) - set(METRIC_NAMES)   # every criterion has its column
+
+
+def test_the_inter_actuator_delay_is_live_each_second_as_the_criteria_give_it_on_the_file(tmp_path):
+    """The run's latest values carry ``sync`` (actuator 2's delay to its
+    target minus actuator 1's, samples) over each second of the test as it
+    runs; every value seen equals criteria.finddelay on that second of the
+    recorded d and y of both actuators, and the last is the last whole second's."""
+    cfg = build_config("marths", {}, ["duration=4"])
+    run = Run(cfg, out_dir=tmp_path)
+    seen = {}
+
+    def look(block):
+        latest = run.status()["latest"]
+        if "sync" in latest:
+            seen[latest["sync_t"]] = latest
+    run.subscribe(look)
+    status = run.execute()
+    assert status["state"] == "completed", status["reason"]
+    s = load(status["recording"]).signals
+    w = round(1 / cfg.dt)
+    assert sorted(seen) == [pytest.approx(j * w * cfg.dt) for j in range(1, len(seen) + 1)] and len(seen) >= 3
+    for t, latest in seen.items():
+        end = round(t / cfg.dt)
+        rows = slice(end - w + 1, end + 1)
+        d1 = criteria.finddelay(s["d"][rows], s["y"][rows])
+        d2 = criteria.finddelay(s["d_2"][rows], s["y_2"][rows])
+        assert (latest["delay_1"], latest["delay_2"], latest["sync"]) == (d1, d2, d2 - d1), t
+    assert status["latest"]["sync_t"] == pytest.approx((cfg.n_steps - 1) // w * w * cfg.dt)

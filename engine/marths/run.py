@@ -43,7 +43,7 @@ import numpy as np
 
 from .. import loop, safety
 from ..config import RunConfig
-from ..rigs import RigLinkError
+from ..rigs.link import RigLinkError
 from ..telemetry import COL, N_FIELDS_WIDE
 from . import criteria, frame, geometry, plant, reference, rls_fir, trial
 from .substructure import Numerical
@@ -55,6 +55,7 @@ _A1 = [COL[c] for c in ("d", "r", "y", "F", "tau_hat", "k_hat")]
 _A2 = [COL[c] for c in ("d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2")]
 _DOFS = [COL[c] for c in ("X_target", "theta_target", "X", "theta")]
 _T, _XG_DD, _GUARDS = COL["t"], COL["xg_dd"], COL["guards"]
+SYNC_SECONDS = 1.0   # the live sync's window, s
 # the limit each trip code passed (an actuator's own, or rig.safety's)
 _TRIP_LIMIT = {safety.TRIP_Y: "max_y", safety.TRIP_F: "max_F", safety.TRIP_ERROR: "max_error",
                safety.TRIP_R: "max_r", safety.TRIP_RATE: "max_rate"}
@@ -131,6 +132,9 @@ class Benchmark:
         self.limits = [safety.make_par(cfg.rig.actuator_rig(i), dt) for i in range(ACTUATORS)]
         self.own = [set(cfg.rig.own_limits(i)) for i in range(ACTUATORS)]
         self.trip_where = "rig.safety"   # the section of the limit a trip passed
+        self.n_test = n                   # the test's steps (fewer once a safe state began: _safe)
+        self.sync_window = max(2, round(SYNC_SECONDS / dt))
+        self._sync_end, self._sync = -1, {}
         self.r_prev = np.zeros(ACTUATORS)
         self.hold = np.zeros(ACTUATORS)
         self.plan_k0 = -1.0
@@ -233,6 +237,7 @@ class Benchmark:
         if ls[loop.L_PLAN_K0] != self.plan_k0:   # a new plan: a stop, a trip, an emergency stop
             self.plan_k0 = ls[loop.L_PLAN_K0]
             self.hold = self.r_prev.copy()
+        self.n_test = min(self.n_test, int(ls[loop.L_SAFE_K0]))
         j = k - ls[loop.L_PLAN_K0]
         out = [safety.safe_command(lp.safety, j, self.hold[i], ls[loop.L_RAMP], ls[loop.L_HOLD_N])
                for i in range(ACTUATORS)]
@@ -255,6 +260,28 @@ class Benchmark:
         row[_A2] = (self.d[1], r[1], y[1], F[1], tau[1], K[1, 1])
         q = geometry.dofs(y)
         row[_DOFS] = (self.q_target[0], self.q_target[1], q[0], q[1])
+
+    # --- live ------------------------------------------------------------------
+    def live_sync(self, steps: int) -> dict:
+        """The synchronisation of the last ``SYNC_SECONDS`` of the test,
+        for the latest values (the drain's thread; the loop has written
+        these samples before it published their rows): ``sync``, actuator
+        2's delay to its target minus actuator 1's (criteria.sync's, in
+        samples), ``delay_1`` / ``delay_2`` each actuator's (samples), and
+        ``sync_t``, the time the window ends, s.  Recomputed once per
+        window; the safe state's steps are not the test's."""
+        window = self.sync_window
+        # windows of rows 1.. (xa_*[:, k] is row k's d_k and y_k from k = 1) that the drain has
+        end = (min(steps, self.n_test) - 1) // window * window
+        if end < window:
+            return {}
+        if end != self._sync_end:
+            w = slice(end - window + 1, end + 1)
+            delays = [criteria.finddelay(self.xa_t[i, w], self.xa_m[i, w]) for i in range(ACTUATORS)]
+            self._sync = {"sync": delays[1] - delays[0], "delay_1": delays[0], "delay_2": delays[1],
+                          "sync_t": end * self.dt}
+            self._sync_end = end
+        return self._sync
 
     # --- the end ---------------------------------------------------------------
     def metrics(self, generic: dict, n_test: int) -> dict:

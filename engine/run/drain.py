@@ -119,6 +119,8 @@ class Drain:
         self.operator = operator
         # the section of a trip's limit: an actuator's own (engine.marths.run) or rig.safety
         self.trip_where = lambda: "rig.safety"
+        # what else the latest values hold, from the steps drained so far (engine.marths.run: the live sync)
+        self.live = lambda steps: {}
 
     def step(self) -> None:
         """Move what the loop has written to the recording, the kept columns
@@ -195,6 +197,7 @@ class Drain:
         last = block[-1]
         latest = {name: float(last[COL[name]]) for name in ("tau_hat", "k_hat", "d", "r", "y", "F")}
         latest["tracking_error"] = latest["y"] - latest["d"]
+        latest.update(self.live(written))   # several actuators: their synchronisation now
         self.latest = jsonable(latest)  # JSON has no NaN: the safe state's d is None
         self.steps_done = written
         self.health.update(block, self.kept, self.ls, written)

@@ -288,8 +288,9 @@ class Run:
             drain = Drain(cfg, ring, recorder, Health(cfg, timed=not parts.simulated),
                           StabilityGate(cfg, parts.stability, self._stop), parts.lp.state, self._listeners,
                           self._operator_events)
-            if parts.marths is not None:   # an actuator may trip on its own limits
+            if parts.marths is not None:   # an actuator may trip on its own limits; their sync, live
                 drain.trip_where = lambda: parts.marths.trip_where
+                drain.live = parts.marths.live_sync
             return drain
         except BaseException as exc:
             recorder.abandon(f"{type(exc).__name__}: {exc}", {})

@@ -2,7 +2,8 @@
  * Test tab: actuator 2's history plots beside actuator 1's (tau_hat, k_hat,
  * y - d, d / r / y / F), the DOFs X and theta asked and imposed, their
  * synchronisation errors imposed minus asked as a plot and as numbers (the
- * peak and the RMS of the last second), and a set of interlock margin
+ * peak and the RMS of the last second), the inter-actuator delay of the
+ * last whole second (status.latest.sync), and a set of interlock margin
  * bars per actuator, each against its own limits (status.actuator_safety:
  * rig.safety with rig.actuators[i].safety, health.js renderMargins).
  *
@@ -122,6 +123,8 @@ function build() {
   numbers.after(made(el("div", {cls: "numbers sync-numbers", testid: "sync-numbers"},
     tile("X imposed − asked", "peak |X − X_target|, last 1 s", "sync-X", "mm", "sync-X-more"),
     tile("θ imposed − asked", "peak |theta − theta_target|, last 1 s", "sync-theta", "mrad", "sync-theta-more"),
+    tile("inter-actuator delay", "actuator 2's delay − actuator 1's, last whole 1 s", "sync-delay", "samples",
+         "sync-delays"),
     tile("τ̂ actuator 2", "tau_hat_2", "tau-hat-2", "ms", "k-hat-2")),
   ));
 }
@@ -130,8 +133,13 @@ function build() {
  * (the largest |imposed - asked| of the last second, from each window's
  * min and max, so no peak between two samples is lost; the RMS of the
  * samples of that second; the run's peak) and actuator 2's estimates. */
-export function renderActuators(samples) {
+export function renderActuators(samples, latest) {
   if (!samples || samples.actuators < 2 || !$("sync-X")) return;
+  // the run's own figure (engine.marths.run.live_sync: the criteria's finddelay per actuator)
+  const live = latest && latest.sync != null;
+  $("sync-delay").textContent = live ? String(latest.sync) : "–";
+  $("sync-delays").textContent = live ? `actuator 1 ${latest.delay_1}, actuator 2 ${latest.delay_2} samples `
+    + `(to ${fmtFixed(latest.sync_t, 0)} s)` : "";
   const sync = (key, peakName, column, scale, unit) => {
     const now = samples.recent(peakName, RECENT_S);
     $(key).textContent = now == null ? "–" : fmtSig(now * scale);

@@ -254,7 +254,7 @@ function renderLive() {
   if (m.delay_ms != null) parts.push(`delay ${fmtFixed(m.delay_ms, 1)} ms`);
   $("nrms").textContent = parts.join(" · ");
   renderMargins(r, samples, isActive());
-  renderActuators(samples);
+  renderActuators(samples, latest);
 }
 
 export function updateButtons() {
