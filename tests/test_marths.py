@@ -265,8 +265,8 @@ def test_realizable_is_an_or_over_all_trials_and_actuators():
 # --- one closed-loop trial -------------------------------------------------------
 
 @pytest.mark.slow
-def test_decentralised_eadc_tracks_el_centro_better_than_no_compensation(ground_motions):
-    xg = trial.el_centro(ground_motions / "I-ELC180.AT2")[:12 * 1024]
+def test_decentralised_eadc_tracks_el_centro_better_than_no_compensation():
+    xg = trial.ground_motion("el-centro")[:12 * 1024]   # the benchmark's own, embedded: runs on every machine
     none = criteria.evaluate(trial.simulate(xg, "none", with_reference=False).trial)
     result = trial.simulate(xg, "eadc", seed=2, with_reference=False)
     eadc = criteria.evaluate(result.trial)
