@@ -156,8 +156,14 @@ class Benchmark:
         fresh machine compiled, inside a step, seconds late.  ``lp`` is a
         throwaway loop of zero steps; the step runs on a copy of the parts."""
         ring = loop.new_ring(2, 1, width=N_FIELDS_WIDE)
-        # a controller is stood in for by the nominal plant: nothing reaches it
-        stand_in = {id(self.plant): plant.build(None, None)} if self.remote else {}
+        # the copy's signals are three samples long (the run's are the whole
+        # test's: hundreds of MB for an hour), and a controller is stood in
+        # for by the nominal plant: nothing reaches it
+        stand_in = {id(a): np.zeros(a.shape[:-1] + (3,))
+                    for a in (self.xa_t, self.xa_m, self.q_hat, self.q_num, self.storeys, self.volts)}
+        stand_in[id(self.xg)] = self.xg[:3].copy()
+        if self.remote:
+            stand_in[id(self.plant)] = plant.build(None, None)
         copy = deepcopy(self, stand_in)
         copy.remote = False
         loop.begin_step(0, lp, ring)
