@@ -703,9 +703,15 @@ class MarthsRig(RigConfig):
         if not self.actuators:
             return (run.estimator,) * self.ACTUATORS
         out = []
-        for a in self.actuators:
+        for i, a in enumerate(self.actuators):
             own = {k: v for k, v in a.estimator.model_dump().items() if v is not None}
-            out.append(EstimatorConfig.model_validate({**run.estimator.model_dump(), **own}) if own else run.estimator)
+            try:
+                out.append(EstimatorConfig.model_validate({**run.estimator.model_dump(), **own}) if own
+                           else run.estimator)
+            except ValidationError as exc:   # its own values, with the run's: name the actuator's entry
+                why = exc.errors()[0]["msg"].removeprefix("Value error, ").replace("estimator.", "")
+                raise ConfigError(f"{why} (actuator {i + 1}'s own EKF settings over the run's estimator)",
+                                  key=f"rig.actuators.{i}.estimator", value=own) from None
         return tuple(out)
 
     def alphas(self, run: RunConfig) -> tuple[float, ...]:
@@ -728,6 +734,7 @@ class MarthsRig(RigConfig):
                               "the realizable metric); remove it", key="rig.max_velocity", value=self.max_velocity)
         c = run.compensator
         ekf = [i for i, a in enumerate(self.actuators) if a.estimator.model_dump(exclude_none=True)]
+        self.estimators(run)   # each actuator's own EKF settings hold with the run's
         if ekf and c.kind != "eadc":
             why = ("the coupled EKF is one for both actuators: set estimator" if c.kind == "coupled"
                    else f"compensator.kind = {c.kind} has no EKF")

@@ -190,6 +190,9 @@ def test_each_actuator_may_have_its_own_ekf_settings(tmp_path):
     assert abs(s["tau_hat_2"][0] - 0.03) < 0.005 and abs(s["tau_hat"][0] - 0.01) < 0.005
     with pytest.raises(ConfigError, match=r"rig.actuators\[1\].estimator: the coupled EKF is one for both"):
         build_config("marths", {}, ['rig.actuators=[{}, {"estimator": {"R": 1e-8}}]'])
+    # checked with the run's settings before anything is built, and named by its entry
+    with pytest.raises(ConfigError, match=r"rig.actuators.1.estimator: P0 must hold three numbers >= 0 \(actuator 2's"):
+        build_config("marths", {}, ["compensator.kind=eadc", 'rig.actuators=[{}, {"estimator": {"P0": [-1, 1, 1]}}]'])
 
 
 def test_an_actuator_trips_on_its_own_limit_and_says_so(tmp_path):
