@@ -47,10 +47,13 @@ END_ROOM = 16 << 10
 
 def _free_bytes(fd: int) -> int | None:
     """Bytes this process may still write on the file's disk (root may use
-    the blocks kept for it); None where the filesystem does not say."""
+    the blocks kept for it); None where the filesystem does not say (no
+    statvfs, or no blocks at all, as some FUSE filesystems report)."""
     try:
         st = os.fstatvfs(fd)
     except OSError:
+        return None
+    if st.f_blocks == 0:
         return None
     return (st.f_bfree if os.geteuid() == 0 else st.f_bavail) * st.f_frsize
 
