@@ -182,7 +182,7 @@ class Benchmark:
         # interface DOFs from the measured strokes (the benchmark's feedback,
         # physicalFrame_feedbackForce.m); a controller's F are its measured ones
         f, F = self.feedback(self.y)
-        return self.y, (np.array(self.plant.forces) if self.remote else F), f
+        return self.y, (self.plant.forces if self.remote else F), f
 
     def step(self, k: int, lp: loop.Loop, row: np.ndarray, ring: loop.Ring) -> tuple[np.ndarray, bool]:
         """Step k between read and write, interlocks included; returns

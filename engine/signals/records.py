@@ -367,7 +367,7 @@ def scale_to_pga(gm: GroundMotion, pga_g: float) -> GroundMotion:
     factor = pga_g * G / gm.pga
     if not math.isfinite(factor):
         raise ValueError(f"ground motion {gm.source} peaks at {gm.pga_g:.3g} g: too small to be scaled to a PGA")
-    return replace(gm, acc=gm.acc * factor, header={**gm.header, "scale_factor": float(factor)})
+    return scale_by(gm, factor)
 
 
 def resample(gm: GroundMotion, dt: float, n: int) -> np.ndarray:
