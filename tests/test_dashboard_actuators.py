@@ -105,13 +105,13 @@ def last_second_peak(x: np.ndarray, t: np.ndarray, every: int) -> float:
 
 
 def test_two_actuators_show_each_actuator_the_dofs_and_their_margins(page: Page, server: Server, browser):
-    """A 4 s maRTHS run from the page: actuator 2's tau_hat, k_hat, y - d,
+    """A 3 s maRTHS run from the page: actuator 2's tau_hat, k_hat, y - d,
     d / r / y / F plots and the DOFs' two are drawn, titled by actuator;
     actuator 2's margin bars peak at the file's |r_2|, rate ... maxima; the
     synchronisation numbers read the file's last second.  Then a sim3 run
     on the same page: every actuator-2 element is gone, and the cards are
     those of a page that never saw two actuators."""
-    status = run_on_page(page, server, "marths", "4")
+    status = run_on_page(page, server, "marths", "3")
     assert status["actuators"] == 2
     rec = load(Path(status["recording"]))
     s, dt = rec.signals, rec.config["dt"]
@@ -164,11 +164,13 @@ def test_two_actuators_show_each_actuator_the_dofs_and_their_margins(page: Page,
     expect(page.get_by_test_id("tau-hat-2")).not_to_have_text("–")
     # the inter-actuator delay of the last whole second, as the criteria give it on the file
     w = round(1 / dt)
-    rows = slice(3 * w - w + 1, 3 * w + 1)     # 4 s: the window that ends at 3 s is the last whole one
+    # 3 s: the window that ends at 2 s is the last whole one (delays 2 and 0 there: a field mixed up shows)
+    rows = slice(2 * w - w + 1, 2 * w + 1)
     d1 = criteria.finddelay(s["d"][rows], s["y"][rows])
     d2 = criteria.finddelay(s["d_2"][rows], s["y_2"][rows])
+    assert d1 != d2, (d1, d2)
     expect(page.get_by_test_id("sync-delay")).to_have_text(str(d2 - d1))
-    expect(page.get_by_test_id("sync-delays")).to_have_text(f"actuator 1 {d1}, actuator 2 {d2} samples (to 3 s)")
+    expect(page.get_by_test_id("sync-delays")).to_have_text(f"actuator 1 {d1}, actuator 2 {d2} samples (to 2 s)")
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "dashboard_marths.png"), full_page=True)
 
