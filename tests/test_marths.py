@@ -252,6 +252,18 @@ def test_criteria_on_signals_with_known_answers():
     np.testing.assert_allclose(J["J10"], [100.0] * 4)
 
 
+def test_a_target_at_rest_has_no_nrms_and_no_warning():
+    """A record's quiet start (Kobe's first 2 s) gives a target that never
+    moves: NaN, as the one-actuator metrics, not a division by zero."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(criteria.nrms_pct(np.full(8, 1e-6), np.zeros(8)))
+        assert np.isnan(criteria.peak_pct(np.full(8, 1e-6), np.zeros(8)))
+    assert criteria.nrms_pct(np.array([0.0, 2.0]), np.array([0.0, 1.0])) == pytest.approx(100.0)
+
+
 def test_realizable_is_an_or_over_all_trials_and_actuators():
     ok = np.full((2, 10), 1.0)
     one_actuator = ok.copy()

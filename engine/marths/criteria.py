@@ -62,8 +62,11 @@ def finddelay(x: np.ndarray, y: np.ndarray) -> int:
 
 
 def nrms_pct(measured: np.ndarray, target: np.ndarray) -> float:
-    """std(measured - target) / std(target), % (J2, J5, J7, J8)."""
-    return float(np.std(measured - target) / np.std(target) * 100)
+    """std(measured - target) / std(target), % (J2, J5, J7, J8); NaN for a
+    target that never moves (a record's quiet start): no scale to divide by,
+    as ``engine.metrics.nrms_pct``."""
+    spread = np.std(target)
+    return float(np.std(measured - target) / spread * 100) if spread > 0 else float("nan")
 
 
 def peak_pct(measured: np.ndarray, target: np.ndarray) -> float:
