@@ -77,6 +77,9 @@ TRIP_TEXT = {
                 ("rate", "max_rate")),
 }
 
+# the rig.safety key a trip's limit is (the non-finite trips have none)
+TRIP_LIMIT = {TRIP_Y: "max_y", TRIP_F: "max_F", TRIP_ERROR: "max_error", TRIP_R: "max_r", TRIP_RATE: "max_rate"}
+
 ERROR_STROKES = 0.25  # default max_error, in strokes
 
 

@@ -140,3 +140,23 @@ def test_a_lost_controller_ends_the_run_at_once_and_a_simulated_plant_setting_is
     assert "127.0.0.1" in status["reason"] and 0.5 < status["steps"] * cfg.dt < 3.0
     with pytest.raises(ConfigError, match="rig.seed sets the plant simulated in process"):
         build_config("marths", {}, ["rig.host=127.0.0.1", "rig.seed=2"])
+
+
+def test_a_controller_whose_first_reading_passes_an_actuators_own_limit_does_not_start(tmp_path):
+    """The check before the first step reads each actuator against its own
+    limits: actuator 2's own max_y of 10 nm is below the noise of its first
+    reading (1.5e-7 m RMS), so the run is refused before a command is sent,
+    naming actuator 2 and its key; rig.safety's limits alone pass it."""
+    from engine.presets import build_config
+    from engine.run import Run
+
+    with started({"marths": ["--marths", "--max-sessions", "2"]}, tmp_path) as emulators:
+        e = emulators["marths"]
+        at = ["duration=0.2", "rig.host=127.0.0.1", f"rig.port={e.port}"]
+        own = build_config("marths", {}, [*at, 'rig.actuators=[{}, {"safety": {"max_y": 1e-8}}]'])
+        with pytest.raises(ValueError, match=r"\(actuator 2 of 2\): \|y\| = .* exceeds "
+                                             r"rig\.actuators\[1\]\.safety\.max_y = 1e-08 m before the first step"):
+            Run(own, out_dir=tmp_path / "own").execute()
+        shared = Run(build_config("marths", {}, at), out_dir=tmp_path / "shared").execute()
+    assert shared["state"] == "completed", shared["reason"]
+    assert not list((tmp_path / "own").glob("*.mcap"))   # nothing half-started

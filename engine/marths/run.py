@@ -56,9 +56,6 @@ _A2 = [COL[c] for c in ("d_2", "r_2", "y_2", "F_2", "tau_hat_2", "k_hat_2")]
 _DOFS = [COL[c] for c in ("X_target", "theta_target", "X", "theta")]
 _T, _XG_DD, _GUARDS = COL["t"], COL["xg_dd"], COL["guards"]
 SYNC_SECONDS = 1.0   # the live sync's window, s
-# the limit each trip code passed (an actuator's own, or rig.safety's)
-_TRIP_LIMIT = {safety.TRIP_Y: "max_y", safety.TRIP_F: "max_F", safety.TRIP_ERROR: "max_error",
-               safety.TRIP_R: "max_r", safety.TRIP_RATE: "max_rate"}
 
 
 class MarthsRig:
@@ -221,7 +218,7 @@ class Benchmark:
         ``guarded_step`` records one; the tripped command is never sent."""
         for i, (code, a, b) in enumerate(results):
             if code != safety.TRIP_NONE:
-                if _TRIP_LIMIT.get(code) in self.own[i]:   # set before the event: the drain names it
+                if safety.TRIP_LIMIT.get(code) in self.own[i]:   # set before the event: the drain names it
                     self.trip_where = f"rig.actuators[{i}].safety"
                 loop._event(ring, k, loop.EV_TRIP + code, a, b)
                 loop._event(ring, k, loop.EV_ACTUATOR, i + 1, ACTUATORS)

@@ -134,7 +134,9 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
     # last: a controller connects here, and is closed again if it may not start
     rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
     try:
-        check_start(rig, safety_par)
+        benchmark = marths_run.Benchmark(cfg, exc.xg_dd, rig, structure)
+        # each actuator's first reading against its own limits (rig.actuators[i].safety)
+        check_start(rig, benchmark.limits, benchmark.own)
     except BaseException:
         rig.close()
         raise
@@ -142,11 +144,6 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
     # a controller's safe state is paced in fast mode too, as a network rig's
     lp = loop.new_loop(cfg.dt, n, cfg.mode == "realtime", not rig_simulated(rig), cfg.watchdog_consecutive,
                        cfg.watchdog_window, cfg.max_overrun_fraction, safety_par)._replace(stop=stop)
-    try:
-        benchmark = marths_run.Benchmark(cfg, exc.xg_dd, rig, structure)
-    except BaseException:
-        rig.close()
-        raise
     empty = np.zeros(0)
     return Parts(
         excitation=exc, structure=structure, rig=rig, compiled=None, drive=loop.Drive(exc.xg_dd, empty),
@@ -154,21 +151,25 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
         comp=loop.Compensator(empty, empty), lp=lp, stability=None, marths=benchmark)
 
 
-def check_start(rig, safety_par: np.ndarray) -> None:
+def check_start(rig, safety_par, own=None) -> None:
     """A rig that reports where it is before the run (``initial_reading``,
     the network rig) must pass the reading interlocks with the command at
     rest (r = 0), or the run does not start: the first command would
-    otherwise move it at once by the whole distance."""
+    otherwise move it at once by the whole distance.  ``safety_par``: the
+    interlocks' parameters, or one set per actuator, each with ``own`` the
+    limits it sets itself (rig.actuators[i].safety), so a refusal names them."""
     initial = getattr(rig, "initial_reading", None)
     if initial is None:
         return
     ys, Fs = (np.atleast_1d(np.asarray(v, dtype=float)) for v in initial)   # one value per actuator
+    pars = safety_par if isinstance(safety_par, list) else [safety_par] * len(ys)
+    own = own if own is not None else [set()] * len(ys)
     for i, (y0, F0) in enumerate(zip(ys, Fs)):
-        code, a, b = safety.check_reading(safety_par, float(y0), float(F0), 0.0)
+        code, a, b = safety.check_reading(pars[i], float(y0), float(F0), 0.0)
         if code != safety.TRIP_NONE:
-            text, _ = safety.describe_trip(code, a, b)
-            where = getattr(rig, "description", "the rig")
+            where = f"rig.actuators[{i}].safety" if safety.TRIP_LIMIT.get(code) in own[i] else "rig.safety"
+            text, _ = safety.describe_trip(code, a, b, where)
             which = f" (actuator {i + 1} of {len(ys)})" if len(ys) > 1 else ""
-            raise ValueError(f"refusing to start on {where}{which}: {text} before the first step (the test starts "
-                             "from r = 0 m); bring the rig to its zero position, or check its offset and "
-                             "the rig.safety limits")
+            raise ValueError(f"refusing to start on {getattr(rig, 'description', 'the rig')}{which}: {text} before "
+                             "the first step (the test starts from r = 0 m); bring the rig to its zero position, "
+                             f"or check its offset and the {where} limits")

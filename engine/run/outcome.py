@@ -27,10 +27,8 @@ VERDICTS = ("created", "running", "safe-state", "completed", "completed-not-real
 NOT_REALTIME_LATE_PCT = 1.0      # % of the steps late
 NOT_REALTIME_STRETCH_PCT = 1.0   # % of the test's length added by late steps
 # the interlock a trip code names (engine.safety TRIP_*), for a run's cause
-_TRIP_LIMITS = {safety.TRIP_NONFINITE_READING: "nonfinite-reading", safety.TRIP_Y: "max_y",
-                safety.TRIP_F: "max_F", safety.TRIP_ERROR: "max_error",
-                safety.TRIP_NONFINITE_COMMAND: "nonfinite-command", safety.TRIP_R: "max_r",
-                safety.TRIP_RATE: "max_rate"}
+_TRIP_LIMITS = {safety.TRIP_NONFINITE_READING: "nonfinite-reading",
+                safety.TRIP_NONFINITE_COMMAND: "nonfinite-command", **safety.TRIP_LIMIT}
 # what a saturation guard bit is called in a run's reason
 _SATURATION_NAMES = ((loop.GUARD_RIG_SATURATED, "the rig reported valve saturation"),
                      (loop.GUARD_VELOCITY, "the command asked for more than rig.max_velocity"),
