@@ -239,7 +239,8 @@ def cmd_rig_emulator(args) -> int:
         faults = Faults(
             latency=args.latency_ms * 1e-3, jitter=args.jitter_ms * 1e-3, drop_after=args.drop_after,
             stall_after=args.stall_after, nan_after=args.nan_after, out_of_range_after=args.out_of_range_after,
-            out_of_range_value=args.out_of_range_value, bad_handshake=args.bad_handshake, seed=args.seed)
+            out_of_range_value=args.out_of_range_value, bad_handshake=args.bad_handshake, seed=args.seed,
+            actuator=args.fault_actuator)
         emulator = Emulator(cfg, host=args.host, port=args.port, faults=faults, command_log=args.command_log,
                             poll=args.receive == "poll", marths=marths)
     except (ConfigError, ValueError) as exc:
@@ -432,7 +433,7 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     g = p.add_argument_group("the maRTHS plant (two actuators; docs/marths.md)")
     g.add_argument("--marths", action="store_true",
                    help="serve the multi-axial benchmark's 2 x 2 plant: both actuators' commands and readings "
-                   "as vectors, handshake [2,0,0,0,0, 2,0,0,2,0, data_size]; no faults")
+                   "as vectors, handshake [2,0,0,0,0, 2,0,0,2,0, data_size]; the faults below apply")
     g.add_argument("--marths-draw", type=int, metavar="SEED",
                    help="the plant's uncertain draw of this seed (default: the nominal plant)")
     g.add_argument("--noise-seed", type=int, default=123, metavar="SEED",
@@ -450,6 +451,8 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
                    help="the y of --out-of-range-after, m (default 10)")
     g.add_argument("--bad-handshake", choices=["close", "echo"],
                    help="close the connection after the handshake, or send the handshake back")
+    g.add_argument("--fault-actuator", type=int, metavar="N",
+                   help="--marths: the NaN and out-of-range readings are actuator N's only (1 or 2; default both)")
     p.set_defaults(func=cmd_rig_emulator)
     p = sub.add_parser("rehearse", help="run a planned test on the rig identified from an earlier recording",
                        description="Identify the rig of RECORDING.mcap (first-order tau and k, noise, delay, a "

@@ -18,7 +18,8 @@ The rig's dt must be the run's dt: the protocol does not carry it.
 
 ``--marths`` serves the multi-axial benchmark's plant instead: two
 actuators of one controller, their commands and readings as vectors
-(``engine.marths.serving``), a fresh plant per session, no faults.
+(``engine.marths.serving``), a fresh plant per session, with the same
+faults (NaN and out-of-range on one actuator with ``--fault-actuator``).
 
 Faults (``Faults``), counted in commands (setTrialResponse messages)
 received in the session, i.e. in the client's steps:
@@ -80,6 +81,7 @@ class Faults:
     out_of_range_value: float = 10.0      # m
     bad_handshake: str | None = None      # "close" or "echo"
     seed: int = 0
+    actuator: int | None = None           # the maRTHS plant: NaN / out of range on this one (None: both)
 
     def __post_init__(self):
         if self.latency < 0 or self.jitter < 0:
@@ -90,12 +92,14 @@ class Faults:
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 0 commands")
         if self.bad_handshake not in (None, "close", "echo"):
             raise ConfigError(f"--bad-handshake {self.bad_handshake!r}: allowed close, echo")
+        if self.actuator not in (None, 1, 2):
+            raise ConfigError(f"--fault-actuator {self.actuator}: the maRTHS plant has actuators 1 and 2")
 
     def describe(self) -> str:
         parts = []
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("seed", "out_of_range_value") or v in (None, 0, 0.0):
+            if f.name in ("seed", "out_of_range_value", "actuator") or v in (None, 0, 0.0):
                 continue
             if f.name in ("latency", "jitter"):
                 parts.append(f"{f.name} {v * 1e3:g} ms")
@@ -162,7 +166,7 @@ class Emulator:
         rather than asleep in poll(2).
     marths : engine.marths.serving.Spec, optional
         Serve the maRTHS plant (two actuators, ``engine.marths.serving``)
-        instead of ``config``'s rig; no faults.
+        instead of ``config``'s rig, with the same faults.
     """
 
     def __init__(self, config: RunConfig, host: str = "127.0.0.1", port: int = 8090,
@@ -170,14 +174,12 @@ class Emulator:
                  out: TextIO | None = None, idle_timeout: float = 60.0, poll: bool = False,
                  marths=None):
         self.marths = marths
-        if marths is not None:
-            if faults is not None and faults.describe() != "none":
-                raise ConfigError("--marths serves the maRTHS plant without faults: the fault options "
-                                  f"({faults.describe()}) are for a one-actuator rig; leave them out")
-        elif not is_simulated(config.rig):
+        if marths is None and faults is not None and faults.actuator is not None:
+            raise ConfigError("--fault-actuator chooses an actuator of the maRTHS plant: it needs --marths")
+        if marths is None and not is_simulated(config.rig):
             raise ConfigError("the emulator serves a simulated rig: set --rig first-order, servo-hydraulic "
                               "or benchmark (rig.kind = openfresco-tcp is the client's side)")
-        else:
+        elif marths is None:
             make_rig(config.rig, config.dt).close()  # refuse a bad rig before listening
         self.config = config
         self.faults = faults or Faults()
@@ -194,6 +196,7 @@ class Emulator:
         self._out_lock = threading.Lock()
         self._busy = threading.Lock()
         self._rng = new_state(self.faults.seed)  # the jitter's
+        self._marths_rng = np.random.default_rng(self.faults.seed)   # the maRTHS sessions' jitter
         self._stopping = threading.Event()
         self.sessions = 0
         try:
@@ -363,7 +366,7 @@ class Emulator:
                 self._log.flush()
 
         marths_serving.serve(conn, self.marths, data_size, lambda text: self.say(f"{who}: {text}"), log,
-                             self._stopping.is_set, self.idle_timeout)
+                             self._stopping.is_set, self.idle_timeout, self.faults, self._marths_rng)
 
     def _write_log(self, session: int, log: np.ndarray, st: np.ndarray) -> None:
         """Append the rows the kernel logged since the last call to the command log."""

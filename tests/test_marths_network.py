@@ -9,6 +9,7 @@ import pytest
 from engine.cli import main as eadc
 from engine.marths import frame, geometry, plant, trial
 from engine.marths.remote import RemotePlant
+from engine.recording import load
 from engine.rigs.openfresco import OpenFrescoError, OpenFrescoRig
 from engine.signals.synthetic import synthetic_accelerogram
 from support.emulators import started
@@ -85,7 +86,8 @@ def test_one_actuator_and_two_refuse_each_other_by_their_sizes(tmp_path):
 
 @pytest.mark.parametrize("argv, says", [
     (["--marths", "--rig", "first-order"], "--rig would choose a one-actuator rig"),
-    (["--marths", "--drop-after", "5"], "without faults: the fault options (drop after 5 commands)"),
+    (["--fault-actuator", "2"], "--fault-actuator chooses an actuator of the maRTHS plant: it needs --marths"),
+    (["--marths", "--fault-actuator", "3"], "--fault-actuator 3: the maRTHS plant has actuators 1 and 2"),
     (["--marths-draw", "4"], "--marths-draw and --clip are options of --marths"),
 ])
 def test_the_emulators_maRTHS_options_refuse_what_does_not_apply(argv, says, capsys):
@@ -101,7 +103,6 @@ def test_a_run_drives_the_controller_of_both_actuators_over_the_network(tmp_path
     run is a real rig's (timing recorded, each step's round trip in rtt)
     and ends the session when it ends."""
     from engine.presets import build_config
-    from engine.recording import load
     from engine.run import Run
 
     local = Run(build_config("marths", {}, ["duration=1", "rig.seed=3", "rig.noise_seed=130"]),
@@ -160,3 +161,44 @@ def test_a_controller_whose_first_reading_passes_an_actuators_own_limit_does_not
         shared = Run(build_config("marths", {}, at), out_dir=tmp_path / "shared").execute()
     assert shared["state"] == "completed", shared["reason"]
     assert not list((tmp_path / "own").glob("*.mcap"))   # nothing half-started
+
+
+def test_the_emulators_faults_end_a_maRTHS_run_as_they_end_a_one_actuator_run(tmp_path):
+    """The one-actuator rig's faults in a maRTHS session, from command 100
+    on: actuator 2's NaN reading trips the interlock on actuator 2 (named
+    in the event), actuator 1's out-of-range stroke trips max_y on actuator
+    1, a dropped link and a stall end the run aborted, naming the
+    controller; a latency of 3 ms is in every step's round trip.  The
+    emulator says each fault."""
+    from engine.presets import build_config
+    from engine.run import Run
+
+    at = 100
+    specs = {"nan": ["--nan-after", str(at), "--fault-actuator", "2"],
+             "range": ["--out-of-range-after", str(at), "--out-of-range-value", "0.5", "--fault-actuator", "1"],
+             "drop": ["--drop-after", str(at)], "stall": ["--stall-after", str(at)], "latency": ["--latency-ms", "3"]}
+    with started({name: ["--marths", "--max-sessions", "1", *argv] for name, argv in specs.items()},
+                 tmp_path) as emulators:
+        status = {}
+        for name, e in emulators.items():
+            cfg = build_config("marths", {}, ["duration=0.3", "rig.host=127.0.0.1", f"rig.port={e.port}",
+                                              "rig.step_timeout=0.3", "rig.safety.hold_time=0.01",
+                                              "rig.safety.ramp_time=0.05"])
+            status[name] = Run(cfg, out_dir=tmp_path / name).execute()
+        said = {name: e.wait_for(r"session 1 from .*: (fault: .*|terminate .*)").group(1)
+                for name, e in emulators.items()}
+    interlock = {name: [e["message"] for e in status[name]["events"] if e["kind"] == "interlock"]
+                 for name in ("nan", "range")}
+    assert status["nan"]["state"] == "aborted" and "non-finite reading" in status["nan"]["reason"]
+    assert interlock["nan"][1].startswith("the interlock tripped on actuator 2 of 2"), interlock
+    assert "exceeds rig.safety.max_y" in status["range"]["reason"], status["range"]["reason"]
+    assert interlock["range"][1].startswith("the interlock tripped on actuator 1 of 2"), interlock
+    for name in ("nan", "range"):                       # the step that read the fault: the 100th command's
+        assert status[name]["metrics"]["test_steps"] == at, (name, status[name]["metrics"]["test_steps"])
+    for name in ("drop", "stall"):
+        assert status[name]["state"] == "aborted" and "127.0.0.1" in status[name]["reason"], status[name]
+    assert said["drop"] == f"fault: dropping the connection after {at} commands"
+    assert said["stall"] == f"fault: stalling after {at} commands (no more replies)"
+    assert status["latency"]["state"] == "completed", status["latency"]["reason"]
+    rtt = load(status["latency"]["recording"]).signals["rtt"]
+    assert np.median(rtt) >= 3e-3 and np.all(rtt[1:] >= 3e-3), np.median(rtt)

@@ -280,6 +280,8 @@ class Benchmark:
             return {}
         if end != self._sync_end:
             w = slice(end - window + 1, end + 1)
+            if not np.all(np.isfinite(self.xa_m[:, w])):   # a non-finite reading: no delay to find
+                return self._sync
             delays = [criteria.finddelay(self.xa_t[i, w], self.xa_m[i, w]) for i in range(ACTUATORS)]
             self._sync = {"sync": delays[1] - delays[0], "delay_1": delays[0], "delay_2": delays[1],
                           "sync_t": end * self.dt}
@@ -292,14 +294,18 @@ class Benchmark:
         columns, actuator 1's) without the one-actuator substructure's
         (base acceleration, isolator displacement), and the benchmark's
         criteria over the test's ``n_test`` steps (the safe state's
-        excluded): J1-J10 per actuator or DOF, ``sync`` and the DOFs' delays
+        excluded, and a non-finite reading's on): J1-J10 per actuator or DOF, ``sync`` and the DOFs' delays
         (samples), the largest command in volts and ``realizable`` (1 when
         no command passed 3.8 V, else 0).  Keys as the bench prints them:
         J1_1 and J1_2 (actuators, s), J5_X and J5_theta (DOFs, %), J8_x2 ...
         (the upper storeys, %)."""
         out = {k: v for k, v in generic.items() if k not in _ONE_ACTUATOR_METRICS}
         m = n_test + 1
-        if n_test < 2:
+        # a non-finite reading (what tripped the interlock) ends the criteria's samples before it
+        bad = ~np.all(np.isfinite(self.xa_m[:, :m]), axis=0)
+        if bad.any():
+            m = int(np.argmax(bad))
+        if m < 3:
             return out
         xg = self.xg[:m]
         q_ref, storeys_ref = trial.reference_response(xg, self.dt)

@@ -22,8 +22,14 @@ would read from the benchmark's frame model (``frame.Feedback``, as the
 trial and a run compute the force they feed back).
 
 Python steps this loop (not compiled): the plant is numpy's, as in
-``trial.simulate``.  No faults are injected here (those are the one-actuator
-rig's, ``engine.rigs.serving``).
+``trial.simulate``.  The emulator's faults (``engine.emulator.Faults``) are
+injected as the one-actuator rig's are (``engine.rigs.serving``), counted
+in commands (setTrialResponse) of the session: from the Nth on, a
+getDaqResponse drops the connection, or gets no reply (a stall), or
+replies NaN or the out-of-range value for the strokes of ``actuator`` (1
+or 2; None: both); every reply waits the latency plus up to the jitter.
+A faulted stroke is only the one reported: the plant and the frame's
+force are those of the true strokes.
 """
 from __future__ import annotations
 
@@ -87,15 +93,23 @@ def expected(max_data_size: int) -> str:
             f"DAQ disp and force; data_size {2 * ACTUATORS}..{max_data_size})")
 
 
+def _after(count: int | None, commands: int) -> bool:
+    """A fault set for the ``count``-th command on is on."""
+    return count is not None and commands >= count
+
+
 def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], None],
           log: Callable[[int, float, np.ndarray], None], stopping: Callable[[], bool],
-          idle_timeout: float) -> None:
+          idle_timeout: float, faults=None, rng: np.random.Generator | None = None) -> None:
     """One session on ``conn`` (handshake done and accepted): messages until
     the client ends it or closes, ``stopping()`` (checked every
     ``TICK``), or nothing has come for ``idle_timeout`` s (TimeoutError).
     ``log(seq, code, values)`` gets every message received; ``say`` the
-    session's lines."""
+    session's lines; ``faults`` an ``engine.emulator.Faults`` (module
+    docstring), ``rng`` the jitter's."""
     conn.settimeout(TICK)
+    which = slice(None) if faults is None or faults.actuator is None else faults.actuator - 1
+    stalled = False
     last = time.monotonic()
     rig = spec.build()
     feedback = frame.Feedback(rig.dt)
@@ -134,9 +148,25 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
                 say(f"non-finite command {new.tolist()} ignored: holding u = {u.tolist()} m")
             rig.advance(u)
         elif code == GET_DAQ_RESPONSE:
+            if faults is not None and _after(faults.drop_after, commands):
+                say(f"fault: dropping the connection after {commands} commands")
+                return
+            if faults is not None and _after(faults.stall_after, commands):
+                if not stalled:
+                    say(f"fault: stalling after {commands} commands (no more replies)")
+                    stalled = True
+                continue
             y = rig.measure()
             reply[:ACTUATORS] = y
             reply[ACTUATORS:2 * ACTUATORS] = feedback(y)[1]
+            if faults is not None:
+                if _after(faults.nan_after, commands):
+                    reply[:ACTUATORS][which] = np.nan
+                if _after(faults.out_of_range_after, commands):
+                    reply[:ACTUATORS][which] = faults.out_of_range_value
+                delay = faults.latency + (faults.jitter * rng.uniform() if faults.jitter > 0 else 0.0)
+                if delay > 0:
+                    time.sleep(delay)
             conn.sendall(reply.tobytes())
         elif code in (TERMINATE, SHUTDOWN):
             say(f"{CODE_NAMES[int(code)]} ({int(code)}) after {commands} commands; last command "
