@@ -95,6 +95,11 @@ def run_on_page(page: Page, server: Server, preset: str, duration: str, load_pag
     return server.wait_for(run_id)
 
 
+def sig(v: float) -> str:
+    """A value as the page's fmtSig writes it (web/js/format.js), for v >= 1."""
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:.1f}" if abs(v) >= 10 else f"{v:.2f}"
+
+
 def last_second_peak(x: np.ndarray, t: np.ndarray, every: int) -> float:
     """The largest |x| over the windows whose first step is in the last
     second of the samples, as the page reads "the last 1 s" (its windows
@@ -199,8 +204,20 @@ def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, serv
     """A maRTHS run with actuator 2's own max_r (rig.actuators[1].safety,
     0.2 m against rig.safety's 0.25), started over REST and followed by the
     page: actuator 2's |r| bar is its peak over 0.2 m, actuator 1's over
-    0.25 m, as the status's actuator_safety says."""
+    0.25 m, as the status's actuator_safety says.  Before it, the form's
+    maRTHS plan shows both actuators' bars at their limits; sim3's none."""
     server.wait_until_idle(60)
+    # before the run: the form's plan (POST /api/config/plan) lays out a set of bars per actuator
+    open_dashboard(page, server, "marths")
+    expect(page.get_by_test_id("margin-group-2")).to_have_text("actuator 2")
+    plan = server.http.post("/api/config/plan", json={"preset": "marths", "overrides": {}}).json()
+    for key, limit in (("abs_r", "max_r"), ("abs_r_2", "max_r"), ("abs_y_2", "max_y"), ("abs_error_2", "max_error")):
+        i = 1 if key.endswith("_2") else 0
+        expect(page.get_by_test_id(f"margin-{key}").locator(".margin-text")).to_have_text(
+            f"limit {sig(plan['actuator_safety'][i][limit] * 1e3)} mm")
+    page.select_option("[data-testid=preset]", "sim3")             # one actuator: its page, as it was
+    expect(page.locator("#margins [data-actuators2]")).to_have_count(0)
+    expect(page.get_by_test_id("margin-abs_r_2")).to_have_count(0)
     r = server.http.post("/api/runs", json={"preset": "marths", "overrides": {
         "duration": 30, "rig": {"actuators": [{}, {"safety": {"max_r": 0.2}}]}}})
     assert r.status_code == 201, r.text
@@ -240,7 +257,9 @@ def compare(page: Page, ids: list[str]) -> None:
 def test_the_compare_view_overlays_actuator_2_and_the_dofs_of_a_recording_with_two(page: Page, server: Server):
     """A maRTHS recording beside a sim3 one: actuator 2's tau_hat and y - d
     and the DOFs' imposed-minus-asked errors are overlaid, drawn from the
-    maRTHS recording alone; two sim3 recordings get none of those plots."""
+    maRTHS recording alone, and the table gains actuator 2's J2, sync and
+    J7 of X and theta; two sim3 recordings get none of those plots or
+    columns."""
     ids = {}
     for name, preset in (("marths", "marths"), ("sim3", "sim3"), ("sim3 again", "sim3")):
         server.wait_until_idle(60)
@@ -272,9 +291,19 @@ def test_the_compare_view_overlays_actuator_2_and_the_dofs_of_a_recording_with_t
     expect(page.locator("#compare-tau .u-title")).to_have_text("τ̂ (ms) · actuator 1")
     expect(page.locator("#compare-X .u-title")).to_have_text("X imposed − asked (mm)")
     expect(page.get_by_test_id("compare-tau")).to_have_attribute("data-series", "2")
+    # the table: actuator 2's J2, sync and J7 of X and theta, as the recording's metrics say
+    metrics = server.http.get(f"/api/recordings/{ids['marths']}").json()["metrics"]
+    rows = page.get_by_test_id("compare").get_by_test_id("compare-row")
+    for key, digits in (("J2_2", 2), ("sync", 0), ("J7_X", 2), ("J7_theta", 2)):
+        cells = rows.get_by_test_id(f"compare-{key}")
+        expect(cells).to_have_text([f"{metrics[key]:.{digits}f}", "–"])     # the sim3 row has none
+    assert metrics["J2_2"] != metrics["J2_1"] and metrics["J7_X"] != metrics["J7_theta"]
+    heads = page.locator("#compare thead th").all_text_contents()     # the name, then its unit
+    assert heads[-4:] == ["J2 · act. 2%", "syncsamples", "J7 X%", "J7 θ%"], heads
 
     compare(page, [ids["sim3"], ids["sim3 again"]])        # on the same page: the plots of two go
     assert page.locator("#compare [data-actuators2]").count() == 0
+    assert page.locator("#compare thead th").count() == 11        # the table as it was
     for plot_id in COMPARE_2:
         expect(page.get_by_test_id(plot_id)).to_have_count(0)
     expect(page.locator("#compare-tau .u-title")).to_have_text("τ̂ (ms)")

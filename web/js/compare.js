@@ -7,13 +7,24 @@
  * When a recording of two actuators is among them (its body has tau_hat_2),
  * actuator 2's tau_hat and y - d are overlaid too, and the DOFs'
  * synchronisation errors X - X_target and theta - theta_target; a
- * one-actuator recording has no line there.  Those plots exist only then
- * (data-actuators2): comparing one-actuator recordings is as it was. */
+ * one-actuator recording has no line there.  The table then gains
+ * actuator 2's J2, the inter-actuator delay sync and J7 of X and theta
+ * (a one-actuator row shows "–" there).  Those plots and columns exist
+ * only then (data-actuators2): comparing one-actuator recordings is as it
+ * was. */
 import uPlot from "../vendor/uplot/uPlot.esm.js";
 import {api, reportError} from "./api.js";
 import {$, compensatorLabel, el, fmtFixed, fmtTime} from "./format.js";
 import {fitWidth, PALETTE, timePlot} from "./plots.js";
 import {metricsVoid} from "./recordings.js";
+
+// [metric, header, unit, tooltip, digits] of a comparison with a two-actuator recording
+const ACTUATOR2_COLUMNS = [
+  ["J2_2", "J2 · act. 2", "%", "actuator 2's rms(y - d) / rms(d); J1-J3, τ̂ and k̂ are actuator 1's", 2],
+  ["sync", "sync", "samples", "delay between the two actuators' tracking (finddelay)", 0],
+  ["J7_X", "J7 X", "%", "NRMS of the imposed X against the reference structure's", 2],
+  ["J7_theta", "J7 θ", "%", "NRMS of the imposed θ against the reference structure's", 2],
+];
 
 const POINTS = 1200;
 let plots = [];
@@ -85,6 +96,11 @@ export async function openCompare(recs) {
                make(box("compare-theta"), "θ imposed − asked (mrad)", "mrad", "theta_error", 1e3));
   }
   fitWidth(plots);
+  // two actuators: their criteria beside J1-J3 (actuator 1's), the benchmark's names
+  const extra = two ? ACTUATOR2_COLUMNS : [];
+  const head = document.querySelector("#compare thead tr");
+  head.append(...extra.map(([, name, unit, why]) => el("th", {cls: "r", title: why, "data-actuators2": ""},
+                                                        name, el("span", {cls: "u", text: unit}))));
   $("compare-body").replaceChildren(...recs.map((r, i) => {
     const m = bodies[i].metrics || {};
     const why = metricsVoid(r);
@@ -101,7 +117,9 @@ export async function openCompare(recs) {
       el("td", {cls: mc, text: fmtFixed(m.nrms_pct, 2), testid: "compare-j2", title: why}),
       el("td", {cls: mc, text: fmtFixed(m.peak_pct, 2), testid: "compare-j3", title: why}),
       el("td", {cls: mc, text: m.tau_hat != null ? fmtFixed(m.tau_hat * 1e3, 2) : "–", title: why}),
-      el("td", {cls: mc, text: fmtFixed(m.k_hat, 4), title: why}));
+      el("td", {cls: mc, text: fmtFixed(m.k_hat, 4), title: why}),
+      ...extra.map(([key, , , , digits]) => el("td", {cls: mc, text: fmtFixed(m[key], digits),
+                                                   testid: `compare-${key}`, title: why})));
   }));
   view.scrollIntoView({behavior: "smooth", block: "start"});
 }
