@@ -212,7 +212,11 @@ class RunRequest(Body):
 
 
 class RunPlan(BaseModel):
-    """What a run would hold to, computed by the engine's rules before it starts."""
+    """What a run would hold to, computed by the engine's rules before it
+    starts.  A run with two actuators also has ``actuators`` (2) and
+    ``actuator_safety`` (each actuator's limits, as RunStatus has them)."""
+
+    model_config = ConfigDict(extra="allow")
 
     mode: str
     rig: str

@@ -164,5 +164,15 @@ def test_plan_before_a_run_comes_from_the_engine(tmp_path):
         assert sim3["max_consecutive_overruns"] is None and plan["watchdog"]["max_consecutive_overruns"] >= 1
         bad = server.http.post("/api/config/plan", json={"preset": "sim3", "overrides": {"dt": -1}})
         assert bad.status_code == 422
+        assert "actuators" not in plan and "actuator_safety" not in plan   # one actuator: the keys it had
+        # two actuators: each one's limits, the run's own (status.actuator_safety) before it starts
+        own = {"duration": 0.2, "rig": {"actuators": [{}, {"safety": {"max_r": 0.2, "max_y": 0.21}}]}}
+        two = server.http.post("/api/config/plan", json={"preset": "marths", "overrides": own}).json()
+        assert two["actuators"] == 2
+        assert [(a["max_r"], a["max_y"]) for a in two["actuator_safety"]] == [(0.25, two["safety"]["max_y"]),
+                                                                              (0.2, 0.21)]
+        run = server.http.post("/api/runs", json={"preset": "marths", "overrides": own})
+        assert run.status_code == 201, run.text
+        assert server.wait_for(run.json()["id"])["actuator_safety"] == two["actuator_safety"]
     finally:
         server.close()

@@ -77,8 +77,14 @@ def stop_wait_s(plan: dict, emergency: bool = False) -> float:
 def config_plan(cfg: RunConfig) -> dict:
     """What a run of ``cfg`` would hold to before it starts: the mode, the
     rig kind, the interlock limits, the stop plan from rest, the watchdog,
-    and whether the rig reports a specimen force."""
+    and whether the rig reports a specimen force; with several actuators
+    also ``actuators`` and ``actuator_safety`` (each one's limits, as the
+    run's status has them), which a one-actuator plan does not have."""
     par = safety.make_par(cfg.rig, cfg.dt)
-    return {"mode": cfg.mode, "rig": cfg.rig.kind, "safety": safety_limits(cfg),
-            "stop_plan": stop_plan(par, cfg.dt, None, paced(cfg.mode, is_simulated(cfg.rig))),
-            "watchdog": watchdog_limits(cfg), "has_force": reports_force(cfg.rig.model_dump(mode="json"))}
+    out = {"mode": cfg.mode, "rig": cfg.rig.kind, "safety": safety_limits(cfg),
+           "stop_plan": stop_plan(par, cfg.dt, None, paced(cfg.mode, is_simulated(cfg.rig))),
+           "watchdog": watchdog_limits(cfg), "has_force": reports_force(cfg.rig.model_dump(mode="json"))}
+    own = actuator_limits(cfg)
+    if own is not None:
+        out["actuators"], out["actuator_safety"] = cfg.rig.ACTUATORS, own
+    return out

@@ -38,7 +38,9 @@ export function buildMargins() {
 /* ``status``: the run's (its ``safety`` limits, ``has_force``); ``samples``:
  * the stream's peaks (``stream.Samples``), or null before any. */
 export function renderMargins(status, samples, active, plan = null) {
-  if (!status && plan) status = {safety: plan.safety, has_force: plan.has_force};   // before any run: the form's
+  if (!status && plan) {        // before any run: the form's (with two actuators, each one's limits)
+    status = {safety: plan.safety, has_force: plan.has_force, actuator_safety: plan.actuator_safety};
+  }
   const limits = (status && status.safety) || {};
   // a run with two actuators: each actuator's bars against its own limits (rig.safety with its
   // rig.actuators[i].safety, as the engine holds each to); the stability margin against the run's

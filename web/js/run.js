@@ -192,6 +192,8 @@ function renderRun(eventsChanged = true) {
   setLocked(active, active && r ? `Showing the config of run ${r.id}${app.mine ? "" : ", started by another client"}; `
     + "it cannot be changed while the run is on the rig." : "");
   if (!r) {
+    // before any run the form's plan lays the bars out: one set per actuator it would drive
+    showActuators((app.plan && app.plan.actuators) || 1);
     renderMargins(r, samples, active, app.plan);   // renderLive draws them once a run is followed
     renderStation();
     return;
