@@ -104,6 +104,28 @@ def test_a_failed_write_is_the_drains_state_recorded_once_and_the_run_ends_in_it
     assert 0 < summary["n_steps"] < status["steps"]
 
 
+def test_a_metric_that_raises_costs_the_run_neither_its_end_nor_its_file(tmp_path, monkeypatch):
+    """A fault in a criterion (once a NaN trip's finddelay on a maRTHS run)
+    after the rig is at rest: the run still ends with its own state, its
+    file is finished with every step and the end record, and an event
+    says why the metrics are missing; the timing metrics are kept."""
+    from engine.run import outcome
+
+    def broken(*args, **kwargs):
+        raise ValueError("attempt to get argmin of an empty sequence")
+
+    monkeypatch.setattr(outcome, "run_metrics", broken)
+    status = Run(build_config("sim3", sets=["duration=0.3"]), out_dir=tmp_path, run_id="m").execute()
+    assert status["state"] == "completed" and status["verdict"] == "completed", status["reason"]
+    said = [e for e in status["events"] if e["kind"] == "metrics"]
+    assert len(said) == 1 and said[0]["message"].startswith(
+        "the run's metrics could not be computed (ValueError: attempt to get argmin"), said
+    assert "nrms_pct" not in status["metrics"] and status["metrics"]["wall_s"] > 0
+    summary = recording.summary(tmp_path / "m.mcap")
+    assert summary["state"] == "completed" and summary["n_steps"] == status["steps"] == 300
+    assert [e["kind"] for e in recording.load(tmp_path / "m.mcap").events if e["kind"] == "metrics"] == ["metrics"]
+
+
 # --- percentiles once ---------------------------------------------------------
 
 def test_a_short_runs_health_and_metrics_are_one_set_of_percentiles(tmp_path):

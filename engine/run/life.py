@@ -420,9 +420,15 @@ class Run:
         elif state == "aborted":
             drain.add_event(n * cfg.dt, "abort", reason, {"step": n_test, "steps": n})
         kept = {name: col[:n] for name, col in drain.kept.items()}
-        self.metrics = outcome.run_metrics(cfg, kept, n, n_test)
-        if parts.marths is not None:   # the benchmark's criteria (J1-J10, sync, realizable)
-            self.metrics = parts.marths.metrics(self.metrics, n_test)
+        try:
+            self.metrics = outcome.run_metrics(cfg, kept, n, n_test)
+            if parts.marths is not None:   # the benchmark's criteria (J1-J10, sync, realizable)
+                self.metrics = parts.marths.metrics(self.metrics, n_test)
+        except Exception as exc:  # noqa: BLE001 - a criterion's fault must not cost the run its end and its file
+            self.metrics = {}
+            drain.add_event(n * cfg.dt, "metrics", f"the run's metrics could not be computed ({type(exc).__name__}: "
+                            f"{exc}); its signals are all in the file, and eadc export reads them",
+                            {"step": n}, severity="warning")
         gate = drain.gate
         if gate.margin_min is not None:
             # the run's least margin (above 1: stable; None: stable whatever the delay)
