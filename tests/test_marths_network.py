@@ -3,6 +3,8 @@
 driving it through ``engine.marths.remote.RemotePlant`` (issue 21, item 7)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from engine.signals.synthetic import synthetic_accelerogram
 from support.emulators import started
 
 SECONDS = 2.0
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _ground_motion() -> np.ndarray:
@@ -202,3 +205,44 @@ def test_the_emulators_faults_end_a_maRTHS_run_as_they_end_a_one_actuator_run(tm
     assert status["latency"]["state"] == "completed", status["latency"]["reason"]
     rtt = load(status["latency"]["recording"]).signals["rtt"]
     assert np.median(rtt) >= 3e-3 and np.all(rtt[1:] >= 3e-3), np.median(rtt)
+
+
+_LOADED_AFTER_CONNECTING = """
+import socket
+import sys
+import numba
+from engine.presets import build_config
+from engine.run import Run
+
+def loaded():
+    # every compiled kernel of the engine's modules, with each signature it has loaded
+    return {(m.__name__, name, sig) for m in list(sys.modules.values()) if getattr(m, "__name__", "").startswith("engine")
+            for name, f in vars(m).items() if isinstance(f, numba.core.registry.CPUDispatcher) for sig in f.signatures}
+
+seen = {}
+connect = socket.create_connection   # the moment the controller's session begins
+socket.create_connection = lambda *a, **k: (seen.setdefault("connect", loaded()), connect(*a, **k))[1]
+status = Run(build_config("marths", {}, sys.argv[1:]), record=False).execute()
+assert status["state"] == "aborted", status["reason"]
+print(sorted(map(str, loaded() - seen["connect"])))
+"""
+
+
+def test_a_controller_is_connected_only_once_every_kernel_of_the_run_is_loaded(tmp_path):
+    """The controller's session waits from the connect on, with no command
+    coming while kernels load (on a fresh machine compile, up to a minute,
+    past a controller's watchdog or the emulator's idle timeout): the run
+    loads them before it connects.  Counted in a new process over a run
+    that trips and ramps to rest."""
+    import subprocess
+    import sys
+
+    with started({"marths": ["--marths", "--max-sessions", "1"]}, tmp_path) as emulators:
+        port = emulators["marths"].port
+        proc = subprocess.run([sys.executable, "-c", _LOADED_AFTER_CONNECTING, "duration=1",
+                               "rig.host=127.0.0.1", f"rig.port={port}", "rig.safety.max_y=0.0002",
+                               "rig.safety.hold_time=0.05", "rig.safety.ramp_time=0.05"],
+                              capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                              env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip() == "[]", f"loaded after the controller connected: {proc.stdout}"

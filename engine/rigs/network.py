@@ -32,6 +32,8 @@ to libc by address and nothing is allocated per step.
 """
 from __future__ import annotations
 
+import socket
+
 import numpy as np
 from numba import njit
 
@@ -112,3 +114,18 @@ def net_write(state, r):
     state[HEADER] = SET_TRIAL_RESPONSE
     state[HEADER + 1] = r
     return _send(state, monotonic() + state[TIMEOUT], OP_COMMAND)
+
+
+def warm() -> None:
+    """Load ``net_read`` and ``net_write`` (on a fresh machine: compile
+    them) on a local socket pair, before a controller is connected: its
+    session would otherwise wait on them from the handshake on."""
+    a, b = socket.socketpair()
+    try:
+        state = new_state(b.fileno(), 2, 1.0, False)
+        a.sendall(np.zeros(2).tobytes())   # the reply net_read takes
+        net_read(state)
+        net_write(state, 0.0)
+    finally:
+        a.close()
+        b.close()

@@ -195,6 +195,7 @@ class OpenFrescoRig:
             raise ValueError(f"{actuators} actuators need a data size of at least {2 * actuators} doubles "
                              f"(the reply holds each one's displacement and force); data_size is {data_size}")
         where = f"{host}:{port}"
+        network.warm()   # the controller's session waits from the connect on, not on our kernels
         try:
             sock = socket.create_connection((host, port), timeout=connect_timeout)
         except ConnectionRefusedError:

@@ -131,6 +131,8 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
     # n + 1 samples: the step toward t_k+1 takes the ground acceleration there
     exc = make_excitation(cfg.excitation, cfg.dt, n + 1, data_dirs)
     structure = marths_run.Structure(cfg.dt)
+    if rig is None and cfg.rig.host is not None:
+        warm_before_connecting(cfg, exc.xg_dd, structure, safety_par)
     # last: a controller connects here, and is closed again if it may not start
     rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
     try:
@@ -149,6 +151,19 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
         excitation=exc, structure=structure, rig=rig, compiled=None, drive=loop.Drive(exc.xg_dd, empty),
         est=loop.Estimator(np.zeros(3), np.zeros((3, 3)), empty), ns=loop.Substructure(empty, empty),
         comp=loop.Compensator(empty, empty), lp=lp, stability=None, marths=benchmark)
+
+
+def warm_before_connecting(cfg: RunConfig, xg_dd: np.ndarray, structure, safety_par: np.ndarray) -> None:
+    """Load the step's kernels (on a fresh machine: compile them, up to a
+    minute) before a controller connects, whose session would otherwise wait
+    on them with no command coming: ``Benchmark.warm`` on a two-step run of
+    the in-process plant standing in for it (the run's own warm, after the
+    connect, then finds them loaded)."""
+    from ..marths import run as marths_run
+
+    short = cfg.model_copy(update={"duration": 2 * cfg.dt, "rig": cfg.rig.model_copy(update={"host": None})})
+    stand_in = marths_run.Benchmark(short, xg_dd[:3], make_rig(short.rig, cfg.dt), structure)
+    stand_in.warm(loop.new_loop(cfg.dt, 0, False, False, 0, 1, 1.0, safety_par))
 
 
 def check_start(rig, safety_par, own=None) -> None:
