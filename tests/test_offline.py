@@ -10,6 +10,7 @@ any request is made (server/rerun_web.py); such a refusal is never a request,
 and the route below sees every request that is one."""
 from __future__ import annotations
 
+import time
 from urllib.parse import urlsplit
 
 import pytest
@@ -62,6 +63,21 @@ def test_the_console_and_the_api_docs_ask_nothing_of_the_internet(browser, serve
     assert outside == [], f"the console or the docs tried to reach the internet: {outside}"
 
 
+def said_line(page: Page, said: list[str], prefix: str, start: int) -> int:
+    """The index of the first line of ``said`` from ``start`` on that begins
+    with ``prefix``, waiting up to LIVE_TIMEOUT_S for it (playwright hands
+    the page's console lines over while it waits)."""
+    deadline = time.monotonic() + LIVE_TIMEOUT_S
+    while True:
+        found = [i for i, m in enumerate(said[start:], start) if m.startswith(prefix)]
+        if found:
+            return found[0]
+        if time.monotonic() > deadline:
+            viewer_said = [m for m in said if m.startswith("eadc:")]
+            pytest.fail(f"the viewer did not say {prefix!r} in {LIVE_TIMEOUT_S:g} s; it said {viewer_said[-20:]}")
+        page.wait_for_timeout(250)
+
+
 @pytest.mark.slow
 def test_the_viewer_link_opens_on_the_live_run_by_the_browsers_name_and_asks_nothing_of_the_internet(
         browser, tmp_path):
@@ -106,10 +122,12 @@ def test_the_viewer_link_opens_on_the_live_run_by_the_browsers_name_and_asks_not
             pg.get_by_test_id("start").click()
             expect(pg.get_by_test_id("run-state")).to_have_attribute("data-state", "running", timeout=30_000)
             run_id = server.http.get("/api/health").json()["active_run"]
+            # every console line of the viewer's page from its first: a line said before
+            # a wait began is not missed
+            context.on("page", lambda p: p.on("console", lambda m: said.append(m.text)))
             with context.expect_page() as opened:
                 link.click()
             viewer: Page = opened.value
-            viewer.on("console", lambda m: said.append(m.text))
             assert viewer.url.startswith(f"http://{name}:{server.port}/viewer/")
             # the viewer's program busies the page's main thread, which then answers no DOM
             # query and few screenshots: wait on what the viewer says (server/rerun_web.py)
@@ -117,8 +135,8 @@ def test_the_viewer_link_opens_on_the_live_run_by_the_browsers_name_and_asks_not
             # moment before the run's blueprint selects t), then its cursor moving on it
             on_t = f"eadc: viewer timeline_change recording={run_id} timeline=t "
             following = f"eadc: viewer time_update recording={run_id} "
-            viewer.wait_for_event("console", lambda m: m.text.startswith(on_t), timeout=LIVE_TIMEOUT_S * 1000)
-            viewer.wait_for_event("console", lambda m: m.text.startswith(following), timeout=LIVE_TIMEOUT_S * 1000)
+            after = said_line(viewer, said, on_t, 0)
+            said_line(viewer, said, following, after + 1)
             on_run = [m for m in said if m.startswith("eadc: viewer") and f"recording={run_id}" in m]
             assert any(m.startswith("eadc: viewer recording_open") for m in on_run), on_run
             viewer.set_viewport_size({"width": 1600, "height": 1000})
