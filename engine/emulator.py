@@ -174,12 +174,12 @@ class Emulator:
                  out: TextIO | None = None, idle_timeout: float = 60.0, poll: bool = False,
                  marths=None):
         self.marths = marths
-        if marths is None and faults is not None and faults.actuator is not None:
-            raise ConfigError("--fault-actuator chooses an actuator of the maRTHS plant: it needs --marths")
-        if marths is None and not is_simulated(config.rig):
-            raise ConfigError("the emulator serves a simulated rig: set --rig first-order, servo-hydraulic "
-                              "or benchmark (rig.kind = openfresco-tcp is the client's side)")
-        elif marths is None:
+        if marths is None:
+            if faults is not None and faults.actuator is not None:
+                raise ConfigError("--fault-actuator chooses an actuator of the maRTHS plant: it needs --marths")
+            if not is_simulated(config.rig):
+                raise ConfigError("the emulator serves a simulated rig: set --rig first-order, servo-hydraulic "
+                                  "or benchmark (rig.kind = openfresco-tcp is the client's side)")
             make_rig(config.rig, config.dt).close()  # refuse a bad rig before listening
         self.config = config
         self.faults = faults or Faults()

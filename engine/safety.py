@@ -80,6 +80,12 @@ TRIP_TEXT = {
 # the rig.safety key a trip's limit is (the non-finite trips have none)
 TRIP_LIMIT = {TRIP_Y: "max_y", TRIP_F: "max_F", TRIP_ERROR: "max_error", TRIP_R: "max_r", TRIP_RATE: "max_rate"}
 
+
+def trip_section(code: int, own: set, i: int) -> str:
+    """The section whose limit trip ``code`` of actuator ``i`` passed: its
+    own (``rig.actuators[i].safety``, the keys in ``own``) or rig.safety."""
+    return f"rig.actuators[{i}].safety" if TRIP_LIMIT.get(code) in own else "rig.safety"
+
 ERROR_STROKES = 0.25  # default max_error, in strokes
 
 

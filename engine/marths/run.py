@@ -218,8 +218,7 @@ class Benchmark:
         ``guarded_step`` records one; the tripped command is never sent."""
         for i, (code, a, b) in enumerate(results):
             if code != safety.TRIP_NONE:
-                if safety.TRIP_LIMIT.get(code) in self.own[i]:   # set before the event: the drain names it
-                    self.trip_where = f"rig.actuators[{i}].safety"
+                self.trip_where = safety.trip_section(code, self.own[i], i)   # before the event: the drain names it
                 loop._event(ring, k, loop.EV_TRIP + code, a, b)
                 loop._event(ring, k, loop.EV_ACTUATOR, i + 1, ACTUATORS)
                 ls = lp.state

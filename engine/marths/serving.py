@@ -100,7 +100,7 @@ def _after(count: int | None, commands: int) -> bool:
 
 def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], None],
           log: Callable[[int, float, np.ndarray], None], stopping: Callable[[], bool],
-          idle_timeout: float, faults=None, rng: np.random.Generator | None = None) -> None:
+          idle_timeout: float, faults, rng: np.random.Generator) -> None:
     """One session on ``conn`` (handshake done and accepted): messages until
     the client ends it or closes, ``stopping()`` (checked every
     ``TICK``), or nothing has come for ``idle_timeout`` s (TimeoutError).
@@ -108,7 +108,7 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
     session's lines; ``faults`` an ``engine.emulator.Faults`` (module
     docstring), ``rng`` the jitter's."""
     conn.settimeout(TICK)
-    which = slice(None) if faults is None or faults.actuator is None else faults.actuator - 1
+    which = slice(None) if faults.actuator is None else faults.actuator - 1
     stalled = False
     last = time.monotonic()
     rig = spec.build()
@@ -148,10 +148,10 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
                 say(f"non-finite command {new.tolist()} ignored: holding u = {u.tolist()} m")
             rig.advance(u)
         elif code == GET_DAQ_RESPONSE:
-            if faults is not None and _after(faults.drop_after, commands):
+            if _after(faults.drop_after, commands):
                 say(f"fault: dropping the connection after {commands} commands")
                 return
-            if faults is not None and _after(faults.stall_after, commands):
+            if _after(faults.stall_after, commands):
                 if not stalled:
                     say(f"fault: stalling after {commands} commands (no more replies)")
                     stalled = True
@@ -159,14 +159,13 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
             y = rig.measure()
             reply[:ACTUATORS] = y
             reply[ACTUATORS:2 * ACTUATORS] = feedback(y)[1]
-            if faults is not None:
-                if _after(faults.nan_after, commands):
-                    reply[:ACTUATORS][which] = np.nan
-                if _after(faults.out_of_range_after, commands):
-                    reply[:ACTUATORS][which] = faults.out_of_range_value
-                delay = faults.latency + (faults.jitter * rng.uniform() if faults.jitter > 0 else 0.0)
-                if delay > 0:
-                    time.sleep(delay)
+            if _after(faults.nan_after, commands):
+                reply[:ACTUATORS][which] = np.nan
+            if _after(faults.out_of_range_after, commands):
+                reply[:ACTUATORS][which] = faults.out_of_range_value
+            delay = faults.latency + (faults.jitter * rng.uniform() if faults.jitter > 0 else 0.0)
+            if delay > 0:
+                time.sleep(delay)
             conn.sendall(reply.tobytes())
         elif code in (TERMINATE, SHUTDOWN):
             say(f"{CODE_NAMES[int(code)]} ({int(code)}) after {commands} commands; last command "

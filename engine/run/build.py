@@ -84,7 +84,7 @@ def build(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=None, da
     # last: a network rig connects here, and is closed again if it may not start
     rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
     try:
-        check_start(rig, safety_par)
+        check_start(rig, [safety_par])
     except BaseException:
         rig.close()
         raise
@@ -166,23 +166,21 @@ def warm_before_connecting(cfg: RunConfig, xg_dd: np.ndarray, structure, safety_
     stand_in.warm(loop.new_loop(cfg.dt, 0, False, False, 0, 1, 1.0, safety_par))
 
 
-def check_start(rig, safety_par, own=None) -> None:
+def check_start(rig, pars: list[np.ndarray], own: list[set] | None = None) -> None:
     """A rig that reports where it is before the run (``initial_reading``,
     the network rig) must pass the reading interlocks with the command at
     rest (r = 0), or the run does not start: the first command would
-    otherwise move it at once by the whole distance.  ``safety_par``: the
-    interlocks' parameters, or one set per actuator, each with ``own`` the
-    limits it sets itself (rig.actuators[i].safety), so a refusal names them."""
+    otherwise move it at once by the whole distance.  ``pars``: each
+    actuator's interlock parameters, ``own`` the limits it sets itself
+    (rig.actuators[i].safety; none: rig.safety's), so a refusal names them."""
     initial = getattr(rig, "initial_reading", None)
     if initial is None:
         return
     ys, Fs = (np.atleast_1d(np.asarray(v, dtype=float)) for v in initial)   # one value per actuator
-    pars = safety_par if isinstance(safety_par, list) else [safety_par] * len(ys)
-    own = own if own is not None else [set()] * len(ys)
     for i, (y0, F0) in enumerate(zip(ys, Fs)):
         code, a, b = safety.check_reading(pars[i], float(y0), float(F0), 0.0)
         if code != safety.TRIP_NONE:
-            where = f"rig.actuators[{i}].safety" if safety.TRIP_LIMIT.get(code) in own[i] else "rig.safety"
+            where = safety.trip_section(code, own[i] if own else set(), i)
             text, _ = safety.describe_trip(code, a, b, where)
             which = f" (actuator {i + 1} of {len(ys)})" if len(ys) > 1 else ""
             raise ValueError(f"refusing to start on {getattr(rig, 'description', 'the rig')}{which}: {text} before "
