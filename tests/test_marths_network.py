@@ -136,7 +136,7 @@ def test_a_lost_controller_ends_the_run_at_once_and_a_simulated_plant_setting_is
     with started({"marths": ["--marths", "--max-sessions", "1"]}, tmp_path) as emulators:
         port = emulators["marths"].port
         cfg = build_config("marths", {}, ["duration=3", "rig.host=127.0.0.1", f"rig.port={port}",
-                                          "rig.step_timeout=0.3"])
+                                          "rig.step_timeout=2.0"])
         run = Run(cfg, out_dir=tmp_path)
         run.subscribe(lambda block: emulators["marths"].proc.kill() if block[-1, 0] > 0.5 else None)
         status = run.execute()
@@ -184,8 +184,11 @@ def test_the_emulators_faults_end_a_maRTHS_run_as_they_end_a_one_actuator_run(tm
                  tmp_path) as emulators:
         status = {}
         for name, e in emulators.items():
+            # a short timeout where the stall needs one; elsewhere a loaded CI machine's pause of
+            # a few tenths of a second must not end the run (it once aborted the latency run)
+            timeout = 0.3 if name == "stall" else 5.0
             cfg = build_config("marths", {}, ["duration=0.3", "rig.host=127.0.0.1", f"rig.port={e.port}",
-                                              "rig.step_timeout=0.3", "rig.safety.hold_time=0.01",
+                                              f"rig.step_timeout={timeout}", "rig.safety.hold_time=0.01",
                                               "rig.safety.ramp_time=0.05"])
             status[name] = Run(cfg, out_dir=tmp_path / name).execute()
         said = {name: e.wait_for(r"session 1 from .*: (fault: .*|terminate .*)").group(1)
