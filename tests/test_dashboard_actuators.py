@@ -202,10 +202,11 @@ def test_two_actuators_show_each_actuator_the_dofs_and_their_margins(page: Page,
 
 def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, server: Server):
     """A maRTHS run with actuator 2's own max_r (rig.actuators[1].safety,
-    0.2 m against rig.safety's 0.25), started over REST and followed by the
-    page: actuator 2's |r| bar is its peak over 0.2 m, actuator 1's over
-    0.25 m, as the status's actuator_safety says.  Before it, the form's
-    maRTHS plan shows both actuators' bars at their limits; sim3's none."""
+    0.2 m against rig.safety's 0.25), typed into the form: before the run
+    the form's plan shows actuator 2's |r| bar at 0.2 m and actuator 1's
+    at 0.25 m; the run started from the page has that actuator_safety, and
+    its bars read each peak over its own actuator's limit.  sim3's form
+    and page have no actuator fields and no second set of bars."""
     server.wait_until_idle(60)
     # before the run: the form's plan (POST /api/config/plan) lays out a set of bars per actuator
     open_dashboard(page, server, "marths")
@@ -215,24 +216,36 @@ def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, serv
         i = 1 if key.endswith("_2") else 0
         expect(page.get_by_test_id(f"margin-{key}").locator(".margin-text")).to_have_text(
             f"limit {sig(plan['actuator_safety'][i][limit] * 1e3)} mm")
+    own = field(page, "rig.actuators.1.safety.max_r")
+    expect(own).to_be_visible()
+    expect(own).to_have_value("")                   # empty: rig.safety's
+    expect(own).to_have_attribute("placeholder", "rig.safety's")
     page.select_option("[data-testid=preset]", "sim3")             # one actuator: its page, as it was
     expect(page.locator("#margins [data-actuators2]")).to_have_count(0)
     expect(page.get_by_test_id("margin-abs_r_2")).to_have_count(0)
-    r = server.http.post("/api/runs", json={"preset": "marths", "overrides": {
-        "duration": 30, "rig": {"actuators": [{}, {"safety": {"max_r": 0.2}}]}}})
-    assert r.status_code == 201, r.text
-    run_id = r.json()["id"]
-    page.goto(server.url + "/")                      # the page follows the rig's run at once
-    page.wait_for_selector("body[data-ready=true]", timeout=15_000)
-    expect(page.get_by_test_id("run-id")).to_have_attribute("data-run-id", run_id, timeout=15_000)
+    expect(own).to_be_hidden()
+    page.select_option("[data-testid=preset]", "marths")
+    field(page, "duration").fill("30")
+    own.fill("0.2")
+    expect(page.get_by_test_id("margin-abs_r_2").locator(".margin-text")).to_have_text("limit 200 mm")
+    expect(page.get_by_test_id("margin-abs_r").locator(".margin-text")).to_have_text("limit 250 mm")
+    expect(page.get_by_test_id("overrides")).to_contain_text("rig.actuators.1.safety.max_r = 0.2")
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "running", timeout=30_000)
+    run_id = page.get_by_test_id("run-id").get_attribute("data-run-id")
     expect(page.get_by_test_id("run-state")).to_have_attribute("data-state", "completed", timeout=120_000)
     status = server.wait_for(run_id)
     assert [a["max_r"] for a in status["actuator_safety"]] == [0.25, 0.2] and status["safety"]["max_r"] == 0.25
+    assert status["config"]["rig"]["actuators"][0]["safety"]["max_r"] is None    # actuator 1: rig.safety's
     for key, limit in (("abs_r", 0.25), ("abs_r_2", 0.2)):
         row = page.get_by_test_id(f"margin-{key}")
         peak = float(row.get_attribute("data-peak"))
         assert float(row.get_attribute("data-fraction")) == pytest.approx(peak / limit, abs=1e-4), key
         expect(row.locator(".margin-text")).to_contain_text(f"of {limit * 1e3:g} mm")
+    # a limit the schema refuses is said beside its field, and nothing starts
+    own.fill("-1")
+    expect(page.get_by_test_id("error-rig.actuators.1.safety.max_r")).to_be_visible()
+    expect(page.get_by_test_id("start")).to_be_disabled()
 
 
 COMPARE_2 = ["compare-tau-2", "compare-error-2", "compare-X", "compare-theta"]

@@ -45,6 +45,15 @@ export const GROUPS = [
     {key: "rig.safety.ramp_time", label: "Stop: ramp", unit: "s"},
     {key: "rig.safety.emergency_ramp_time", label: "E-stop ramp", unit: "s"},
   ]},
+  // a rig with several actuators (rig.actuators: the schema's marths kind alone has it): each
+  // actuator's own limits, a group each; a limit left empty is rig.safety's
+  ...[1, 2].map(n => ({title: `Actuator ${n}'s own limits (rig.actuators[${n - 1}].safety)`, fields: [
+    {key: `rig.actuators.${n - 1}.safety.max_r`, label: "max |r|", unit: "m", placeholder: "rig.safety's"},
+    {key: `rig.actuators.${n - 1}.safety.max_y`, label: "max |y|", unit: "m", placeholder: "rig.safety's"},
+    {key: `rig.actuators.${n - 1}.safety.max_F`, label: "max |F|", unit: "N", placeholder: "rig.safety's"},
+    {key: `rig.actuators.${n - 1}.safety.max_error`, label: "max |r − y|", unit: "m", placeholder: "rig.safety's"},
+    {key: `rig.actuators.${n - 1}.safety.max_rate`, label: "max |dr/dt|", unit: "m/s", placeholder: "rig.safety's"},
+  ]})),
   {title: "Compensator", fields: [
     {key: "compensator.kind", label: "Compensator"},
     {key: "compensator.inverse", label: "Inverse"},
@@ -89,6 +98,7 @@ export function schemaOf(key) {
   let node = root;
   for (const part of key.split(".")) {
     node = resolve(node);
+    if (node && node.items && /^\d+$/.test(part)) { node = node.items; continue; }   // rig.actuators.1
     if (!node || !node.properties || !node.properties[part]) return null;
     node = node.properties[part];
   }
@@ -186,11 +196,14 @@ export function getPath(tree, key) {
 function setPath(tree, key, value) {
   const parts = key.split(".");
   let node = tree;
-  for (const part of parts.slice(0, -1)) node = node[part] = node[part] || {};
+  parts.slice(0, -1).forEach((part, i) => {
+    node = node[part] = node[part] || (/^\d+$/.test(parts[i + 1]) ? [] : {});
+  });
   node[parts[parts.length - 1]] = value;
 }
 
 function same(a, b) {
+  if (a == null && b == null) return true;      // a limit left at none, as a config without the key
   if (typeof a === "number" && typeof b === "number") {
     return a === b || Math.abs(a - b) <= 1e-12 * Math.max(Math.abs(a), Math.abs(b));
   }
@@ -475,7 +488,15 @@ export function runRequest() {
   const preset = currentPreset();
   const values = formValues();
   const overrides = {};
-  for (const key of changedKeys(preset, values)) {
+  const keys = changedKeys(preset, values);
+  if (keys.some(k => k.startsWith("rig.actuators."))) {
+    // a list is sent whole, one entry per actuator of the form: the preset's, the changed fields set on them
+    const own = getPath(preset.config, "rig.actuators") || [];
+    const n = Math.max(own.length, ...Object.keys(fields).filter(k => k.startsWith("rig.actuators."))
+      .map(k => 1 + Number(k.split(".")[2])));
+    setPath(overrides, "rig.actuators", Array.from({length: n}, (_, i) => JSON.parse(JSON.stringify(own[i] || {}))));
+  }
+  for (const key of keys) {
     const f = fields[key];
     let v = values[key];
     if (v === undefined) v = f.input.value.trim();
