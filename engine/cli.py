@@ -1,5 +1,5 @@
 """The ``eadc`` command line: presets, run, report, recover, export,
-retention, rig-emulator, rehearse, campaign, campaign-report.
+retention, rig-emulator, rehearse, campaign, calibrate, campaign-report.
 
 ``build_parser(*extensions)`` lets another layer (the server) add its own
 sub-commands to the same parser without the engine importing it: each
@@ -337,6 +337,26 @@ def cmd_campaign(args) -> int:
     return EXIT_OK
 
 
+def cmd_calibrate(args) -> int:
+    from .marths.calibration import CalibrationError, from_recordings, write
+
+    out = Path(args.out)
+    try:
+        fitted, dt, trials = from_recordings(args.trials)
+    except CalibrationError as exc:
+        _err(str(exc))
+        return EXIT_CONFIG
+    try:
+        write(out, fitted, dt, trials)
+    except OSError as exc:
+        _err(f"--out {out}: cannot be written ({exc.strerror or exc})")
+        return EXIT_FAILED
+    print(f"eadc calibrate: the RLS-FIR's taps of both actuators from {len(trials)} trials at dt = {dt:g} s; "
+          f"a run starts from them with compensator.kind=rls-fir compensator.calibration={out}", file=sys.stderr)
+    print(out)
+    return EXIT_OK
+
+
 def cmd_campaign_report(args) -> int:
     from .campaign.report import write_campaign_report
     from .campaign.store import ResultsError
@@ -478,6 +498,16 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler instead of a local cluster")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line of stdout")
     p.set_defaults(func=cmd_campaign)
+
+    p = sub.add_parser("calibrate", help="fit the RLS-FIR's offline calibration on maRTHS trials run without "
+                       "compensation", description="RoDeAC's offline calibration (Offline_calibration.m) of both "
+                       "actuators' RLS-FIR from recordings of maRTHS trials run with compensator.kind = none, on "
+                       "a controller or the simulated plant (a campaign's runs/ folder: "
+                       "docs/campaigns/rls-fir-calibration.toml). A run starts from it with "
+                       "compensator.kind=rls-fir compensator.calibration=FILE.json.")
+    p.add_argument("trials", nargs="+", metavar="TRIAL", help="a trial's recording (.mcap), or a folder of them")
+    p.add_argument("--out", required=True, metavar="FILE.json", help="the calibration file to write")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("campaign-report", help="figures and a Markdown summary of a campaign folder")
     p.add_argument("dir", metavar="DIR", help="the campaign folder (holding results.parquet)")

@@ -935,6 +935,11 @@ class RlsFirCompensator(CompensatorConfig):
     docs/marths.md)."""
 
     kind: Literal["rls-fir"] = "rls-fir"
+    calibration: str | None = Field(
+        None, min_length=1, max_length=4096,
+        description="rls-fir: the offline calibration a run starts from, a JSON file of `eadc calibrate` "
+        "(fitted on trials run without compensation, on this rig); none: the benchmark's own, on the "
+        "simulated plant (engine.marths.calibration)")
 
     def check_run(self, run: RunConfig) -> None:
         if run.rig.ACTUATORS < 2:

@@ -27,6 +27,11 @@ _READ_SIZE = 1 << 20
 _OPEN_FLAGS = os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC  # a FIFO must not block open
 
 
+USER_FILE_KEYS = ("excitation.file", "compensator.calibration")
+"""The run config's keys that name a file the run reads: under a server,
+inside its data folders only (a campaign's samples are checked ahead)."""
+
+
 class FileRefused(ValueError):
     """A named file may not or cannot be read; ``reason`` says why and how
     to fix it (the caller adds which file it is)."""

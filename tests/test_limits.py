@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import socket
+import shutil
 import subprocess
 import sys
 import threading
@@ -123,6 +124,37 @@ def test_a_campaign_naming_the_canary_is_refused_at_the_request(server):
     assert "--data-dir" in _same_answer(messages)
     after = set((server.root / "campaigns").glob("*")) if (server.root / "campaigns").exists() else set()
     assert after == before, "a refused campaign leaves no folder"
+
+
+def test_an_rls_fir_calibration_is_a_file_of_the_data_folders_as_a_ground_motion_is(server):
+    """compensator.calibration names a file the run reads: a REST run and a
+    campaign naming the canary are refused as for a missing file, by the
+    key; the canary put inside the data folder is refused for what it is
+    (not JSON), its text never quoted."""
+    canary, missing = str(server.root / "shadow"), str(server.root / "no-such-file")
+    rls_fir = {"duration": 0.2, "compensator": {"kind": "rls-fir"}}
+    messages = {}
+    for name in (canary, missing):
+        r = server.http.post("/api/runs", json={"preset": "marths", "overrides": {
+            **rls_fir, "compensator": {"kind": "rls-fir", "calibration": name}}})
+        assert r.status_code == 422, r.text
+        assert SECRET not in r.content and b"root:x" not in r.content
+        (e,) = r.json()["detail"]
+        assert e["key"] == "compensator.calibration" and e["value"] == name, e
+        messages[name] = e["message"]
+        r = server.http.post("/api/campaigns", json={"spec": {"preset": "marths", "set": {
+            "duration": 0.2, "compensator.kind": "rls-fir", "compensator.calibration": name}}, "workers": 1})
+        assert r.status_code == 422, r.text
+        (e,) = r.json()["detail"]
+        assert e["key"] == "spec.compensator.calibration" and e["value"] == name, e
+    assert "--data-dir" in _same_answer(messages)
+    shutil.copy(canary, server.root / "data" / "shadow.json")
+    r = server.http.post("/api/runs", json={"preset": "marths", "overrides": {
+        **rls_fir, "compensator": {"kind": "rls-fir", "calibration": "shadow.json"}}})
+    assert r.status_code == 422, r.text
+    assert SECRET not in r.content and b"root:x" not in r.content
+    assert "is not JSON (line 1, column 1" in r.json()["detail"][0]["message"]
+    assert files_hold_secret(server.root / "recordings", server.root / "campaigns") == []
 
 
 def test_a_rehearsed_campaign_confines_every_worker_and_its_results_hold_no_byte(server):

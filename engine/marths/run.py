@@ -45,7 +45,7 @@ from .. import loop, safety
 from ..config import RunConfig
 from ..rigs.link import RigLinkError
 from ..telemetry import COL, N_FIELDS_WIDE
-from . import criteria, frame, geometry, plant, reference, rls_fir, trial
+from . import calibration, criteria, frame, geometry, plant, reference, rls_fir, trial
 from .substructure import Numerical
 
 ACTUATORS = 2
@@ -106,12 +106,22 @@ class Structure:
         self.numerical = Numerical(dt)
 
 
+def rls_fir_calibration(cfg: RunConfig, data_dirs=None) -> rls_fir.Calibration | None:
+    """The RLS-FIR's offline calibration a run starts from: the file of
+    ``compensator.calibration`` (``eadc calibrate``, read under a server's
+    ``data_dirs``), or the benchmark's own (None there); None for another
+    compensator."""
+    own = getattr(cfg.compensator, "calibration", None)
+    return None if own is None else calibration.read(own, cfg.dt, data_dirs)
+
+
 class Benchmark:
     """The maRTHS parts of a run (``Parts.marths``) and what the step keeps:
     the commands, the safe state's holds, and the test's signals for the
     criteria."""
 
-    def __init__(self, cfg: RunConfig, xg_dd: np.ndarray, rig: MarthsRig, structure: Structure):
+    def __init__(self, cfg: RunConfig, xg_dd: np.ndarray, rig: MarthsRig, structure: Structure,
+                 calibration: rls_fir.Calibration | None = None):
         dt, n = cfg.dt, cfg.n_steps
         self.dt = dt
         self.xg = xg_dd               # n + 1 samples: the step toward t_k+1 takes xg_dd(t_k+1)
@@ -121,7 +131,8 @@ class Benchmark:
         self.num = structure.numerical
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
         kind = cfg.compensator.kind
-        calibration = rls_fir.stored_calibration() if kind == "rls-fir" else None
+        if kind == "rls-fir" and calibration is None:
+            calibration = rls_fir.stored_calibration()
         est = cfg.rig.estimators(cfg) if kind == "eadc" else cfg.estimator   # eadc: each actuator's own EKF
         self.controller = trial.make_controller(kind, dt, est, calibration, alpha)
         self.rest = cfg.rig.safety.rest_position

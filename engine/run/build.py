@@ -131,12 +131,13 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
     # n + 1 samples: the step toward t_k+1 takes the ground acceleration there
     exc = make_excitation(cfg.excitation, cfg.dt, n + 1, data_dirs)
     structure = marths_run.Structure(cfg.dt)
+    calibration = marths_run.rls_fir_calibration(cfg, data_dirs)   # a bad file is refused before a connect
     if rig is None and cfg.rig.host is not None:
-        warm_before_connecting(cfg, exc.xg_dd, structure, safety_par)
+        warm_before_connecting(cfg, exc.xg_dd, structure, safety_par, calibration)
     # last: a controller connects here, and is closed again if it may not start
     rig = rig if rig is not None else make_rig(cfg.rig, cfg.dt)
     try:
-        benchmark = marths_run.Benchmark(cfg, exc.xg_dd, rig, structure)
+        benchmark = marths_run.Benchmark(cfg, exc.xg_dd, rig, structure, calibration)
         # each actuator's first reading against its own limits (rig.actuators[i].safety)
         check_start(rig, benchmark.limits, benchmark.own)
     except BaseException:
@@ -153,7 +154,8 @@ def build_marths(cfg: RunConfig, safety_par: np.ndarray, stop: np.ndarray, rig=N
         comp=loop.Compensator(empty, empty), lp=lp, stability=None, marths=benchmark)
 
 
-def warm_before_connecting(cfg: RunConfig, xg_dd: np.ndarray, structure, safety_par: np.ndarray) -> None:
+def warm_before_connecting(cfg: RunConfig, xg_dd: np.ndarray, structure, safety_par: np.ndarray,
+                           calibration=None) -> None:
     """Load the step's kernels (on a fresh machine: compile them, up to a
     minute) before a controller connects, whose session would otherwise wait
     on them with no command coming: ``Benchmark.warm`` on a two-step run of
@@ -162,7 +164,7 @@ def warm_before_connecting(cfg: RunConfig, xg_dd: np.ndarray, structure, safety_
     from ..marths import run as marths_run
 
     short = cfg.model_copy(update={"duration": 2 * cfg.dt, "rig": cfg.rig.model_copy(update={"host": None})})
-    stand_in = marths_run.Benchmark(short, xg_dd[:3], make_rig(short.rig, cfg.dt), structure)
+    stand_in = marths_run.Benchmark(short, xg_dd[:3], make_rig(short.rig, cfg.dt), structure, calibration)
     stand_in.warm(loop.new_loop(cfg.dt, 0, False, False, 0, 1, 1.0, safety_par))
 
 

@@ -161,21 +161,24 @@ class CampaignService:
 
     def _check_samples(self, spec) -> None:
         """Plan every sample (``SpecError`` for a bad one) and check the
-        ground-motion files they name against the data folders: refused
-        here, the campaign does not start (the workers refuse them too)."""
+        files they name (``engine.files.USER_FILE_KEYS``: a ground motion,
+        an RLS-FIR calibration) against the data folders: refused here, the
+        campaign does not start (the workers refuse them too)."""
         from engine.campaign.spec import iter_plan
-        from engine.files import FileRefused, confine
+        from engine.files import USER_FILE_KEYS, FileRefused, confine
 
         files = set()
         for sample in iter_plan(spec):
-            name = (sample.config.get("excitation") or {}).get("file")
-            if name is not None and name not in files:
-                files.add(name)
-                try:
-                    confine(name, key="excitation.file", data_dirs=self.settings.data_dirs)
-                except FileRefused as exc:
-                    raise InvalidConfig([{"key": "spec.excitation.file", "value": name,
-                                          "message": str(exc)}]) from None
+            for key in USER_FILE_KEYS:
+                section, name = key.split(".")
+                name = (sample.config.get(section) or {}).get(name)
+                if name is not None and (key, name) not in files:
+                    files.add((key, name))
+                    try:
+                        confine(name, key=key, data_dirs=self.settings.data_dirs)
+                    except FileRefused as exc:
+                        raise InvalidConfig([{"key": f"spec.{key}", "value": name,
+                                              "message": str(exc)}]) from None
 
     def _base_config(self, config) -> dict:
         """An inline config table, or a TOML file inside the data folders."""
