@@ -35,24 +35,30 @@ def compile_kernels_once() -> None:
     import subprocess
     import warnings
 
-    rest = subprocess.Popen([sys.executable, "-m", "support.kernels"], cwd=Path(__file__).parent,
-                            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])},
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
+    rest = subprocess.Popen([sys.executable, "-m", "support.kernels"], cwd=Path(__file__).parent, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        from engine.presets import PRESETS, build_config
-        from engine.run import Run
+        from support.kernels import presets
 
-        short = ["duration=0.05", "metrics_start=0", "mode=fast"]
-        configs = [build_config(p, {}, short) for p in PRESETS]
-        configs += [build_config("sim3", {}, [*short, f"compensator.kind={kind}"])
-                    for kind in ("none", "model-based", "polynomial", "ats")]
-        for cfg in configs:
-            Run(cfg, out_dir=None, record=False).execute()
+        presets()
     except Exception as exc:  # noqa: BLE001 - the tests will say what is wrong
         warnings.warn(f"compiling the kernels before the workers failed: {exc!r}", stacklevel=1)
     _, err = rest.communicate()
     if rest.returncode != 0:
         warnings.warn(f"compiling the other kernels (tests/support/kernels.py) failed: {err[-2000:]}", stacklevel=1)
+    # all again, in a new process alone: the two processes save some kernels'
+    # cache indexes at once (a kernel with several signatures, a callee
+    # compiled into callers of both), and the last to save drops the other's
+    # entries; a server that then needed one compiled it inside a run,
+    # holding the GIL (in a clean clone's CI a live stream's pings went
+    # unanswered for 20 s).  A process that has them in memory would not see
+    # them missing on disk; from a complete cache this pass only loads them
+    again = subprocess.run([sys.executable, "-m", "support.kernels", "--all"], cwd=Path(__file__).parent, env=env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if again.returncode != 0:
+        warnings.warn(f"checking the kernels' cache (tests/support/kernels.py --all) failed: {again.stderr[-2000:]}",
+                      stacklevel=1)
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -206,7 +206,9 @@ def ekf_step(x: np.ndarray, P: np.ndarray, s: Settings, r_prev: np.ndarray, y: n
     strokes y_k (2,).  Returns the guard flags (module docstring)."""
     return _ekf_step(x, P, s.Q_diagonal, s.R * s.model_error, s.dt, s.discretisation == EXACT,
                      s.gate, s.tau_floor, s.k_floor,
-                     np.asarray(r_prev, dtype=float), np.asarray(y, dtype=float))
+                     # contiguous copies: a column of the trial's arrays would compile (and cache) a
+                     # second signature of the kernel, and two processes saving both lose one
+                     np.ascontiguousarray(r_prev, dtype=float), np.ascontiguousarray(y, dtype=float))
 
 
 def lagged_targets(K_hat: np.ndarray, d: np.ndarray, k_floor: float = 0.01,

@@ -6,7 +6,9 @@ a fresh checkout compiles on both cores at once: the OpenSees split step
 (``engine.opensees_run``), the emulator's serving loop and the maRTHS
 trial's coupled EKF.  Without this each of them was compiled inside a test,
 its server waiting (in a clean clone's CI, about a minute for the OpenSees
-family alone).  ``python -m support.kernels`` from tests/ runs it."""
+family alone).  ``python -m support.kernels`` from tests/ runs it; with
+``--all`` the presets' too (the controller's check, after both, that no
+cache index lost an entry to the other's save)."""
 from __future__ import annotations
 
 import numpy as np
@@ -43,7 +45,23 @@ def marths_trial() -> None:
         trial.simulate(np.zeros(64), compensator, with_reference=False)
 
 
-def main() -> None:
+def presets() -> None:
+    """A short run of every preset and compensator kind (the controller's share)."""
+    from engine.presets import PRESETS, build_config
+    from engine.run import Run
+
+    short = ["duration=0.05", "metrics_start=0", "mode=fast"]
+    configs = [build_config(p, {}, short) for p in PRESETS]
+    configs += [build_config("sim3", {}, [*short, f"compensator.kind={kind}"])
+                for kind in ("none", "model-based", "polynomial", "ats")]
+    for cfg in configs:
+        Run(cfg, out_dir=None, record=False).execute()
+
+
+def main(everything: bool = False) -> None:
+    """The kernels no preset reaches; ``everything``: the presets' too."""
+    if everything:
+        presets()
     # the ones that share no kernel with the presets first: the controller
     # may have cached the loop's by the time the split step needs them
     marths_trial()
@@ -52,4 +70,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(everything="--all" in sys.argv[1:])
