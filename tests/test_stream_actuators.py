@@ -44,9 +44,9 @@ def whole_stream(server, run_id: str, peaks: bool = True) -> tuple[list[dict], l
             while True:
                 msg = json.loads(ws.recv(timeout=60))
                 (samples if msg["type"] == "samples" else statuses).append(msg)
-        except ConnectionClosed:
-            pass
-    assert statuses and statuses[-1]["state"] == "completed", statuses[-1:]
+        except ConnectionClosed as exc:
+            closed = exc      # who closed, and why (the server's 1000 once the run has ended)
+    assert statuses and statuses[-1]["state"] == "completed", (closed, statuses[-1:])
     return samples, statuses
 
 
