@@ -90,7 +90,8 @@ def add_serve_parser(sub) -> argparse.ArgumentParser:
                    help="folder of the run files (default recordings)")
     p.add_argument("--data-dir", action="append", metavar="DIR", dest="data_dirs",
                    help="a folder whose ground-motion files runs may name in excitation.file, and RLS-FIR "
-                   "calibrations in compensator.calibration (relative to it, or absolute inside it); repeat for several, looked up in order (default data)")
+                   "calibrations in compensator.calibration (relative to it, or absolute inside it); repeat "
+                   "for several, looked up in order (default data)")
     p.add_argument("--rig", choices=["first-order", "servo-hydraulic", "benchmark"],
                    help="the rig of this server: every run whose request does not set rig.kind uses it, "
                    "presets included (default: each preset's own rig, first-order for other configs)")

@@ -110,8 +110,12 @@ def write(path: str | os.PathLike, calibration: Calibration, dt: float, trials: 
     body = {"format": FORMAT, "version": VERSION, "dt": dt, "taps": TAPS,
             "theta0": calibration.theta0.tolist(), "P0": calibration.P0.tolist(), "trials": list(trials)}
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps(body, indent=1) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(body, indent=1) + "\n")
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

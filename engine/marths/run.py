@@ -107,10 +107,10 @@ class Structure:
 
 
 def rls_fir_calibration(cfg: RunConfig, data_dirs=None) -> rls_fir.Calibration | None:
-    """The RLS-FIR's offline calibration a run starts from: the file of
-    ``compensator.calibration`` (``eadc calibrate``, read under a server's
-    ``data_dirs``), or the benchmark's own (None there); None for another
-    compensator."""
+    """The calibration file a run of the RLS-FIR names in
+    ``compensator.calibration`` (``eadc calibrate``'s, read under a
+    server's ``data_dirs``); None where it names none (the RLS-FIR then
+    starts from the benchmark's own) or for another compensator."""
     own = getattr(cfg.compensator, "calibration", None)
     return None if own is None else calibration.read(own, cfg.dt, data_dirs)
 
