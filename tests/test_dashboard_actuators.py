@@ -202,7 +202,9 @@ def test_two_actuators_show_each_actuator_the_dofs_and_their_margins(page: Page,
 
 def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, server: Server):
     """A maRTHS run with actuator 2's own max_r (rig.actuators[1].safety,
-    0.2 m against rig.safety's 0.25), typed into the form: before the run
+    0.2 m against rig.safety's 0.25) and each actuator's own alpha (80,
+    20; a field only while the compensator has an alpha), typed into the
+    form: before the run
     the form's plan shows actuator 2's |r| bar at 0.2 m and actuator 1's
     at 0.25 m; the run started from the page has that actuator_safety, and
     its bars read each peak over its own actuator's limit.  sim3's form
@@ -226,6 +228,15 @@ def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, serv
     expect(own).to_be_hidden()
     page.select_option("[data-testid=preset]", "marths")
     field(page, "duration").fill("30")
+    # each actuator's own alpha: while the compensator has an alpha (coupled, eadc), not with none
+    alpha = [field(page, f"rig.actuators.{i}.compensator.alpha") for i in (0, 1)]
+    expect(alpha[0]).to_be_visible()
+    field(page, "compensator.kind").select_option("none")
+    expect(alpha[0]).to_be_hidden()
+    expect(alpha[1]).to_be_hidden()
+    field(page, "compensator.kind").select_option("coupled")
+    alpha[0].fill("80")
+    alpha[1].fill("20")
     own.fill("0.2")
     expect(page.get_by_test_id("margin-abs_r_2").locator(".margin-text")).to_have_text("limit 200 mm")
     expect(page.get_by_test_id("margin-abs_r").locator(".margin-text")).to_have_text("limit 250 mm")
@@ -237,6 +248,7 @@ def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, serv
     status = server.wait_for(run_id)
     assert [a["max_r"] for a in status["actuator_safety"]] == [0.25, 0.2] and status["safety"]["max_r"] == 0.25
     assert status["config"]["rig"]["actuators"][0]["safety"]["max_r"] is None    # actuator 1: rig.safety's
+    assert [a["compensator"]["alpha"] for a in status["config"]["rig"]["actuators"]] == [80, 20]
     for key, limit in (("abs_r", 0.25), ("abs_r_2", 0.2)):
         row = page.get_by_test_id(f"margin-{key}")
         peak = float(row.get_attribute("data-peak"))

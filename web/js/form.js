@@ -46,13 +46,15 @@ export const GROUPS = [
     {key: "rig.safety.emergency_ramp_time", label: "E-stop ramp", unit: "s"},
   ]},
   // a rig with several actuators (rig.actuators: the schema's marths kind alone has it): each
-  // actuator's own limits, a group each; a limit left empty is rig.safety's
-  ...[1, 2].map(n => ({title: `Actuator ${n}'s own limits (rig.actuators[${n - 1}].safety)`, fields: [
+  // actuator's own limits and alpha, a group each; a field left empty is the shared one's
+  ...[1, 2].map(n => ({title: `Actuator ${n}'s own settings (rig.actuators[${n - 1}])`, fields: [
     {key: `rig.actuators.${n - 1}.safety.max_r`, label: "max |r|", unit: "m", placeholder: "rig.safety's"},
     {key: `rig.actuators.${n - 1}.safety.max_y`, label: "max |y|", unit: "m", placeholder: "rig.safety's"},
     {key: `rig.actuators.${n - 1}.safety.max_F`, label: "max |F|", unit: "N", placeholder: "rig.safety's"},
     {key: `rig.actuators.${n - 1}.safety.max_error`, label: "max |r − y|", unit: "m", placeholder: "rig.safety's"},
     {key: `rig.actuators.${n - 1}.safety.max_rate`, label: "max |dr/dt|", unit: "m/s", placeholder: "rig.safety's"},
+    {key: `rig.actuators.${n - 1}.compensator.alpha`, label: "α (eq. 19)", placeholder: "compensator.alpha's",
+     when: hasSharedAlpha},
   ]})),
   {title: "Compensator", fields: [
     {key: "compensator.kind", label: "Compensator"},
@@ -91,6 +93,11 @@ export const GROUPS = [
     {key: "estimator.R", label: "R scale", unit: "×", scaleOf: "estimator.R"},
   ]},
 ];
+
+/* An actuator's own alpha is for the compensator kinds that have compensator.alpha (the schema's). */
+function hasSharedAlpha(values) {
+  return Boolean(fields["compensator.alpha"]) && ofCurrentKind("compensator.alpha", values);
+}
 
 /* --- schema ----------------------------------------------------------------- */
 export function schemaOf(key) {
