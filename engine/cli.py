@@ -231,10 +231,13 @@ def cmd_rig_emulator(args) -> int:
                 raise ConfigError(f"--marths serves the maRTHS plant at the benchmark's dt = 1/1024 s; "
                                   f"{', '.join(given)} would choose a one-actuator rig: leave them out")
             from .marths.serving import Spec
+            if not 0 < args.specimen_scale <= 10:
+                raise ConfigError(f"--specimen-scale {args.specimen_scale:g}: allowed 0 < S <= 10 (the load cells' "
+                                  "reading over the frame model's force)")
             marths = Spec(draw=args.marths_draw, noise_seed=None if args.noise_seed < 0 else args.noise_seed,
-                          clip=args.clip)
-        elif args.marths_draw is not None or args.clip:
-            raise ConfigError("--marths-draw and --clip are options of --marths (the maRTHS plant)")
+                          clip=args.clip, specimen_scale=args.specimen_scale)
+        elif args.marths_draw is not None or args.clip or args.specimen_scale != 1.0:
+            raise ConfigError("--marths-draw, --clip and --specimen-scale are options of --marths (the maRTHS plant)")
         cfg = config_from_args(args, *([f"rig.kind={args.rig}"] if args.rig else []))
         faults = Faults(
             latency=args.latency_ms * 1e-3, jitter=args.jitter_ms * 1e-3, drop_after=args.drop_after,
@@ -459,6 +462,10 @@ def build_parser(*extensions) -> argparse.ArgumentParser:
     g.add_argument("--noise-seed", type=int, default=123, metavar="SEED",
                    help="seed of the measurement noise (default 123, the benchmark's nominal trial; -1: no noise)")
     g.add_argument("--clip", action="store_true", help="saturate the commands at 3.8 V (the benchmark does not)")
+    g.add_argument("--specimen-scale", type=float, default=1.0, metavar="S",
+                   help="the load cells read S times the frame model's force: a specimen stiffer (S > 1) or softer "
+                   "than the model, which a run feeding back measured forces sees (rig.feedback = measured; "
+                   "default 1)")
     g = p.add_argument_group("faults")
     g.add_argument("--latency-ms", type=float, default=0.0, metavar="MS", help="delay every reply by this much")
     g.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS", help="and by up to this much more (uniform)")

@@ -662,6 +662,11 @@ class MarthsRig(RigConfig):
                                    "nominal trial); none: no noise")
     clip: StrictBool = Field(False, description="marths: saturate the commands at 3.8 V before the plant (the "
                              "benchmark does not; it judges a trial that exceeds them not realizable)")
+    feedback: Literal["model", "measured"] = Field(
+        "model", description="marths: the restoring force the substructure takes at its interface. model: the "
+        "frame's, from the measured strokes (the benchmark's physicalFrame_feedbackForce); measured: X's force "
+        "and theta_1's moment from the actuators' measured forces (J^T F: a controller's load cells), "
+        "theta_2's moment from the frame's model")
     actuators: list[ActuatorConfig] = Field(
         default_factory=list, max_length=2,
         description="marths: actuator 1's and actuator 2's own settings (compensator.alpha, safety limits), in "

@@ -226,7 +226,9 @@ def test_each_actuators_margin_bars_read_against_its_own_limits(page: Page, serv
     expect(page.locator("#margins [data-actuators2]")).to_have_count(0)
     expect(page.get_by_test_id("margin-abs_r_2")).to_have_count(0)
     expect(own).to_be_hidden()
+    expect(field(page, "rig.feedback")).to_be_hidden()            # the maRTHS rig's own choice
     page.select_option("[data-testid=preset]", "marths")
+    expect(field(page, "rig.feedback")).to_have_value("model")
     field(page, "duration").fill("30")
     # each actuator's own alpha: while the compensator has an alpha (coupled, eadc), not with none
     alpha = [field(page, f"rig.actuators.{i}.compensator.alpha") for i in (0, 1)]

@@ -91,7 +91,9 @@ def test_one_actuator_and_two_refuse_each_other_by_their_sizes(tmp_path):
     (["--marths", "--rig", "first-order"], "--rig would choose a one-actuator rig"),
     (["--fault-actuator", "2"], "--fault-actuator chooses an actuator of the maRTHS plant: it needs --marths"),
     (["--marths", "--fault-actuator", "3"], "--fault-actuator 3: the maRTHS plant has actuators 1 and 2"),
-    (["--marths-draw", "4"], "--marths-draw and --clip are options of --marths"),
+    (["--marths-draw", "4"], "--marths-draw, --clip and --specimen-scale are options of --marths"),
+    (["--specimen-scale", "1.2"], "--marths-draw, --clip and --specimen-scale are options of --marths"),
+    (["--marths", "--specimen-scale", "0"], "--specimen-scale 0: allowed 0 < S <= 10"),
 ])
 def test_the_emulators_maRTHS_options_refuse_what_does_not_apply(argv, says, capsys):
     # --max-sessions 0: an emulator that wrongly starts exits at once instead of serving on
@@ -208,6 +210,57 @@ def test_the_emulators_faults_end_a_maRTHS_run_as_they_end_a_one_actuator_run(tm
     assert status["latency"]["state"] == "completed", status["latency"]["reason"]
     rtt = load(status["latency"]["recording"]).signals["rtt"]
     assert np.median(rtt) >= 3e-3 and np.all(rtt[1:] >= 3e-3), np.median(rtt)
+
+
+def substructure_targets(rec, cfg, measured: bool) -> np.ndarray:
+    """The targets (X, theta) the 29-DOF substructure gives, step by step,
+    for the strokes and forces a recording holds: the frame's restoring
+    force from its strokes (frame.Feedback), with X's force and theta_1's
+    moment from its forces (J^T F) if ``measured``.  Column k is the target
+    computed at step k, which row k + 1 asks for."""
+    from engine.marths.substructure import Numerical
+    from engine.signals import make_excitation
+
+    s = rec.signals
+    xg = make_excitation(cfg.excitation, cfg.dt, cfg.n_steps + 1).xg_dd
+    num, feedback = Numerical(cfg.dt), frame.Feedback(cfg.dt)
+    out = np.zeros((2, rec.n_steps - 1))
+    for k in range(rec.n_steps - 1):
+        f, _ = feedback(np.array([s["y"][k], s["y_2"][k]]))
+        if measured:
+            f = np.r_[geometry.dof_forces(np.array([s["F"][k], s["F_2"][k]])), f[2]]
+        out[:, k] = num.step(xg[k + 1], f)
+    return out
+
+
+def test_the_substructure_takes_the_controllers_measured_forces_with_rig_feedback_measured(tmp_path):
+    """A controller whose load cells read 1.3 x the frame model's force (a
+    specimen stiffer than the model): with rig.feedback = measured the
+    substructure's targets are those of the recorded forces (J^T F for X
+    and theta_1), to the bit; with the default, model, those of the frame
+    model on the recorded strokes, the forces read but not fed back."""
+    from engine.presets import build_config
+    from engine.run import Run
+
+    with started({"stiff": ["--marths", "--max-sessions", "2", "--specimen-scale", "1.3"]}, tmp_path) as emulators:
+        e = emulators["stiff"]
+        runs = {}
+        for feedback in ("measured", "model"):
+            cfg = build_config("marths", {}, ["duration=0.5", "rig.host=127.0.0.1", f"rig.port={e.port}",
+                                              "rig.step_timeout=5", f"rig.feedback={feedback}"])
+            status = Run(cfg, out_dir=tmp_path / feedback).execute()
+            assert status["state"] == "completed", status["reason"]
+            runs[feedback] = cfg, load(status["recording"])
+        assert "load cells at 1.3 x the frame model's" in e.wait_for(r"serving (the maRTHS plant .*)").group(1)
+    for feedback, (cfg, rec) in runs.items():
+        s = rec.signals
+        asked = np.stack((s["X_target"], s["theta_target"]))[:, 1:]
+        model = frame.Feedback(cfg.dt)      # the load cells: 1.3 x the model's force on the strokes read
+        model_F = np.array([model(np.array([a, b]))[1] for a, b in zip(s["y"], s["y_2"])])
+        np.testing.assert_allclose(np.stack((s["F"], s["F_2"])).T, 1.3 * model_F, rtol=1e-12, atol=1e-9)
+        np.testing.assert_array_equal(asked, substructure_targets(rec, cfg, measured=feedback == "measured"))
+        other = substructure_targets(rec, cfg, measured=feedback != "measured")
+        assert np.abs(asked - other).max() > 1e-3 * np.abs(asked).max(), feedback   # the two feedbacks differ
 
 
 _LOADED_AFTER_CONNECTING = """

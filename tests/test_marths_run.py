@@ -349,3 +349,17 @@ def test_the_inter_actuator_delay_is_live_each_second_as_the_criteria_give_it_on
         d2 = criteria.finddelay(s["d_2"][rows], s["y_2"][rows])
         assert (latest["delay_1"], latest["delay_2"], latest["sync"]) == (d1, d2, d2 - d1), t
     assert status["latest"]["sync_t"] == pytest.approx((cfg.n_steps - 1) // w * w * cfg.dt)
+
+
+def test_measured_feedback_in_process_is_the_frame_models():
+    """In process the actuators' forces are the frame model's share of its
+    restoring force (J^-T f), so rig.feedback = measured gives back J^T F =
+    f: the same targets as the default to rounding, not bit for bit."""
+    s = {}
+    for feedback in ("model", "measured"):
+        cfg = build_config("marths", {}, ["duration=0.5", f"rig.feedback={feedback}"])
+        status = Run(cfg, out_dir=None, record=False).execute()
+        assert status["state"] == "completed", status["reason"]
+        s[feedback] = status["metrics"]
+    for key in ("J2_1", "J2_2", "J7_X", "J7_theta"):
+        assert s["measured"][key] == pytest.approx(s["model"][key], rel=1e-9), key

@@ -128,6 +128,7 @@ class Benchmark:
         self.plant = rig.plant
         self.remote = not rig.simulated    # F: the controller's measured forces
         self.feedback = frame.Feedback(dt)
+        self.measured_feedback = cfg.rig.feedback == "measured"
         self.num = structure.numerical
         alpha = cfg.rig.alphas(cfg) if hasattr(cfg.compensator, "alpha") else trial.ALPHA
         kind = cfg.compensator.kind
@@ -190,7 +191,11 @@ class Benchmark:
         # interface DOFs from the measured strokes (the benchmark's feedback,
         # physicalFrame_feedbackForce.m); a controller's F are its measured ones
         f, F = self.feedback(self.y)
-        return self.y, (self.plant.forces if self.remote else F), f
+        if self.remote:
+            F = self.plant.forces
+        if self.measured_feedback:   # rig.feedback = measured: X and theta_1 from the load cells, J^T F
+            f = np.r_[geometry.dof_forces(F), f[2]]
+        return self.y, F, f
 
     def step(self, k: int, lp: loop.Loop, row: np.ndarray, ring: loop.Ring) -> tuple[np.ndarray, bool]:
         """Step k between read and write, interlocks included; returns

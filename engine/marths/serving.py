@@ -19,7 +19,9 @@ The plant measures once per getDaqResponse, as ``trial.simulate`` measures
 once per step in process, so a trial over the network draws the same noise
 and gives the same strokes to the bit.  The forces are those a load cell
 would read from the benchmark's frame model (``frame.Feedback``, as the
-trial and a run compute the force they feed back).
+trial and a run compute the force they feed back), times
+``Spec.specimen_scale`` (``--specimen-scale``: a specimen that is not the
+model, which only a client feeding back measured forces sees).
 
 Python steps this loop (not compiled): the plant is numpy's, as in
 ``trial.simulate``.  The emulator's faults (``engine.emulator.Faults``) are
@@ -64,17 +66,22 @@ class Spec:
     """The plant each session gets: ``draw`` None for the nominal plant or
     the seed of ``plant.draw``; ``noise_seed`` the measurement noise's (None:
     no noise; the benchmark's nominal trial seeds it with 123); ``clip``
-    the commands at +-3.8 V (the benchmark does not)."""
+    the commands at +-3.8 V (the benchmark does not); ``specimen_scale``
+    the load cells' reading over the frame model's force (a specimen
+    stiffer, > 1, or softer than the model a client feeds back with
+    rig.feedback = model)."""
 
     draw: int | None = None
     noise_seed: int | None = 123
     clip: bool = False
+    specimen_scale: float = 1.0
 
     def build(self) -> plant.Plant:
         return plant.build(self.draw, self.noise_seed, self.clip)
 
     def describe(self) -> str:
-        return (f"the maRTHS plant ({plant.describe(self.draw, self.noise_seed, self.clip)}), "
+        scale = "" if self.specimen_scale == 1.0 else f", load cells at {self.specimen_scale:g} x the frame model's"
+        return (f"the maRTHS plant ({plant.describe(self.draw, self.noise_seed, self.clip)}{scale}), "
                 f"{ACTUATORS} actuators, dt = 1/{round(1 / plant.DT)} s")
 
 
@@ -158,7 +165,7 @@ def serve(conn: socket.socket, spec: Spec, data_size: int, say: Callable[[str], 
                 continue
             y = rig.measure()
             reply[:ACTUATORS] = y
-            reply[ACTUATORS:2 * ACTUATORS] = feedback(y)[1]
+            reply[ACTUATORS:2 * ACTUATORS] = spec.specimen_scale * feedback(y)[1]
             if _after(faults.nan_after, commands):
                 reply[:ACTUATORS][which] = np.nan
             if _after(faults.out_of_range_after, commands):

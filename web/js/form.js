@@ -34,6 +34,7 @@ export const GROUPS = [
     {key: "rig.specimen", label: "Specimen"},
     {key: "rig.host", label: "Controller host"},
     {key: "rig.port", label: "Controller port"},
+    {key: "rig.feedback", label: "Substructure feedback"},
   ]},
   {title: "Interlocks (rig.safety)", fields: [
     {key: "rig.safety.max_r", label: "max |r|", unit: "m", placeholder: "rig.stroke"},
