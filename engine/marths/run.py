@@ -189,7 +189,8 @@ class Benchmark:
             self.y = self.plant.measure()
         # the substructure takes the frame's restoring force at its three
         # interface DOFs from the measured strokes (the benchmark's feedback,
-        # physicalFrame_feedbackForce.m); a controller's F are its measured ones
+        # physicalFrame_feedbackForce.m; rig.feedback = model); a controller's
+        # F are its measured ones
         f, F = self.feedback(self.y)
         if self.remote:
             F = self.plant.forces

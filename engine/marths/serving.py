@@ -67,9 +67,9 @@ class Spec:
     the seed of ``plant.draw``; ``noise_seed`` the measurement noise's (None:
     no noise; the benchmark's nominal trial seeds it with 123); ``clip``
     the commands at +-3.8 V (the benchmark does not); ``specimen_scale``
-    the load cells' reading over the frame model's force (a specimen
-    stiffer, > 1, or softer than the model a client feeds back with
-    rig.feedback = model)."""
+    the load cells' reading over the frame model's force: a specimen
+    stiffer (> 1) or softer than the model, which a client with
+    rig.feedback = model does not see."""
 
     draw: int | None = None
     noise_seed: int | None = 123
