@@ -29,8 +29,10 @@ def compile_kernels_once() -> None:
     on a fresh checkout each worker, and each server it starts, would
     otherwise compile the same kernels at the same time on two cores.  The
     kernels no preset reaches are compiled meanwhile in a second process
-    (tests/support/kernels.py), on the other core.  A failure here only
-    costs that time: the tests find it themselves."""
+    (tests/support/kernels.py), on the other core; then a new process
+    loads them all once more, compiling any entry the two lost to each
+    other's saves.  A failure here only costs that time: the tests find
+    it themselves."""
     import os
     import subprocess
     import warnings
@@ -50,10 +52,11 @@ def compile_kernels_once() -> None:
     # all again, in a new process alone: the two processes save some kernels'
     # cache indexes at once (a kernel with several signatures, a callee
     # compiled into callers of both), and the last to save drops the other's
-    # entries; a server that then needed one compiled it inside a run,
-    # holding the GIL (in a clean clone's CI a live stream's pings went
-    # unanswered for 20 s).  A process that has them in memory would not see
-    # them missing on disk; from a complete cache this pass only loads them
+    # entries; a server that then needs one compiles it inside a run,
+    # holding the GIL (most likely why, in a clean clone's CI, a live
+    # stream's client closed mid-run).  A process that has them in memory
+    # would not see them missing on disk; from a complete cache this pass
+    # only loads them
     again = subprocess.run([sys.executable, "-m", "support.kernels", "--all"], cwd=Path(__file__).parent, env=env,
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if again.returncode != 0:
