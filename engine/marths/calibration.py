@@ -10,9 +10,9 @@ starts from (``compensator.calibration``), as RoDeAC's
              --set compensator.calibration=rls-fir.json
 
 A recording's row k holds the targets d_k, d_2,k and the strokes y_k,
-y_2,k (``Benchmark._publish``): the pairs the calibration fits, from row 1
-on (row 0 is the rest before the first target), as ``rls_fir.calibrate``
-takes a trial's.
+y_2,k (``Benchmark._publish``), as column k of a trial's arrays: the
+pairs ``rls_fir.calibrate`` fits, from row 1 on (row 0 is the rest before
+the first target).
 
 The file is JSON, so a lab can read and keep it beside its test log: the
 format's name, the control period it was fitted at, the taps theta0 (2 x
@@ -26,10 +26,11 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from .rls_fir import TAPS, Calibration, fit
+from .rls_fir import TAPS, Calibration, calibrate
 
 KEY = "compensator.calibration"
 FORMAT = "eadc-lab rls-fir calibration"
@@ -40,6 +41,14 @@ MAX_BYTES = 64 * 1024
 class CalibrationError(ValueError):
     """A recording cannot be a calibration trial, or a calibration file is
     not one; the message says which and how to fix it."""
+
+
+class RecordedTrial(NamedTuple):
+    """A recorded trial as ``rls_fir.calibrate`` takes one: the targets and
+    the measured strokes (2, n), row k of the recording in column k."""
+
+    xa_t: np.ndarray
+    xa_m: np.ndarray
 
 
 def trial_files(paths: Sequence[str | os.PathLike]) -> list[Path]:
@@ -62,14 +71,13 @@ def trial_files(paths: Sequence[str | os.PathLike]) -> list[Path]:
 
 def from_recordings(paths: Sequence[str | os.PathLike]) -> tuple[Calibration, float, list[str]]:
     """(calibration, dt, the recordings' paths) from trials without
-    compensation: per actuator, the mean over the trials of each trial's
-    least-squares fit (``rls_fir.calibrate``'s rule)."""
+    compensation: ``rls_fir.calibrate`` on their targets and strokes."""
     from ..recording import RecordingError, load
 
     files = trial_files(paths)
     if not files:
         raise CalibrationError("calibrating needs at least one recording of a trial run with compensator.kind = none")
-    thetas, Ps, dts = [], [], []
+    trials, dts = [], []
     for path in files:
         try:
             rec = load(path)
@@ -93,15 +101,12 @@ def from_recordings(paths: Sequence[str | os.PathLike]) -> tuple[Calibration, fl
         target, measured = np.stack((s["d"], s["d_2"])), np.stack((s["y"], s["y_2"]))
         if not (np.all(np.isfinite(target)) and np.all(np.isfinite(measured))):
             raise CalibrationError(f"{path} holds a non-finite target or stroke: it cannot be fitted")
-        fits = [fit(target[i, 1:], measured[i, 1:]) for i in range(2)]   # row 0: rest, before the first target
-        thetas.append([f[0] for f in fits])
-        Ps.append([f[1] for f in fits])
+        trials.append(RecordedTrial(target, measured))
         dts.append(float(cfg["dt"]))
     if any(not math.isclose(dt, dts[0], rel_tol=1e-12) for dt in dts):
         raise CalibrationError(f"the trials were run at different control periods dt ({sorted(set(dts))} s): "
                                "the taps are fitted at one; calibrate each dt on its own")
-    calibration = Calibration(theta0=np.mean(thetas, axis=0), P0=np.mean(Ps, axis=0))
-    return calibration, dts[0], [str(f) for f in files]
+    return calibrate(trials), dts[0], [str(f) for f in files]
 
 
 def write(path: str | os.PathLike, calibration: Calibration, dt: float, trials: Sequence[str] = ()) -> Path:

@@ -170,8 +170,8 @@ class CampaignService:
         files = set()
         for sample in iter_plan(spec):
             for key in USER_FILE_KEYS:
-                section, name = key.split(".")
-                name = (sample.config.get(section) or {}).get(name)
+                section, field = key.split(".")
+                name = (sample.config.get(section) or {}).get(field)
                 if name is not None and (key, name) not in files:
                     files.add((key, name))
                     try:
